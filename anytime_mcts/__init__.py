@@ -1,0 +1,30 @@
+"""anytime-mcts: SSP-MCTS, Monte Carlo Tree Search with scalable simulation periods.
+
+The public API is what ``__all__`` lists; modules starting with ``_`` are internal.
+"""
+
+from ._config import PRESETS, SSPConfig, preset
+from ._errors import AnytimeMCTSError, ConfigError, ModelError, PlannerStateError
+from ._model import CompiledModel, Model
+from ._planner import Budget, Cell, Decision, Edge, SSPPlanner
+from ._spaces import ActionSpace, Box, Discrete
+
+__all__ = [
+    "PRESETS",
+    "ActionSpace",
+    "AnytimeMCTSError",
+    "Box",
+    "Budget",
+    "Cell",
+    "CompiledModel",
+    "ConfigError",
+    "Decision",
+    "Discrete",
+    "Edge",
+    "Model",
+    "ModelError",
+    "PlannerStateError",
+    "SSPConfig",
+    "SSPPlanner",
+    "preset",
+]

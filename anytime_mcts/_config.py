@@ -1,0 +1,126 @@
+"""What the search does, apart from the planner that does it; the paper's variants as presets."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from ._errors import ConfigError
+
+Proposal = Literal["hoo", "uniform", "untried"]
+
+
+@dataclass(frozen=True, slots=True)
+class SSPConfig:
+    """Parameters of one SSP-MCTS search (all variants of the paper are settings of this record).
+
+    Time is counted in *base steps*: one call of the model's ``step``.
+
+    Attributes:
+        tau_min: Shortest hold of an action on a tree edge, in base steps (>= 1).
+        tau_max: Longest hold of an action on a tree edge, in base steps (>= tau_min).
+            ``tau_min == tau_max == 1`` gives conventional MCTS.
+        proposal: How a node proposes a new (action, tau) edge when widening allows one:
+            ``"hoo"`` queries the node's HOO tree (2-D over (a, tau) for a box action, one
+            child per action with a 1-D HOO over tau below for discrete actions);
+            ``"uniform"`` draws a and tau uniformly (progressive widening alone);
+            ``"untried"`` takes the next action never tried at that node (UCT; discrete only).
+        depth: Search horizon in base steps from the root, tree and rollout together.
+        gamma: Discount per base step; an edge held for tau steps discounts its child by gamma**tau.
+        ucb_c: Exploration constant C of UCB1 (paper eq. 1), on normalized values.
+        widening_k: Progressive widening: a node visited N times may have proposed at most
+            ceil(k * N**alpha) edges. ``math.inf`` proposes whenever something is left to try.
+        widening_alpha: Exponent of progressive widening, in (0, 1].
+        max_children: Child cap of a node. When widening asks for one more edge at the cap,
+            the child with the lowest value is pruned with its subtree (its HOO cell keeps
+            its statistics).
+        hoo_c: Exploration constant of the HOO U-value (paper eq. 2), on normalized values.
+        hoo_v1: HOO smoothness bias v1 > 0 (paper eq. 2), on normalized values.
+        hoo_rho: HOO shrink factor 0 < rho < 1 (paper eq. 2).
+        rollout_hold: A random rollout holds each uniformly drawn action for this many base steps.
+
+    Values are normalized for UCB1 and HOO: a return G is mapped to
+    (G - min) / (max - min) over every return backed up in the current tree, so ``ucb_c``,
+    ``hoo_c`` and ``hoo_v1`` do not depend on the scale of the rewards.
+    """
+
+    tau_min: int = 1
+    tau_max: int = 10
+    proposal: Proposal = "hoo"
+    depth: int = 50
+    gamma: float = 0.99
+    ucb_c: float = 0.5
+    widening_k: float = 1.0
+    widening_alpha: float = 0.5
+    max_children: int = 10
+    hoo_c: float = 0.5
+    hoo_v1: float = 1.0
+    hoo_rho: float = 0.5
+    rollout_hold: int = 1
+
+    def __post_init__(self) -> None:
+        def need(ok: bool, what: str, allowed: str) -> None:
+            if not ok:
+                raise ConfigError(f"{what} is {getattr(self, what)!r}; allowed: {allowed}")
+
+        need(isinstance(self.tau_min, int) and self.tau_min >= 1, "tau_min", "an integer >= 1")
+        need(
+            isinstance(self.tau_max, int) and self.tau_max >= self.tau_min,
+            "tau_max",
+            f"an integer >= tau_min ({self.tau_min})",
+        )
+        need(self.tau_max <= self.depth, "tau_max", f"at most depth ({self.depth} base steps)")
+        need(self.proposal in ("hoo", "uniform", "untried"), "proposal", "hoo, uniform, untried")
+        need(isinstance(self.depth, int) and self.depth >= 1, "depth", "an integer >= 1")
+        need(0.0 < self.gamma <= 1.0, "gamma", "0 < gamma <= 1")
+        need(math.isfinite(self.ucb_c) and self.ucb_c >= 0.0, "ucb_c", "a finite number >= 0")
+        need(self.widening_k > 0.0, "widening_k", "> 0 (math.inf for no limit)")
+        need(0.0 < self.widening_alpha <= 1.0, "widening_alpha", "0 < alpha <= 1")
+        need(
+            isinstance(self.max_children, int) and self.max_children >= 1,
+            "max_children",
+            "an integer >= 1",
+        )
+        need(math.isfinite(self.hoo_c) and self.hoo_c >= 0.0, "hoo_c", "a finite number >= 0")
+        need(math.isfinite(self.hoo_v1) and self.hoo_v1 > 0.0, "hoo_v1", "a finite number > 0")
+        need(0.0 < self.hoo_rho < 1.0, "hoo_rho", "0 < rho < 1")
+        need(
+            isinstance(self.rollout_hold, int) and self.rollout_hold >= 1,
+            "rollout_hold",
+            "an integer >= 1",
+        )
+
+    def replace(self, **changes: Any) -> SSPConfig:
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+
+PRESETS: dict[str, SSPConfig] = {
+    # SSP-MCTS: HOO over (a, tau); for discrete actions, actions x HOO over tau.
+    "ssp": SSPConfig(),
+    # PW+HOOT: HOO over a, every edge one base step.
+    "pw_hoot": SSPConfig(tau_min=1, tau_max=1),
+    # PW: uniformly random actions, every edge one base step.
+    "pw": SSPConfig(tau_min=1, tau_max=1, proposal="uniform"),
+    # UCT: discrete actions, every action tried at a node before any is repeated.
+    "uct": SSPConfig(
+        tau_min=1, tau_max=1, proposal="untried", widening_k=math.inf, max_children=1024
+    ),
+}
+
+
+def preset(name: str, **overrides: Any) -> SSPConfig:
+    """The named variant of the paper with some fields overridden.
+
+    Raises:
+        ConfigError: ``name`` is not one of ``PRESETS``.
+    """
+    try:
+        base = PRESETS[name]
+    except KeyError:
+        raise ConfigError(
+            f"unknown planner preset {name!r}; allowed: {', '.join(sorted(PRESETS))}"
+        ) from None
+    return base.replace(**overrides) if overrides else base

@@ -1,0 +1,17 @@
+"""One hierarchy of domain errors; messages say what was given and what is allowed."""
+
+
+class AnytimeMCTSError(Exception):
+    """Base class of every error this project raises on purpose."""
+
+
+class ConfigError(AnytimeMCTSError, ValueError):
+    """A configuration value is outside what the planner or runtime can work with."""
+
+
+class ModelError(AnytimeMCTSError, ValueError):
+    """A model or plant was given a state or action it cannot take."""
+
+
+class PlannerStateError(AnytimeMCTSError, RuntimeError):
+    """A planner call was made in the wrong order (for example decide before reset)."""

@@ -1,0 +1,40 @@
+"""What the planner needs of a world: step a state with an action, get reward and termination."""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+from ._spaces import ActionSpace
+
+
+@runtime_checkable
+class Model(Protocol):
+    """A planning model: deterministic, state in and state out.
+
+    ``step`` must not change the state it is given. Actions are floats for a :class:`Box` and
+    integers for :class:`Discrete`. Any Python object can be a state.
+    """
+
+    @property
+    def action_space(self) -> ActionSpace: ...
+
+    def step(self, state: Any, action: Any) -> tuple[Any, float, bool]:
+        """The next state, the reward of this base step and whether the episode terminated."""
+        ...
+
+
+@runtime_checkable
+class CompiledModel(Model, Protocol):
+    """A model whose state is a float64 vector and whose step is also a numba kernel.
+
+    ``step_kernel(state, action, out) -> (reward, terminated)`` is an ``@numba.njit`` function
+    writing the next state into ``out`` (which may be ``state`` itself); the action is a
+    float64 (the action index for discrete spaces). The planner then runs whole simulations
+    in compiled code.
+    """
+
+    @property
+    def state_dim(self) -> int: ...
+
+    @property
+    def step_kernel(self) -> Any: ...

@@ -1,0 +1,383 @@
+"""The anytime planner: reset to a state, improve by simulations, decide, advance."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from . import _tree as T
+from ._config import SSPConfig
+from ._errors import ConfigError, ModelError, PlannerStateError
+from ._model import Model
+from ._rng import new_rng
+from ._search import (
+    backup,
+    descend,
+    mean_return,
+    random_action,
+    record_transition,
+    rollout_steps,
+    simulate_compiled,
+)
+from ._spaces import Box, Discrete
+
+_PROPOSALS = {"hoo": T.PROPOSAL_HOO, "uniform": T.PROPOSAL_UNIFORM, "untried": T.PROPOSAL_UNTRIED}
+
+
+class Budget(Protocol):
+    """Says when an :meth:`SSPPlanner.improve` call must stop (a deadline, a count, ...)."""
+
+    def exhausted(self, simulations: int) -> bool:
+        """True when no more simulations may start; ``simulations`` ran so far in this call."""
+        ...
+
+
+@dataclass(frozen=True, slots=True)
+class Edge:
+    """One edge (a, tau) out of the root, as the search sees it now."""
+
+    action: float | int  # box value, or action index
+    tau: int  # hold (base steps)
+    visits: int  # simulations through the edge
+    value: float  # mean discounted return through the edge (reward units)
+    reward: float  # discounted reward collected on the edge itself (reward units)
+    terminal: bool  # the model terminated on this edge
+
+
+@dataclass(frozen=True, slots=True)
+class Cell:
+    """One cell of the root's HOO tree (for plots and tests)."""
+
+    a_lo: float  # box cells: action range; discrete cells: the action index twice
+    a_hi: float
+    tau_lo: int  # tau range, base steps inclusive
+    tau_hi: int
+    depth: int  # h_i
+    pulls: int  # n_i
+    r_hat: float  # normalized R-hat as of the last HOO query (eq. 4)
+    b_value: float  # B-value as of the last HOO query (eq. 3)
+    is_leaf: bool
+
+
+@dataclass(frozen=True, slots=True)
+class Decision:
+    """What to do now: hold ``action`` for ``tau`` base steps.
+
+    Attributes:
+        action: Box value (float) or action index (int).
+        tau: Hold (base steps).
+        value: Mean discounted return of the edge (reward units).
+        visits: Simulations through the chosen edge.
+        root_visits: Simulations through the root, reused ones included.
+        simulations: Simulations run since the last reset or advance.
+        children: Live edges at the root.
+        tree_nodes: Nodes in the tree.
+    """
+
+    action: float | int
+    tau: int
+    value: float
+    visits: int
+    root_visits: int
+    simulations: int
+    children: int
+    tree_nodes: int
+
+
+class SSPPlanner:
+    """SSP-MCTS over a model; owns the tree and the random stream.
+
+    Args:
+        model: A :class:`Model`; a :class:`CompiledModel` runs whole simulations compiled.
+        config: What the search does (see :class:`SSPConfig` and :func:`preset`).
+        seed: Seed of the planner's random stream.
+    """
+
+    def __init__(self, model: Model, config: SSPConfig | None = None, seed: int = 0) -> None:
+        self.model = model
+        self.config = config = config if config is not None else SSPConfig()
+        space = model.action_space
+        if isinstance(space, Box):
+            n_actions, a_lo, a_hi = 0, space.low, space.high
+            if config.proposal == "untried":
+                raise ConfigError(
+                    "proposal 'untried' (UCT) needs discrete actions; the model has a Box "
+                    f"[{space.low}, {space.high}]: use 'hoo' or 'uniform'"
+                )
+            child_cap = config.max_children
+        elif isinstance(space, Discrete):
+            n_actions, a_lo, a_hi = space.n, 0.0, float(space.n - 1)
+            pairs = space.n * (config.tau_max - config.tau_min + 1)
+            child_cap = min(config.max_children, pairs)
+        else:
+            raise ConfigError(f"action_space must be a Box or Discrete, got {space!r}")
+        self._space = space
+        self._params_f = np.zeros(T.PARAM_FLOAT_FIELDS)
+        self._params_f[T.P_UCB_C] = config.ucb_c
+        self._params_f[T.P_WIDEN_K] = config.widening_k
+        self._params_f[T.P_WIDEN_ALPHA] = config.widening_alpha
+        self._params_f[T.P_HOO_C] = config.hoo_c
+        self._params_f[T.P_HOO_V1] = config.hoo_v1
+        self._params_f[T.P_HOO_RHO] = config.hoo_rho
+        self._params_f[T.P_GAMMA] = config.gamma
+        self._params_f[T.P_A_LO] = a_lo
+        self._params_f[T.P_A_HI] = a_hi
+        self._params_i = np.zeros(T.PARAM_INT_FIELDS, np.int64)
+        self._params_i[T.Q_TAU_MIN] = config.tau_min
+        self._params_i[T.Q_TAU_MAX] = config.tau_max
+        self._params_i[T.Q_DEPTH] = config.depth
+        self._params_i[T.Q_MAX_CHILDREN] = child_cap
+        self._params_i[T.Q_PROPOSAL] = _PROPOSALS[config.proposal]
+        self._params_i[T.Q_N_ACTIONS] = n_actions
+        self._params_i[T.Q_HOLD] = config.rollout_hold
+        kernel = getattr(model, "step_kernel", None)
+        self._kernel = kernel
+        self._state_dim: int | None = int(getattr(model, "state_dim")) if kernel else None
+        # A simulation adds at most one node and, in that node's parent, one HOO root
+        # (with one cell per discrete action) and one split (at most four cells).
+        self._cells_per_sim = 1 + n_actions + 4
+        self._rng = new_rng(seed)
+        self._work = np.zeros(self._state_dim or 1)
+        self._tree: T.Tree | None = None
+        self._sims_since_root = 0
+        self._chunk = 64
+
+    # -- the anytime API -------------------------------------------------------------------
+
+    def reset(self, state: Any) -> None:
+        """Forget the tree and search from ``state``."""
+        state = self._check_state(state)
+        if self._tree is None:
+            self._tree = T.new_tree(
+                256, 1024, int(self._params_i[T.Q_MAX_CHILDREN]), self.config.depth,
+                self._state_dim,
+            )
+        T.set_root(self._tree, state)
+        self._sims_since_root = 0
+
+    def improve(self, simulations: int | None = None, budget: Budget | None = None) -> int:
+        """Run up to ``simulations`` simulations, stopping early when ``budget`` is exhausted.
+
+        Returns:
+            The number of simulations run.
+        """
+        tree = self._require_tree()
+        if simulations is None and budget is None:
+            raise ConfigError("improve needs a number of simulations, a budget, or both")
+        if simulations is not None and simulations < 0:
+            raise ConfigError(f"simulations is {simulations}; allowed: an integer >= 0")
+        limit = math.inf if simulations is None else simulations
+        done = 0
+        while done < limit:
+            if budget is not None and budget.exhausted(done):
+                break
+            n = int(min(self._chunk, limit - done))
+            T.ensure_capacity(tree, n, n * self._cells_per_sim)
+            if self._kernel is not None:
+                self._simulate_compiled(tree, n)
+            else:
+                self._simulate_python(tree, n)
+            done += n
+        self._sims_since_root += done
+        return done
+
+    def decide(self) -> Decision:
+        """The root's most visited edge (ties: the larger mean return)."""
+        tree = self._require_tree()
+        child = self._best_child(tree)
+        ni, nf = tree.node_i, tree.node_f
+        return Decision(
+            action=self._action_out(nf[child, T.N_ACTION]),
+            tau=int(ni[child, T.N_TAU]),
+            value=float(mean_return(child, ni, nf)),
+            visits=int(ni[child, T.N_VISITS]),
+            root_visits=int(ni[tree.root, T.N_VISITS]),
+            simulations=self._sims_since_root,
+            children=int(ni[tree.root, T.N_CHILDREN]),
+            tree_nodes=tree.num_nodes,
+        )
+
+    def advance(self, decision: Decision, observed_state: Any = None) -> bool:
+        """Move the root to the child of ``decision``'s edge.
+
+        The subtree is kept when ``observed_state`` is None or equals the predicted state;
+        otherwise the tree is rebuilt from ``observed_state``.
+
+        Returns:
+            True when the subtree was kept.
+        """
+        tree = self._require_tree()
+        child = self._find_child(tree, decision)
+        predicted = tree.states[child]
+        if observed_state is not None:
+            observed_state = self._check_state(observed_state)
+            if not _same_state(predicted, observed_state):
+                self.reset(observed_state)
+                return False
+        self._tree = T.compact(tree, child)
+        self._sims_since_root = 0
+        return True
+
+    def predicted_state(self, decision: Decision) -> Any:
+        """The model's state at the end of ``decision``'s edge."""
+        tree = self._require_tree()
+        return tree.states[self._find_child(tree, decision)]
+
+    @property
+    def root_state(self) -> Any:
+        return self._require_tree().states[self._require_tree().root]
+
+    def root_edges(self) -> list[Edge]:
+        """The live edges out of the root, in the order they were added."""
+        tree = self._require_tree()
+        ni, nf = tree.node_i, tree.node_f
+        root = tree.root
+        kids = sorted(tree.kids[root, : ni[root, T.N_CHILDREN]])
+        return [
+            Edge(
+                action=self._action_out(nf[c, T.N_ACTION]),
+                tau=int(ni[c, T.N_TAU]),
+                visits=int(ni[c, T.N_VISITS]),
+                value=float(mean_return(c, ni, nf)),
+                reward=float(nf[c, T.N_REWARD]),
+                terminal=bool(ni[c, T.N_TERMINAL]),
+            )
+            for c in kids
+        ]
+
+    def hoo_cells(self) -> list[Cell]:
+        """Every cell of the root's HOO tree, root cell first (empty before its first query)."""
+        tree = self._require_tree()
+        root_cell = int(tree.node_i[tree.root, T.N_HOO_ROOT])
+        if root_cell == T.NO_CELL:
+            return []
+        ci, cf = tree.cell_i, tree.cell_f
+        out, todo = [], [root_cell]
+        while todo:
+            c = todo.pop(0)
+            first, n = int(ci[c, T.C_FIRST_CHILD]), int(ci[c, T.C_NUM_CHILDREN])
+            todo.extend(range(first, first + n))
+            discrete = ci[c, T.C_ACTION] >= 0
+            out.append(
+                Cell(
+                    a_lo=float(ci[c, T.C_ACTION] if discrete else cf[c, T.C_A_LO]),
+                    a_hi=float(ci[c, T.C_ACTION] if discrete else cf[c, T.C_A_HI]),
+                    tau_lo=int(ci[c, T.C_TAU_LO]),
+                    tau_hi=int(ci[c, T.C_TAU_HI]),
+                    depth=int(ci[c, T.C_DEPTH]),
+                    pulls=int(ci[c, T.C_PULLS]),
+                    r_hat=float(cf[c, T.C_R]),
+                    b_value=float(cf[c, T.C_B]),
+                    is_leaf=n == 0,
+                )
+            )
+        return out
+
+    # -- internals -------------------------------------------------------------------------
+
+    def _require_tree(self) -> T.Tree:
+        if self._tree is None:
+            raise PlannerStateError("the planner has no root yet: call reset(state) first")
+        return self._tree
+
+    def _check_state(self, state: Any) -> Any:
+        if self._state_dim is None:
+            if isinstance(state, np.ndarray) and state.dtype.kind == "f" and not np.all(
+                np.isfinite(state)
+            ):
+                raise ModelError(f"state has non-finite entries: {state!r}")
+            return state
+        arr = np.asarray(state, dtype=np.float64)
+        if arr.shape != (self._state_dim,):
+            raise ModelError(
+                f"state has shape {arr.shape}; the model expects ({self._state_dim},)"
+            )
+        if not np.all(np.isfinite(arr)):
+            raise ModelError(f"state has non-finite entries: {arr.tolist()}")
+        return arr
+
+    def _action_out(self, raw: float) -> float | int:
+        return int(raw) if isinstance(self._space, Discrete) else float(raw)
+
+    def _best_child(self, tree: T.Tree) -> int:
+        ni, nf = tree.node_i, tree.node_f
+        root = tree.root
+        n = int(ni[root, T.N_CHILDREN])
+        if n == 0:
+            raise PlannerStateError(
+                "the root has no edge to decide on: run improve() with at least one "
+                "simulation after reset (a terminal root has none)"
+            )
+        kids = tree.kids[root, :n]
+        return int(max(kids, key=lambda c: (ni[c, T.N_VISITS], mean_return(c, ni, nf))))
+
+    def _find_child(self, tree: T.Tree, decision: Decision) -> int:
+        ni, nf = tree.node_i, tree.node_f
+        root = tree.root
+        for c in tree.kids[root, : ni[root, T.N_CHILDREN]]:
+            if ni[c, T.N_TAU] == decision.tau and nf[c, T.N_ACTION] == decision.action:
+                return int(c)
+        raise PlannerStateError(
+            f"no root edge (action={decision.action!r}, tau={decision.tau}) to advance along"
+        )
+
+    def _simulate_compiled(self, tree: T.Tree, n: int) -> None:
+        simulate_compiled(
+            self._kernel, n, tree.node_i, tree.node_f, tree.kids, tree.cell_i, tree.cell_f,
+            tree.meta_i, tree.meta_f, self._params_f, self._params_i, self._rng, tree.scratch,
+            tree.path, tree.states, self._work,
+        )
+
+    def _simulate_python(self, tree: T.Tree, n: int) -> None:
+        step = self.model.step
+        gamma = self.config.gamma
+        hold = self.config.rollout_hold
+        pf, pi, rng = self._params_f, self._params_i, self._rng
+        discrete = isinstance(self._space, Discrete)
+        for _ in range(n):
+            length, expanded = descend(
+                tree.node_i, tree.node_f, tree.kids, tree.cell_i, tree.cell_f, tree.meta_i,
+                tree.meta_f, pf, pi, rng, tree.scratch, tree.path,
+            )
+            leaf = int(tree.path[length - 1])
+            if expanded:
+                state = tree.states[int(tree.path[length - 2])]
+                a = self._action_out(tree.node_f[leaf, T.N_ACTION])
+                state, r, ran, done = _hold(step, state, a, int(tree.node_i[leaf, T.N_TAU]), gamma)
+                tree.states[leaf] = state
+                record_transition(leaf, r, ran, done, tree.node_i, tree.node_f)
+            left = int(rollout_steps(leaf, tree.node_i, tree.meta_i, pi))
+            value = 0.0
+            state = tree.states[leaf]
+            disc = 1.0
+            while left > 0:
+                a = random_action(rng, pf, pi)
+                state, r, ran, done = _hold(
+                    step, state, int(a) if discrete else a, min(hold, left), gamma
+                )
+                value += disc * r
+                disc *= gamma**ran
+                left -= ran
+                if done:
+                    break
+            backup(tree.path, length, value, tree.node_i, tree.node_f, tree.meta_f, pf)
+
+
+def _hold(step: Any, state: Any, action: Any, steps: int, gamma: float) -> tuple[Any, float, int, bool]:
+    total, disc = 0.0, 1.0
+    for t in range(steps):
+        state, r, done = step(state, action)
+        total += disc * r
+        disc *= gamma
+        if done:
+            return state, total, t + 1, True
+    return state, total, steps, False
+
+
+def _same_state(a: Any, b: Any) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return bool(np.array_equal(a, b))
+    return bool(a == b)

@@ -1,0 +1,288 @@
+"""One simulation of SSP-MCTS: selection (UCB1), progressive widening with pruning, HOO
+proposal, transition, random rollout and backup; each a small kernel named as in the paper.
+
+The same kernels serve two drivers: :func:`simulate_compiled` runs whole simulations in
+compiled code for models that provide a numba step kernel, and the planner's Python driver
+calls :func:`descend` and :func:`backup` around a plain-Python model.
+"""
+
+import math
+
+import numba
+import numpy as np
+
+from ._hoo import normalize, propose
+from ._rng import randint, uniform
+from ._tree import (
+    C_EDGE,
+    C_X_RAW,
+    M_NODES,
+    M_ROOT,
+    MF_Q_MAX,
+    MF_Q_MIN,
+    N_ACTION,
+    N_CHILDREN,
+    N_HOO_CELL,
+    N_PARENT,
+    N_PROPOSED,
+    N_PRUNED,
+    N_REWARD,
+    N_STEPPED,
+    N_TAU,
+    N_TERMINAL,
+    N_TIME,
+    N_VALUE_SUM,
+    N_VISITS,
+    NO_CELL,
+    NO_NODE,
+    P_A_HI,
+    P_A_LO,
+    P_GAMMA,
+    P_UCB_C,
+    P_WIDEN_ALPHA,
+    P_WIDEN_K,
+    PROPOSAL_HOO,
+    PROPOSAL_UNTRIED,
+    Q_DEPTH,
+    Q_HOLD,
+    Q_MAX_CHILDREN,
+    Q_N_ACTIONS,
+    Q_PROPOSAL,
+    Q_TAU_MAX,
+    Q_TAU_MIN,
+    init_node,
+)
+
+
+@numba.njit(cache=True, nogil=True)
+def mean_return(node, node_i, node_f):  # type: ignore[no-untyped-def]
+    return node_f[node, N_VALUE_SUM] / max(node_i[node, N_VISITS], 1)
+
+
+@numba.njit(cache=True, nogil=True)
+def ucb1_select(node, node_i, node_f, kids, meta_f, params_f):  # type: ignore[no-untyped-def]
+    """The child maximizing X-bar_j + C sqrt(2 ln n / n_j) (paper eq. 1), X-bar normalized."""
+    c_ucb = params_f[P_UCB_C]
+    log_n = math.log(max(node_i[node, N_VISITS], 1))
+    best = NO_NODE
+    best_u = -np.inf
+    for k in range(node_i[node, N_CHILDREN]):
+        child = kids[node, k]
+        n_j = max(node_i[child, N_VISITS], 1)
+        u = normalize(mean_return(child, node_i, node_f), meta_f) + c_ucb * math.sqrt(
+            2.0 * log_n / n_j
+        )
+        if u > best_u:
+            best, best_u = child, u
+    return best
+
+
+@numba.njit(cache=True, nogil=True)
+def widening_allows(node, node_i, params_f, params_i):  # type: ignore[no-untyped-def]
+    """Progressive widening: at most ceil(k * N**alpha) edges proposed from a node."""
+    proposed = node_i[node, N_PROPOSED]
+    if params_i[Q_PROPOSAL] == PROPOSAL_UNTRIED and proposed >= params_i[Q_N_ACTIONS]:
+        return False
+    k = params_f[P_WIDEN_K]
+    if k == np.inf:
+        return True
+    visits = max(node_i[node, N_VISITS], 1)
+    return proposed < math.ceil(k * visits ** params_f[P_WIDEN_ALPHA])
+
+
+@numba.njit(cache=True, nogil=True)
+def prune_worst(node, node_i, node_f, kids, cell_i, cell_f):  # type: ignore[no-untyped-def]
+    """Drop the child with the lowest mean return; its HOO cell keeps the statistics."""
+    n = node_i[node, N_CHILDREN]
+    worst_k = 0
+    worst_q = np.inf
+    for k in range(n):
+        q = mean_return(kids[node, k], node_i, node_f)
+        if q < worst_q:
+            worst_k, worst_q = k, q
+    child = kids[node, worst_k]
+    kids[node, worst_k] = kids[node, n - 1]
+    kids[node, n - 1] = NO_NODE
+    node_i[node, N_CHILDREN] = n - 1
+    node_i[child, N_PRUNED] = 1
+    cell = node_i[child, N_HOO_CELL]
+    if cell != NO_CELL:
+        cell_f[cell, C_X_RAW] = worst_q
+        cell_i[cell, C_EDGE] = NO_NODE
+
+
+@numba.njit(cache=True, nogil=True)
+def propose_edge(node, node_i, node_f, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch):  # type: ignore[no-untyped-def]
+    """A new (action, tau) for ``node`` by the configured proposal; cell is NO_CELL outside HOO.
+
+    Returns (action, tau, cell, ok).
+    """
+    kind = params_i[Q_PROPOSAL]
+    if kind == PROPOSAL_HOO:
+        a, tau, cell = propose(
+            node, node_i, node_f, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch
+        )
+        return a, tau, cell, cell != NO_CELL
+    t_lo = params_i[Q_TAU_MIN]
+    tau = t_lo + randint(rng, params_i[Q_TAU_MAX] - t_lo + 1)
+    n_act = params_i[Q_N_ACTIONS]
+    if kind == PROPOSAL_UNTRIED:
+        return float(node_i[node, N_PROPOSED]), tau, NO_CELL, True
+    if n_act > 0:
+        return float(randint(rng, n_act)), tau, NO_CELL, True
+    lo = params_f[P_A_LO]
+    return lo + uniform(rng) * (params_f[P_A_HI] - lo), tau, NO_CELL, True
+
+
+@numba.njit(cache=True, nogil=True)
+def expand(node, node_i, node_f, kids, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch):  # type: ignore[no-untyped-def]
+    """Add one child edge to ``node`` (pruning the worst child at the cap); NO_NODE if none."""
+    a, tau, cell, ok = propose_edge(
+        node, node_i, node_f, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch
+    )
+    if not ok:
+        return NO_NODE
+    if node_i[node, N_CHILDREN] >= params_i[Q_MAX_CHILDREN]:
+        prune_worst(node, node_i, node_f, kids, cell_i, cell_f)
+    child = meta_i[M_NODES]
+    meta_i[M_NODES] = child + 1
+    init_node(node_i, node_f, child, node, a, tau, node_i[node, N_TIME] + tau)
+    node_i[child, N_HOO_CELL] = cell
+    if cell != NO_CELL:
+        cell_i[cell, C_EDGE] = child
+    kids[node, node_i[node, N_CHILDREN]] = child
+    node_i[node, N_CHILDREN] += 1
+    node_i[node, N_PROPOSED] += 1
+    return child
+
+
+@numba.njit(cache=True, nogil=True)
+def descend(node_i, node_f, kids, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch, path):  # type: ignore[no-untyped-def]
+    """Selection and expansion: walk down by UCB1 until a node may widen, and widen it.
+
+    Returns:
+        (path length, expanded): ``path[:length]`` holds the node ids from the root; the last
+        one is a new child whose state is still to be computed when ``expanded`` is true.
+    """
+    root = meta_i[M_ROOT]
+    horizon = node_i[root, N_TIME] + params_i[Q_DEPTH]
+    node = root
+    path[0] = root
+    length = 1
+    while node_i[node, N_TERMINAL] == 0 and node_i[node, N_TIME] < horizon:
+        if widening_allows(node, node_i, params_f, params_i):
+            child = expand(
+                node, node_i, node_f, kids, cell_i, cell_f, meta_i, meta_f, params_f, params_i,
+                rng, scratch,
+            )
+            if child != NO_NODE:
+                path[length] = child
+                return length + 1, True
+        if node_i[node, N_CHILDREN] == 0:
+            break
+        node = ucb1_select(node, node_i, node_f, kids, meta_f, params_f)
+        path[length] = node
+        length += 1
+    return length, False
+
+
+@numba.njit(cache=True, nogil=True)
+def record_transition(child, reward, steps, terminal, node_i, node_f):  # type: ignore[no-untyped-def]
+    """Store what the model said about a new edge: discounted reward and steps really run."""
+    node_f[child, N_REWARD] = reward
+    node_i[child, N_STEPPED] = steps
+    node_i[child, N_TIME] = node_i[node_i[child, N_PARENT], N_TIME] + steps
+    node_i[child, N_TERMINAL] = 1 if terminal else 0
+
+
+@numba.njit(cache=True, nogil=True)
+def rollout_steps(node, node_i, meta_i, params_i):  # type: ignore[no-untyped-def]
+    """Base steps left to the horizon below ``node`` (0 at a terminal)."""
+    if node_i[node, N_TERMINAL] == 1:
+        return 0
+    root = meta_i[M_ROOT]
+    return max(node_i[root, N_TIME] + params_i[Q_DEPTH] - node_i[node, N_TIME], 0)
+
+
+@numba.njit(cache=True, nogil=True)
+def backup(path, length, value, node_i, node_f, meta_f, params_f):  # type: ignore[no-untyped-def]
+    """Propagate the leaf value up: G <- r_edge + gamma**tau * G at every edge of the path."""
+    gamma = params_f[P_GAMMA]
+    g = value
+    for k in range(length - 1, 0, -1):
+        node = path[k]
+        g = node_f[node, N_REWARD] + gamma ** node_i[node, N_STEPPED] * g
+        node_f[node, N_VALUE_SUM] += g
+        node_i[node, N_VISITS] += 1
+        if g < meta_f[MF_Q_MIN]:
+            meta_f[MF_Q_MIN] = g
+        if g > meta_f[MF_Q_MAX]:
+            meta_f[MF_Q_MAX] = g
+    node_i[path[0], N_VISITS] += 1
+
+
+@numba.njit(cache=True, nogil=True)
+def random_action(rng, params_f, params_i):  # type: ignore[no-untyped-def]
+    n_act = params_i[Q_N_ACTIONS]
+    if n_act > 0:
+        return float(randint(rng, n_act))
+    lo = params_f[P_A_LO]
+    return lo + uniform(rng) * (params_f[P_A_HI] - lo)
+
+
+@numba.njit(nogil=True)
+def _hold(step, state, action, steps, gamma):  # type: ignore[no-untyped-def]
+    """Apply ``action`` for ``steps`` base steps in place; (discounted reward, steps, terminal)."""
+    total = 0.0
+    disc = 1.0
+    for t in range(steps):
+        r, done = step(state, action, state)
+        total += disc * r
+        disc *= gamma
+        if done:
+            return total, t + 1, True
+    return total, steps, False
+
+
+@numba.njit(nogil=True)
+def _rollout(step, state, steps, rng, params_f, params_i):  # type: ignore[no-untyped-def]
+    """Random rollout of ``steps`` base steps, actions uniform and held ``rollout_hold`` steps."""
+    gamma = params_f[P_GAMMA]
+    hold = params_i[Q_HOLD]
+    total = 0.0
+    disc = 1.0
+    left = steps
+    while left > 0:
+        k = min(hold, left)
+        r, ran, done = _hold(step, state, random_action(rng, params_f, params_i), k, gamma)
+        total += disc * r
+        disc *= gamma**ran
+        left -= ran
+        if done:
+            break
+    return total
+
+
+@numba.njit(nogil=True)
+def simulate_compiled(step, n, node_i, node_f, kids, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch, path, states, work):  # type: ignore[no-untyped-def]
+    """Run ``n`` simulations with a compiled model step ``step(state, action, out)``."""
+    gamma = params_f[P_GAMMA]
+    for _ in range(n):
+        length, expanded = descend(
+            node_i, node_f, kids, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng,
+            scratch, path,
+        )
+        leaf = path[length - 1]
+        if expanded:
+            parent = path[length - 2]
+            states[leaf, :] = states[parent, :]
+            r, ran, done = _hold(
+                step, states[leaf], node_f[leaf, N_ACTION], node_i[leaf, N_TAU], gamma
+            )
+            record_transition(leaf, r, ran, done, node_i, node_f)
+        value = 0.0
+        left = rollout_steps(leaf, node_i, meta_i, params_i)
+        if left > 0:
+            work[:] = states[leaf, :]
+            value = _rollout(step, work, left, rng, params_f, params_i)
+        backup(path, length, value, node_i, node_f, meta_f, params_f)

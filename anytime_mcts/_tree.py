@@ -1,0 +1,258 @@
+"""The search tree as a struct of arrays indexed by node id, and the HOO cells of every node.
+
+Node ``i`` is reached from its parent by the edge (action, tau) stored on ``i`` itself.
+Children always have larger ids than their parents, and HOO cells larger ids than their
+parent cells: the allocator only bumps, and :func:`compact` renumbers when the root moves.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numba
+import numpy as np
+
+NO_NODE = -1
+NO_CELL = -1
+
+# Node integer fields (node_i[:, F]).
+N_PARENT = 0  # parent node id, NO_NODE for the root
+N_VISITS = 1  # simulations through this node (count)
+N_PROPOSED = 2  # edges ever proposed from this node, pruned ones included (count)
+N_CHILDREN = 3  # live children in kids[node, :N_CHILDREN] (count)
+N_HOO_ROOT = 4  # root cell of this node's HOO tree, NO_CELL until first queried
+N_HOO_CELL = 5  # cell of the parent's HOO that proposed this node's edge, or NO_CELL
+N_TAU = 6  # hold of the incoming edge (base steps)
+N_TIME = 7  # base steps from the tree's origin to this node's state (steps)
+N_TERMINAL = 8  # 1 when the model reported termination on the incoming edge
+N_PRUNED = 9  # 1 when pruned away from its parent
+N_STEPPED = 10  # base steps the incoming edge really ran (< tau when it hit a terminal)
+NODE_INT_FIELDS = 11
+
+# Node float fields (node_f[:, F]).
+N_ACTION = 0  # action of the incoming edge (box value, or action index for discrete)
+N_REWARD = 1  # discounted reward collected on the incoming edge (reward units)
+N_VALUE_SUM = 2  # sum of returns backed up through the incoming edge, edge reward included
+NODE_FLOAT_FIELDS = 3
+
+# HOO cell integer fields (cell_i[:, F]).
+C_FIRST_CHILD = 0  # first child cell; children are contiguous
+C_NUM_CHILDREN = 1  # 0 for a leaf, 2 or 4 after a split, n_actions under a discrete root
+C_DEPTH = 2  # h_i of paper eq. 2 (levels below the HOO root)
+C_PULLS = 3  # n_i: proposals made from this cell or below (count)
+C_EDGE = 4  # search node proposed from this cell while it lives, else NO_NODE
+C_TAU_LO = 5  # smallest tau of the cell (base steps, inclusive)
+C_TAU_HI = 6  # largest tau of the cell (base steps, inclusive)
+C_ACTION = 7  # action index of a discrete cell, -1 for box cells
+C_OWNER = 8  # search node whose HOO tree holds this cell
+C_HAS_X = 9  # 1 once an edge was proposed from this very cell
+CELL_INT_FIELDS = 10
+
+# HOO cell float fields (cell_f[:, F]).
+C_A_LO = 0  # box cells: lowest action of the cell
+C_A_HI = 1  # box cells: highest action of the cell
+C_X_RAW = 2  # frozen mean return of the cell's pruned edge (reward units)
+C_R = 3  # R-hat of paper eq. 4, normalized, as of the last refresh
+C_B = 4  # B-value of paper eq. 3, as of the last refresh
+CELL_FLOAT_FIELDS = 5
+
+# Tree-wide counters (meta_i) and value range (meta_f).
+M_NODES = 0  # nodes allocated
+M_CELLS = 1  # cells allocated
+M_ROOT = 2  # root node id
+META_INT_FIELDS = 3
+MF_Q_MIN = 0  # smallest return backed up (reward units)
+MF_Q_MAX = 1  # largest return backed up (reward units)
+META_FLOAT_FIELDS = 2
+
+# Configuration packed for the kernels: floats in params_f, integers in params_i.
+P_UCB_C = 0
+P_WIDEN_K = 1
+P_WIDEN_ALPHA = 2
+P_HOO_C = 3
+P_HOO_V1 = 4
+P_HOO_RHO = 5
+P_GAMMA = 6
+P_A_LO = 7
+P_A_HI = 8
+PARAM_FLOAT_FIELDS = 9
+Q_TAU_MIN = 0
+Q_TAU_MAX = 1
+Q_DEPTH = 2
+Q_MAX_CHILDREN = 3
+Q_PROPOSAL = 4
+Q_N_ACTIONS = 5  # 0 for a box action
+Q_HOLD = 6
+PARAM_INT_FIELDS = 7
+
+PROPOSAL_HOO = 0
+PROPOSAL_UNIFORM = 1
+PROPOSAL_UNTRIED = 2
+
+
+@dataclass(slots=True)
+class Tree:
+    """All arrays of one search tree. ``states`` is a 2-D float64 array for compiled models and
+    a list of opaque states for plain-Python ones."""
+
+    node_i: np.ndarray  # (node capacity, NODE_INT_FIELDS) int64
+    node_f: np.ndarray  # (node capacity, NODE_FLOAT_FIELDS) float64
+    kids: np.ndarray  # (node capacity, child cap) int64 node ids
+    cell_i: np.ndarray  # (cell capacity, CELL_INT_FIELDS) int64
+    cell_f: np.ndarray  # (cell capacity, CELL_FLOAT_FIELDS) float64
+    meta_i: np.ndarray  # (META_INT_FIELDS,) int64
+    meta_f: np.ndarray  # (META_FLOAT_FIELDS,) float64
+    scratch: np.ndarray  # (cell capacity,) int64 work space of the HOO refresh
+    path: np.ndarray  # (depth + 2,) int64 node ids of the current simulation
+    states: Any
+
+    @property
+    def root(self) -> int:
+        return int(self.meta_i[M_ROOT])
+
+    @property
+    def num_nodes(self) -> int:
+        return int(self.meta_i[M_NODES])
+
+    @property
+    def num_cells(self) -> int:
+        return int(self.meta_i[M_CELLS])
+
+
+def new_tree(
+    node_cap: int, cell_cap: int, child_cap: int, depth: int, state_dim: int | None
+) -> Tree:
+    """An empty tree; ``state_dim`` None keeps states in a Python list."""
+    states: Any = (
+        [None] * node_cap if state_dim is None else np.zeros((node_cap, state_dim), np.float64)
+    )
+    tree = Tree(
+        node_i=np.zeros((node_cap, NODE_INT_FIELDS), np.int64),
+        node_f=np.zeros((node_cap, NODE_FLOAT_FIELDS), np.float64),
+        kids=np.full((node_cap, child_cap), NO_NODE, np.int64),
+        cell_i=np.zeros((cell_cap, CELL_INT_FIELDS), np.int64),
+        cell_f=np.zeros((cell_cap, CELL_FLOAT_FIELDS), np.float64),
+        meta_i=np.zeros(META_INT_FIELDS, np.int64),
+        meta_f=np.array([np.inf, -np.inf]),
+        scratch=np.zeros(cell_cap, np.int64),
+        path=np.zeros(depth + 2, np.int64),
+        states=states,
+    )
+    return tree
+
+
+def set_root(tree: Tree, state: Any) -> None:
+    """Empty the tree and make ``state`` its only node."""
+    tree.meta_i[:] = 0
+    tree.meta_f[:] = (np.inf, -np.inf)
+    init_node(tree.node_i, tree.node_f, 0, NO_NODE, 0.0, 0, 0)
+    tree.meta_i[M_NODES] = 1
+    tree.states[0] = state
+
+
+def ensure_capacity(tree: Tree, nodes: int, cells: int) -> None:
+    """Grow the arrays (doubling) so that ``nodes`` more nodes and ``cells`` more cells fit."""
+    need_n = tree.num_nodes + nodes
+    cap_n = tree.node_i.shape[0]
+    if need_n > cap_n:
+        new = max(need_n, 2 * cap_n)
+        tree.node_i = _grow(tree.node_i, new, 0)
+        tree.node_f = _grow(tree.node_f, new, 0.0)
+        tree.kids = _grow(tree.kids, new, NO_NODE)
+        if isinstance(tree.states, list):
+            tree.states.extend([None] * (new - cap_n))
+        else:
+            tree.states = _grow(tree.states, new, 0.0)
+    need_c = tree.num_cells + cells
+    cap_c = tree.cell_i.shape[0]
+    if need_c > cap_c:
+        new = max(need_c, 2 * cap_c)
+        tree.cell_i = _grow(tree.cell_i, new, 0)
+        tree.cell_f = _grow(tree.cell_f, new, 0.0)
+        tree.scratch = np.zeros(new, np.int64)
+
+
+def _grow(a: np.ndarray, rows: int, fill: float) -> np.ndarray:
+    out = np.full((rows, *a.shape[1:]), fill, a.dtype)
+    out[: a.shape[0]] = a
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def init_node(node_i, node_f, node, parent, action, tau, time):  # type: ignore[no-untyped-def]
+    node_i[node, :] = 0
+    node_i[node, N_PARENT] = parent
+    node_i[node, N_HOO_ROOT] = NO_CELL
+    node_i[node, N_HOO_CELL] = NO_CELL
+    node_i[node, N_TAU] = tau
+    node_i[node, N_TIME] = time
+    node_i[node, N_STEPPED] = tau
+    node_f[node, N_ACTION] = action
+    node_f[node, N_REWARD] = 0.0
+    node_f[node, N_VALUE_SUM] = 0.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _compaction_maps(node_i, cell_i, num_nodes, num_cells, root):  # type: ignore[no-untyped-def]
+    """Old-to-new id maps (-1 = dropped) keeping ``root``'s live subtree and its HOO cells."""
+    node_map = np.full(num_nodes, -1, np.int64)
+    node_map[root] = 0
+    kept = 1
+    for i in range(root + 1, num_nodes):
+        p = node_i[i, N_PARENT]
+        if p >= root and node_map[p] >= 0 and node_i[i, N_PRUNED] == 0:
+            node_map[i] = kept
+            kept += 1
+    cell_map = np.full(num_cells, -1, np.int64)
+    kept_c = 0
+    for c in range(num_cells):
+        if node_map[cell_i[c, C_OWNER]] >= 0:
+            cell_map[c] = kept_c
+            kept_c += 1
+    return node_map, cell_map
+
+
+def compact(tree: Tree, new_root: int) -> Tree:
+    """A new tree holding only ``new_root`` (as node 0) and its live subtree."""
+    n, c = tree.num_nodes, tree.num_cells
+    node_map, cell_map = _compaction_maps(tree.node_i, tree.cell_i, n, c, new_root)
+    keep_n = np.flatnonzero(node_map >= 0)
+    keep_c = np.flatnonzero(cell_map >= 0)
+
+    def remap(ids: np.ndarray, mapping: np.ndarray) -> np.ndarray:
+        safe = np.where(ids >= 0, ids, 0)
+        return np.where(ids >= 0, mapping[safe], ids)
+
+    node_i = tree.node_i[keep_n].copy()
+    node_i[:, N_PARENT] = remap(node_i[:, N_PARENT], node_map)
+    node_i[:, N_HOO_ROOT] = remap(node_i[:, N_HOO_ROOT], cell_map)
+    node_i[:, N_HOO_CELL] = remap(node_i[:, N_HOO_CELL], cell_map)
+    node_i[0, N_PARENT] = NO_NODE
+    node_i[0, N_HOO_CELL] = NO_CELL
+    kids = remap(tree.kids[keep_n], node_map)
+    cell_i = tree.cell_i[keep_c].copy()
+    cell_i[:, C_FIRST_CHILD] = remap(cell_i[:, C_FIRST_CHILD], cell_map)
+    cell_i[:, C_EDGE] = remap(cell_i[:, C_EDGE], node_map)
+    cell_i[:, C_OWNER] = node_map[cell_i[:, C_OWNER]]
+    if isinstance(tree.states, list):
+        states: Any = [tree.states[i] for i in keep_n]
+    else:
+        states = tree.states[keep_n].copy()
+    meta_i = tree.meta_i.copy()
+    meta_i[M_NODES], meta_i[M_CELLS], meta_i[M_ROOT] = len(keep_n), len(keep_c), 0
+    out = Tree(
+        node_i=node_i,
+        node_f=tree.node_f[keep_n].copy(),
+        kids=kids,
+        cell_i=cell_i,
+        cell_f=tree.cell_f[keep_c].copy(),
+        meta_i=meta_i,
+        meta_f=tree.meta_f.copy(),
+        scratch=np.zeros(max(len(keep_c), 1), np.int64),
+        path=tree.path,
+        states=states,
+    )
+    # Leave room to grow without an immediate reallocation.
+    ensure_capacity(out, max(len(keep_n), 64), max(len(keep_c), 256))
+    return out
