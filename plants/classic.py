@@ -7,6 +7,8 @@ precision, so states and rewards agree bit for bit.
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 from typing import Any
 
 import numba
@@ -16,16 +18,27 @@ from anytime_mcts import Box, ModelError
 
 _F32 = np.float32
 
+# gymnasium squares with NumPy's scalar ``**``, which calls the C library's pow and powf; those
+# are not always correctly rounded (they can differ from x * x by one ulp), so the model calls
+# the same functions to agree bit for bit.
+_libm = ctypes.CDLL(ctypes.util.find_library("m"))
+_pow = _libm.pow
+_pow.argtypes = [ctypes.c_double, ctypes.c_double]
+_pow.restype = ctypes.c_double
+_powf = _libm.powf
+_powf.argtypes = [ctypes.c_float, ctypes.c_float]
+_powf.restype = ctypes.c_float
 
-@numba.njit(cache=True, nogil=True)
+
+@numba.njit(nogil=True)  # not cached: it calls powf through a ctypes pointer
 def pendulum_step(state, action, out):  # type: ignore[no-untyped-def]
     """gymnasium Pendulum-v1 (g = 10): state (theta, theta_dot) float64, action torque."""
     th = state[0]
     thdot = state[1]
     u = min(max(_F32(action), _F32(-2.0)), _F32(2.0))
     th_n = ((th + np.pi) % (2 * np.pi)) - np.pi
-    # 0.001 * u**2 and 3 / (m l**2) * u are float32 products in gymnasium (u is float32).
-    costs = th_n**2 + 0.1 * thdot**2 + np.float64(_F32(0.001) * (u * u))
+    # 0.001 * u**2 and 3 / (m l**2) * u are float32 in gymnasium (u is float32).
+    costs = _pow(th_n, 2.0) + 0.1 * _pow(thdot, 2.0) + np.float64(_F32(0.001) * _powf(u, _F32(2.0)))
     newthdot = thdot + (15.0 * np.sin(th) + np.float64(_F32(3.0) * u)) * 0.05
     newthdot = min(max(newthdot, -8.0), 8.0)
     out[0] = th + newthdot * 0.05
@@ -34,34 +47,48 @@ def pendulum_step(state, action, out):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True, nogil=True)
+def _round(x, wide):  # type: ignore[no-untyped-def]
+    return x if wide else np.float64(_F32(x))
+
+
+@numba.njit(cache=True, nogil=True)
 def mountain_car_step(state, action, out):  # type: ignore[no-untyped-def]
-    """gymnasium MountainCarContinuous-v0: state (position, velocity) held as float32 values."""
-    position = _F32(state[0])
-    velocity = _F32(state[1])
-    a32 = _F32(action)
-    cos_term = 0.0025 * np.cos(np.float64(_F32(3.0) * position))
-    if a32 > _F32(1.0) or a32 < _F32(-1.0):
-        # gymnasium clips to the Python floats -1.0 / 1.0 and stays in float64 here.
-        force = 1.0 if a32 > _F32(1.0) else -1.0
-        velocity = _F32(velocity + _F32(force * 0.0015 - cos_term))
+    """gymnasium MountainCarContinuous-v0: state (position, velocity).
+
+    gymnasium keeps the state in float32, except right after reset where it is float64; it
+    computes in the precision of the state it holds, and so does this kernel (a state that is
+    not exactly float32 is taken as that float64 one).
+    """
+    position = state[0]
+    velocity = state[1]
+    wide = np.float64(_F32(position)) != position or np.float64(_F32(velocity)) != velocity
+    a32 = np.float64(_F32(action))
+    cos_term = 0.0025 * np.cos(_round(3.0 * position, wide))
+    if a32 > 1.0 or a32 < -1.0:
+        # Clipped to the Python floats 1.0 / -1.0: the increment is a float64 expression.
+        force = 1.0 if a32 > 1.0 else -1.0
+        increment = _round(force * 0.0015 - cos_term, wide)
     else:
-        velocity = _F32(velocity + _F32(_F32(a32 * _F32(0.0015)) - _F32(cos_term)))
-    if velocity > _F32(0.07):
-        velocity = _F32(0.07)
-    if velocity < _F32(-0.07):
-        velocity = _F32(-0.07)
-    position = _F32(position + velocity)
-    if position > _F32(0.6):
-        position = _F32(0.6)
-    if position < _F32(-1.2):
-        position = _F32(-1.2)
-    if position == _F32(-1.2) and velocity < _F32(0.0):
-        velocity = _F32(0.0)
-    terminated = position >= _F32(0.45) and velocity >= _F32(0.0)
+        # float32 force times the Python float power stays float32, and so does the difference.
+        push = np.float64(_F32(a32 * np.float64(_F32(0.0015))))
+        increment = np.float64(_F32(push - np.float64(_F32(cos_term))))
+    velocity = _round(velocity + increment, wide)
+    if velocity > _round(0.07, wide):
+        velocity = _round(0.07, wide)
+    if velocity < _round(-0.07, wide):
+        velocity = _round(-0.07, wide)
+    position = _round(position + velocity, wide)
+    if position > _round(0.6, wide):
+        position = _round(0.6, wide)
+    if position < _round(-1.2, wide):
+        position = _round(-1.2, wide)
+    if position == _round(-1.2, wide) and velocity < 0.0:
+        velocity = 0.0
+    terminated = position >= _round(0.45, wide) and velocity >= 0.0
     reward = 100.0 if terminated else 0.0
-    reward -= np.float64(a32) ** 2 * 0.1
-    out[0] = position
-    out[1] = velocity
+    reward -= a32**2 * 0.1
+    out[0] = np.float64(_F32(position))
+    out[1] = np.float64(_F32(velocity))
     return reward, terminated
 
 
