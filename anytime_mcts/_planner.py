@@ -227,6 +227,17 @@ class SSPPlanner:
         return tree.states[self._find_child(tree, decision)]
 
     @property
+    def model_steps(self) -> int:
+        """Model steps taken by all simulations since the planner was made."""
+        return 0 if self._tree is None else int(self._tree.meta_i[T.M_STEPS])
+
+    @property
+    def root_terminal(self) -> bool:
+        """True when the model terminated on the way to the root: nothing left to decide."""
+        tree = self._require_tree()
+        return bool(tree.node_i[tree.root, T.N_TERMINAL])
+
+    @property
     def root_state(self) -> Any:
         return self._require_tree().states[self._require_tree().root]
 
@@ -349,6 +360,7 @@ class SSPPlanner:
                 state, r, ran, done = _hold(step, state, a, int(tree.node_i[leaf, T.N_TAU]), gamma)
                 tree.states[leaf] = state
                 record_transition(leaf, r, ran, done, tree.node_i, tree.node_f)
+                tree.meta_i[T.M_STEPS] += ran
             left = int(rollout_steps(leaf, tree.node_i, tree.meta_i, pi))
             value = 0.0
             state = tree.states[leaf]
@@ -361,6 +373,7 @@ class SSPPlanner:
                 value += disc * r
                 disc *= gamma**ran
                 left -= ran
+                tree.meta_i[T.M_STEPS] += ran
                 if done:
                     break
             backup(tree.path, length, value, tree.node_i, tree.node_f, tree.meta_f, pf)

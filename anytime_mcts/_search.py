@@ -18,6 +18,7 @@ from ._tree import (
     C_X_RAW,
     M_NODES,
     M_ROOT,
+    M_STEPS,
     MF_Q_MAX,
     MF_Q_MIN,
     N_ACTION,
@@ -246,7 +247,10 @@ def _hold(step, state, action, steps, gamma):  # type: ignore[no-untyped-def]
 
 @numba.njit(nogil=True)
 def _rollout(step, state, steps, rng, params_f, params_i):  # type: ignore[no-untyped-def]
-    """Random rollout of ``steps`` base steps, actions uniform and held ``rollout_hold`` steps."""
+    """Random rollout of ``steps`` base steps, actions uniform and held ``rollout_hold`` steps.
+
+    Returns (discounted return, steps run).
+    """
     gamma = params_f[P_GAMMA]
     hold = params_i[Q_HOLD]
     total = 0.0
@@ -260,7 +264,7 @@ def _rollout(step, state, steps, rng, params_f, params_i):  # type: ignore[no-un
         left -= ran
         if done:
             break
-    return total
+    return total, steps - left
 
 
 @numba.njit(nogil=True)
@@ -280,9 +284,11 @@ def simulate_compiled(step, n, node_i, node_f, kids, cell_i, cell_f, meta_i, met
                 step, states[leaf], node_f[leaf, N_ACTION], node_i[leaf, N_TAU], gamma
             )
             record_transition(leaf, r, ran, done, node_i, node_f)
+            meta_i[M_STEPS] += ran
         value = 0.0
         left = rollout_steps(leaf, node_i, meta_i, params_i)
         if left > 0:
             work[:] = states[leaf, :]
-            value = _rollout(step, work, left, rng, params_f, params_i)
+            value, ran = _rollout(step, work, left, rng, params_f, params_i)
+            meta_i[M_STEPS] += ran
         backup(path, length, value, node_i, node_f, meta_f, params_f)

@@ -61,7 +61,8 @@ CELL_FLOAT_FIELDS = 5
 M_NODES = 0  # nodes allocated
 M_CELLS = 1  # cells allocated
 M_ROOT = 2  # root node id
-META_INT_FIELDS = 3
+M_STEPS = 3  # model steps taken by simulations (count, never reset)
+META_INT_FIELDS = 4
 MF_Q_MIN = 0  # smallest return backed up (reward units)
 MF_Q_MAX = 1  # largest return backed up (reward units)
 META_FLOAT_FIELDS = 2
@@ -144,7 +145,9 @@ def new_tree(
 
 def set_root(tree: Tree, state: Any) -> None:
     """Empty the tree and make ``state`` its only node."""
-    tree.meta_i[:] = 0
+    tree.meta_i[M_NODES] = 0
+    tree.meta_i[M_CELLS] = 0
+    tree.meta_i[M_ROOT] = 0
     tree.meta_f[:] = (np.inf, -np.inf)
     init_node(tree.node_i, tree.node_f, 0, NO_NODE, 0.0, 0, 0)
     tree.meta_i[M_NODES] = 1
@@ -221,8 +224,8 @@ def compact(tree: Tree, new_root: int) -> Tree:
     keep_c = np.flatnonzero(cell_map >= 0)
 
     def remap(ids: np.ndarray, mapping: np.ndarray) -> np.ndarray:
-        safe = np.where(ids >= 0, ids, 0)
-        return np.where(ids >= 0, mapping[safe], ids)
+        # Index -1 (no node, no cell) reads the appended -1.
+        return np.append(mapping, -1)[ids]
 
     node_i = tree.node_i[keep_n].copy()
     node_i[:, N_PARENT] = remap(node_i[:, N_PARENT], node_map)

@@ -1,0 +1,56 @@
+"""Benchmarks of the planner; they print figures, they do not assert."""
+
+from __future__ import annotations
+
+import statistics
+from typing import Any
+
+from clocks import RealClock
+
+from ._config import SSPConfig
+from ._planner import SSPPlanner
+from .runtime import Plant
+
+
+def bench_planner(
+    plant: Plant, config: SSPConfig, *, seconds: float, sims_per_decision: int = 2000, seed: int = 0
+) -> dict[str, Any]:
+    """Simulations and model steps per second of one planner on one core.
+
+    The planner searches from the plant's start state, deciding and advancing every
+    ``sims_per_decision`` simulations (as in an episode), for ``seconds`` of wall time.
+    ``warmup_s`` is the first call (compilation when the model is compiled).
+    """
+    clock = RealClock()
+    model = plant.model_spec.build()
+    planner = SSPPlanner(model, config, seed=seed)
+    planner.reset(plant.reset(seed))
+    t0 = clock.now()
+    planner.improve(1)
+    warmup = clock.now() - t0
+    rates, step_rates = [], []
+    sims_total, steps_total = 0, 0
+    start = clock.now()
+    while clock.now() - start < seconds:
+        s0, t0 = planner.model_steps, clock.now()
+        n = planner.improve(sims_per_decision)
+        dt = clock.now() - t0
+        rates.append(n / dt)
+        step_rates.append((planner.model_steps - s0) / dt)
+        sims_total += n
+        steps_total += planner.model_steps - s0
+        planner.advance(planner.decide())
+        if planner.root_terminal:  # the episode would end here: start over
+            planner.reset(plant.reset(seed))
+    elapsed = clock.now() - start
+    return {
+        "sims_per_s": statistics.median(rates),
+        "model_steps_per_s": statistics.median(step_rates),
+        "sims_per_s_mean": sims_total / elapsed,
+        "segments": len(rates),
+        "simulations": sims_total,
+        "model_steps": steps_total,
+        "seconds": elapsed,
+        "warmup_s": warmup,
+        "sims_per_decision": sims_per_decision,
+    }

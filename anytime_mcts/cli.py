@@ -1,0 +1,163 @@
+"""The ``anytime-mcts`` command: run episodes, benchmark the planner, show the demo."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from typing import Any
+
+from ._config import PRESETS, SSPConfig, preset
+from ._errors import AnytimeMCTSError
+from ._model import Model
+from ._planner import SSPPlanner
+from .runtime import Plant, ci95, run_episode_inline
+
+
+def planner_config(plant: Plant, name: str, args: argparse.Namespace | None = None) -> SSPConfig:
+    """The preset ``name`` fitted to ``plant``: its planning defaults, its tau range for the
+    variants that choose tau, then any command-line overrides."""
+    base = preset(name)
+    fields: dict[str, Any] = dict(plant.planning)
+    if base.tau_max > 1:
+        fields["tau_min"], fields["tau_max"] = plant.tau_range
+    if args is not None:
+        for key in ("depth", "tau_min", "tau_max", "gamma", "ucb_c"):
+            value = getattr(args, key, None)
+            if value is not None:
+                fields[key] = value
+    if base.tau_max == 1:
+        fields.pop("tau_min", None)
+        fields.pop("tau_max", None)
+    return base.replace(**fields)
+
+
+def _make_plant(env_id: str) -> Plant:
+    import plants  # the CLI composes plants and planner; the core never imports plants
+
+    return plants.make(env_id)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    plant = _make_plant(args.plant)
+    cfg = planner_config(plant, args.planner, args)
+    model = plant.model_spec.build()
+
+    def make_planner(m: Model, seed: int) -> SSPPlanner:
+        return SSPPlanner(m, cfg, seed=seed)
+
+    episodes = []
+    for k in range(args.episodes):
+        seed = args.seed + k
+        ep = run_episode_inline(
+            plant, model, make_planner, sims_per_step=args.sims_per_step, seed=seed,
+            max_steps=args.max_steps,
+        )
+        episodes.append(ep)
+        if not args.json:
+            print(
+                f"episode {k + 1}/{args.episodes} seed={seed} return={ep.ret:.2f} "
+                f"steps={ep.steps} decisions={ep.decisions}",
+                flush=True,
+            )
+    plant.close()
+    returns = [e.ret for e in episodes]
+    out = {
+        "plant": args.plant,
+        "planner": args.planner,
+        "clock": args.clock,
+        "mode": args.mode,
+        "sims_per_step": args.sims_per_step,
+        "config": _config_json(cfg),
+        "episodes": [e.to_json() for e in episodes],
+        "mean_return": statistics.fmean(returns),
+        "ci95": ci95(returns),
+    }
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"mean return {out['mean_return']:.2f} ± {out['ci95']:.2f} (95% CI)")
+    return 0
+
+
+def _config_json(cfg: SSPConfig) -> dict[str, Any]:
+    return {k: getattr(cfg, k) for k in cfg.__dataclass_fields__}
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from .bench import bench_planner
+
+    plant = _make_plant(args.plant)
+    cfg = planner_config(plant, args.planner, args)
+    result = bench_planner(plant, cfg, seconds=args.seconds, sims_per_decision=args.sims_per_decision)
+    result.update(plant=args.plant, planner=args.planner, config=_config_json(cfg))
+    plant.close()
+    if args.json:
+        print(json.dumps(result))
+    else:
+        for key, value in result.items():
+            print(f"{key}: {value}")
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from .demo import run_demo
+
+    return run_demo(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="anytime-mcts", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    def planner_options(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--plant", default="Pendulum-v1", help="gymnasium id of the plant")
+        p.add_argument("--planner", default="ssp", choices=sorted(PRESETS))
+        p.add_argument("--depth", type=int, help="search horizon (base steps)")
+        p.add_argument("--tau-min", type=int, help="shortest hold (base steps)")
+        p.add_argument("--tau-max", type=int, help="longest hold (base steps)")
+        p.add_argument("--gamma", type=float, help="discount per base step")
+        p.add_argument("--ucb-c", type=float, help="UCB1 exploration constant")
+        p.add_argument("--json", action="store_true", help="print one JSON object")
+
+    run = sub.add_parser("run", help="run episodes of a plant planned by a planner")
+    planner_options(run)
+    run.add_argument("--clock", default="sim", choices=["sim"], help="simulated clock")
+    run.add_argument("--sims-per-step", type=int, default=100, help="simulations per base step")
+    run.add_argument("--episodes", type=int, default=1)
+    run.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    run.add_argument("--max-steps", type=int, help="stop an episode after this many base steps")
+    run.add_argument("--mode", default="inline", choices=["inline"], help="planner in-process")
+    run.set_defaults(func=cmd_run)
+
+    bench = sub.add_parser("bench", help="benchmarks")
+    bench_sub = bench.add_subparsers(dest="what", required=True)
+    bp = bench_sub.add_parser("planner", help="simulations per second of the bare planner")
+    planner_options(bp)
+    bp.add_argument("--seconds", type=float, default=5.0, help="measuring time (wall seconds)")
+    bp.add_argument(
+        "--sims-per-decision", type=int, default=2000, help="simulations between advances"
+    )
+    bp.set_defaults(func=cmd_bench)
+
+    demo = sub.add_parser("demo", help="one Pendulum-v1 episode planned by SSP-MCTS")
+    demo.add_argument("--sims-per-step", type=int, default=100)
+    demo.add_argument("--seed", type=int, default=0)
+    demo.set_defaults(func=cmd_demo)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        code: int = args.func(args)
+    except AnytimeMCTSError as err:
+        print(f"anytime-mcts: error: {err}", file=sys.stderr)
+        return 2
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,125 @@
+"""Episodes in one process with the simulated clock: the reference every other mode matches."""
+
+from __future__ import annotations
+
+import math
+import statistics
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .._errors import ConfigError
+from .._model import Model
+from .._planner import SSPPlanner
+from ._plant import Plant
+
+
+@dataclass(frozen=True, slots=True)
+class EpisodeResult:
+    """One episode: its seed, return, base steps, decisions and how often each tau was chosen."""
+
+    seed: int
+    ret: float
+    steps: int
+    decisions: int
+    tau_hist: dict[int, int]
+    corrections: int
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "seed": self.seed,
+            "return": self.ret,
+            "steps": self.steps,
+            "decisions": self.decisions,
+            "tau_hist": {str(k): v for k, v in sorted(self.tau_hist.items())},
+            "corrections": self.corrections,
+        }
+
+
+PlannerFactory = Callable[[Model, int], SSPPlanner]
+
+
+def run_episode_inline(
+    plant: Plant,
+    model: Model,
+    make_planner: PlannerFactory,
+    *,
+    sims_per_step: int,
+    seed: int,
+    max_steps: int | None = None,
+    on_step: Callable[[int, Any, float], None] | None = None,
+) -> EpisodeResult:
+    """Run one episode with the simulated clock, planner and plant in lockstep.
+
+    Budget rule: the first decision gets ``sims_per_step`` simulations while the plant waits;
+    while decision i-1 executes for tau_{i-1} base steps, decision i is searched from the
+    state predicted at its end, ``sims_per_step`` simulations per base step. After every
+    plant step the observed state is compared with the model's prediction; on a mismatch the
+    root is re-predicted from the observation and the tree rebuilt (a correction).
+    """
+    if sims_per_step < 1:
+        raise ConfigError(f"sims_per_step is {sims_per_step}; allowed: an integer >= 1")
+    state = plant.reset(seed)
+    planner = make_planner(model, seed)
+    planner.reset(state)
+    planner.improve(sims_per_step)
+    decision = planner.decide()
+    total, steps, decisions, corrections = 0.0, 0, 1, 0
+    taus: Counter[int] = Counter()
+    done = False
+    while True:
+        taus[decision.tau] += 1
+        action = decision.action
+        planner.advance(decision)
+        predicted = state
+        for k in range(decision.tau):
+            planner.improve(sims_per_step)
+            result = plant.step(action)
+            total += result.reward
+            steps += 1
+            if on_step is not None:
+                on_step(steps, action, result.reward)
+            done = result.terminated or result.truncated
+            if done or (max_steps is not None and steps >= max_steps):
+                done = True
+                break
+            predicted, _, _ = model.step(predicted, action)
+            state = plant.state()
+            if not _same(state, predicted):
+                corrections += 1
+                root = state
+                for _ in range(decision.tau - k - 1):
+                    root, _, _ = model.step(root, action)
+                planner.reset(root)
+                predicted = state
+        if done:
+            break
+        decision = planner.decide()
+        decisions += 1
+    return EpisodeResult(seed, total, steps, decisions, dict(taus), corrections)
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return bool(np.array_equal(a, b))
+    return bool(a == b)
+
+
+# Two-sided 97.5% quantiles of Student's t for 1..30 degrees of freedom.
+_T975 = (
+    12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228,
+    2.201, 2.179, 2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086,
+    2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042,
+)  # fmt: skip
+
+
+def ci95(values: list[float]) -> float:
+    """Half-width of the 95% confidence interval of the mean (Student t); 0 for one value."""
+    n = len(values)
+    if n < 2:
+        return 0.0
+    t = _T975[n - 2] if n - 1 <= len(_T975) else 1.96
+    return t * statistics.stdev(values) / math.sqrt(n)
