@@ -47,7 +47,7 @@ from ._tree import (
 
 
 @numba.njit(cache=True, nogil=True)
-def normalize(q, meta_f):  # type: ignore[no-untyped-def]
+def normalize(q, meta_f):
     """A return mapped to [0, 1] by the tree's min-max range (0.5 while the range is empty)."""
     lo = meta_f[MF_Q_MIN]
     hi = meta_f[MF_Q_MAX]
@@ -57,7 +57,7 @@ def normalize(q, meta_f):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True, nogil=True)
-def _new_cell(cell_i, cell_f, meta_i, owner, depth, a_lo, a_hi, tau_lo, tau_hi, action):  # type: ignore[no-untyped-def]
+def _new_cell(cell_i, cell_f, meta_i, owner, depth, a_lo, a_hi, tau_lo, tau_hi, action):
     c = meta_i[M_CELLS]
     meta_i[M_CELLS] = c + 1
     cell_i[c, :] = 0
@@ -77,7 +77,7 @@ def _new_cell(cell_i, cell_f, meta_i, owner, depth, a_lo, a_hi, tau_lo, tau_hi, 
 
 
 @numba.njit(cache=True, nogil=True)
-def hoo_root(node, node_i, cell_i, cell_f, meta_i, params_f, params_i):  # type: ignore[no-untyped-def]
+def hoo_root(node, node_i, cell_i, cell_f, meta_i, params_f, params_i):
     """The root cell of ``node``'s HOO tree, made on first use."""
     root = node_i[node, N_HOO_ROOT]
     if root != NO_CELL:
@@ -99,13 +99,13 @@ def hoo_root(node, node_i, cell_i, cell_f, meta_i, params_f, params_i):  # type:
 
 
 @numba.njit(cache=True, nogil=True)
-def _splittable(cell_i, c):  # type: ignore[no-untyped-def]
+def _splittable(cell_i, c):
     # Box cells can always halve along a; discrete cells only along tau.
     return cell_i[c, C_ACTION] < 0 or cell_i[c, C_TAU_HI] > cell_i[c, C_TAU_LO]
 
 
 @numba.njit(cache=True, nogil=True)
-def refresh(root, node_i, node_f, cell_i, cell_f, meta_f, params_f, scratch):  # type: ignore[no-untyped-def]
+def refresh(root, node_i, node_f, cell_i, cell_f, meta_f, params_f, scratch):
     """Recompute R-hat (eq. 4), U (eq. 2) and B (eq. 3) of every cell under ``root``.
 
     X-bar of a cell is the current normalized mean return of the edge it proposed, or the
@@ -161,7 +161,7 @@ def refresh(root, node_i, node_f, cell_i, cell_f, meta_f, params_f, scratch):  #
 
 
 @numba.njit(cache=True, nogil=True)
-def _split(c, cell_i, cell_f, meta_i):  # type: ignore[no-untyped-def]
+def _split(c, cell_i, cell_f, meta_i):
     owner = cell_i[c, C_OWNER]
     h = cell_i[c, C_DEPTH] + 1
     t_lo = cell_i[c, C_TAU_LO]
@@ -189,7 +189,7 @@ def _split(c, cell_i, cell_f, meta_i):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True, nogil=True)
-def propose(node, node_i, node_f, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch):  # type: ignore[no-untyped-def]
+def propose(node, node_i, node_f, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch):
     """Follow the largest B-values to a leaf cell, sample (a, tau) in it and split it.
 
     Returns:

@@ -11,7 +11,7 @@ import numpy as np
 from . import _tree as T
 from ._config import SSPConfig
 from ._errors import ConfigError, ModelError, PlannerStateError
-from ._model import Model
+from ._model import CompiledModel, Model
 from ._rng import new_rng
 from ._search import (
     backup,
@@ -115,27 +115,12 @@ class SSPPlanner:
         else:
             raise ConfigError(f"action_space must be a Box or Discrete, got {space!r}")
         self._space = space
-        self._params_f = np.zeros(T.PARAM_FLOAT_FIELDS)
-        self._params_f[T.P_UCB_C] = config.ucb_c
-        self._params_f[T.P_WIDEN_K] = config.widening_k
-        self._params_f[T.P_WIDEN_ALPHA] = config.widening_alpha
-        self._params_f[T.P_HOO_C] = config.hoo_c
-        self._params_f[T.P_HOO_V1] = config.hoo_v1
-        self._params_f[T.P_HOO_RHO] = config.hoo_rho
-        self._params_f[T.P_GAMMA] = config.gamma
-        self._params_f[T.P_A_LO] = a_lo
-        self._params_f[T.P_A_HI] = a_hi
-        self._params_i = np.zeros(T.PARAM_INT_FIELDS, np.int64)
-        self._params_i[T.Q_TAU_MIN] = config.tau_min
-        self._params_i[T.Q_TAU_MAX] = config.tau_max
-        self._params_i[T.Q_DEPTH] = config.depth
-        self._params_i[T.Q_MAX_CHILDREN] = child_cap
-        self._params_i[T.Q_PROPOSAL] = _PROPOSALS[config.proposal]
-        self._params_i[T.Q_N_ACTIONS] = n_actions
-        self._params_i[T.Q_HOLD] = config.rollout_hold
-        kernel = getattr(model, "step_kernel", None)
-        self._kernel = kernel
-        self._state_dim: int | None = int(getattr(model, "state_dim")) if kernel else None
+        self._params_f, self._params_i = pack_params(config, n_actions, a_lo, a_hi, child_cap)
+        self._kernel: Any = None
+        self._state_dim: int | None = None
+        if isinstance(model, CompiledModel):
+            self._kernel = model.step_kernel
+            self._state_dim = int(model.state_dim)
         # A simulation adds at most one node and, in that node's parent, one HOO root
         # (with one cell per discrete action) and one split (at most four cells).
         self._cells_per_sim = 1 + n_actions + 4
@@ -152,7 +137,10 @@ class SSPPlanner:
         state = self._check_state(state)
         if self._tree is None:
             self._tree = T.new_tree(
-                256, 1024, int(self._params_i[T.Q_MAX_CHILDREN]), self.config.depth,
+                256,
+                1024,
+                int(self._params_i[T.Q_MAX_CHILDREN]),
+                self.config.depth,
                 self._state_dim,
             )
         T.set_root(self._tree, state)
@@ -296,16 +284,16 @@ class SSPPlanner:
 
     def _check_state(self, state: Any) -> Any:
         if self._state_dim is None:
-            if isinstance(state, np.ndarray) and state.dtype.kind == "f" and not np.all(
-                np.isfinite(state)
+            if (
+                isinstance(state, np.ndarray)
+                and state.dtype.kind == "f"
+                and not np.all(np.isfinite(state))
             ):
                 raise ModelError(f"state has non-finite entries: {state!r}")
             return state
         arr = np.asarray(state, dtype=np.float64)
         if arr.shape != (self._state_dim,):
-            raise ModelError(
-                f"state has shape {arr.shape}; the model expects ({self._state_dim},)"
-            )
+            raise ModelError(f"state has shape {arr.shape}; the model expects ({self._state_dim},)")
         if not np.all(np.isfinite(arr)):
             raise ModelError(f"state has non-finite entries: {arr.tolist()}")
         return arr
@@ -337,9 +325,22 @@ class SSPPlanner:
 
     def _simulate_compiled(self, tree: T.Tree, n: int) -> None:
         simulate_compiled(
-            self._kernel, n, tree.node_i, tree.node_f, tree.kids, tree.cell_i, tree.cell_f,
-            tree.meta_i, tree.meta_f, self._params_f, self._params_i, self._rng, tree.scratch,
-            tree.path, tree.states, self._work,
+            self._kernel,
+            n,
+            tree.node_i,
+            tree.node_f,
+            tree.kids,
+            tree.cell_i,
+            tree.cell_f,
+            tree.meta_i,
+            tree.meta_f,
+            self._params_f,
+            self._params_i,
+            self._rng,
+            tree.scratch,
+            tree.path,
+            tree.states,
+            self._work,
         )
 
     def _simulate_python(self, tree: T.Tree, n: int) -> None:
@@ -350,8 +351,18 @@ class SSPPlanner:
         discrete = isinstance(self._space, Discrete)
         for _ in range(n):
             length, expanded = descend(
-                tree.node_i, tree.node_f, tree.kids, tree.cell_i, tree.cell_f, tree.meta_i,
-                tree.meta_f, pf, pi, rng, tree.scratch, tree.path,
+                tree.node_i,
+                tree.node_f,
+                tree.kids,
+                tree.cell_i,
+                tree.cell_f,
+                tree.meta_i,
+                tree.meta_f,
+                pf,
+                pi,
+                rng,
+                tree.scratch,
+                tree.path,
             )
             leaf = int(tree.path[length - 1])
             if expanded:
@@ -379,7 +390,34 @@ class SSPPlanner:
             backup(tree.path, length, value, tree.node_i, tree.node_f, tree.meta_f, pf)
 
 
-def _hold(step: Any, state: Any, action: Any, steps: int, gamma: float) -> tuple[Any, float, int, bool]:
+def pack_params(
+    config: SSPConfig, n_actions: int, a_lo: float, a_hi: float, child_cap: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The configuration as the kernels read it: (float params, integer params)."""
+    pf = np.zeros(T.PARAM_FLOAT_FIELDS)
+    pf[T.P_UCB_C] = config.ucb_c
+    pf[T.P_WIDEN_K] = config.widening_k
+    pf[T.P_WIDEN_ALPHA] = config.widening_alpha
+    pf[T.P_HOO_C] = config.hoo_c
+    pf[T.P_HOO_V1] = config.hoo_v1
+    pf[T.P_HOO_RHO] = config.hoo_rho
+    pf[T.P_GAMMA] = config.gamma
+    pf[T.P_A_LO] = a_lo
+    pf[T.P_A_HI] = a_hi
+    pi = np.zeros(T.PARAM_INT_FIELDS, np.int64)
+    pi[T.Q_TAU_MIN] = config.tau_min
+    pi[T.Q_TAU_MAX] = config.tau_max
+    pi[T.Q_DEPTH] = config.depth
+    pi[T.Q_MAX_CHILDREN] = child_cap
+    pi[T.Q_PROPOSAL] = _PROPOSALS[config.proposal]
+    pi[T.Q_N_ACTIONS] = n_actions
+    pi[T.Q_HOLD] = config.rollout_hold
+    return pf, pi
+
+
+def _hold(
+    step: Any, state: Any, action: Any, steps: int, gamma: float
+) -> tuple[Any, float, int, bool]:
     total, disc = 0.0, 1.0
     for t in range(steps):
         state, r, done = step(state, action)

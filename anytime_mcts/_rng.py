@@ -23,7 +23,7 @@ def new_rng(seed: int) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True)
-def next_u64(rng):  # type: ignore[no-untyped-def]
+def next_u64(rng):
     rng[0] += _GOLDEN
     z = rng[0]
     z = (z ^ (z >> _S30)) * _MIX1
@@ -32,12 +32,12 @@ def next_u64(rng):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True, nogil=True)
-def uniform(rng):  # type: ignore[no-untyped-def]
+def uniform(rng):
     """A float in [0, 1)."""
     return float(next_u64(rng) >> _S11) * _TO_UNIT
 
 
 @numba.njit(cache=True, nogil=True)
-def randint(rng, n):  # type: ignore[no-untyped-def]
+def randint(rng, n):
     """An integer in [0, n)."""
     return min(int(uniform(rng) * n), n - 1)

@@ -56,12 +56,12 @@ from ._tree import (
 
 
 @numba.njit(cache=True, nogil=True)
-def mean_return(node, node_i, node_f):  # type: ignore[no-untyped-def]
+def mean_return(node, node_i, node_f):
     return node_f[node, N_VALUE_SUM] / max(node_i[node, N_VISITS], 1)
 
 
 @numba.njit(cache=True, nogil=True)
-def ucb1_select(node, node_i, node_f, kids, meta_f, params_f):  # type: ignore[no-untyped-def]
+def ucb1_select(node, node_i, node_f, kids, meta_f, params_f):
     """The child maximizing X-bar_j + C sqrt(2 ln n / n_j) (paper eq. 1), X-bar normalized."""
     c_ucb = params_f[P_UCB_C]
     log_n = math.log(max(node_i[node, N_VISITS], 1))
@@ -79,7 +79,7 @@ def ucb1_select(node, node_i, node_f, kids, meta_f, params_f):  # type: ignore[n
 
 
 @numba.njit(cache=True, nogil=True)
-def widening_allows(node, node_i, params_f, params_i):  # type: ignore[no-untyped-def]
+def widening_allows(node, node_i, params_f, params_i):
     """Progressive widening: at most ceil(k * N**alpha) edges proposed from a node."""
     proposed = node_i[node, N_PROPOSED]
     if params_i[Q_PROPOSAL] == PROPOSAL_UNTRIED and proposed >= params_i[Q_N_ACTIONS]:
@@ -92,7 +92,7 @@ def widening_allows(node, node_i, params_f, params_i):  # type: ignore[no-untype
 
 
 @numba.njit(cache=True, nogil=True)
-def prune_worst(node, node_i, node_f, kids, cell_i, cell_f):  # type: ignore[no-untyped-def]
+def prune_worst(node, node_i, node_f, kids, cell_i, cell_f):
     """Drop the child with the lowest mean return; its HOO cell keeps the statistics."""
     n = node_i[node, N_CHILDREN]
     worst_k = 0
@@ -113,7 +113,9 @@ def prune_worst(node, node_i, node_f, kids, cell_i, cell_f):  # type: ignore[no-
 
 
 @numba.njit(cache=True, nogil=True)
-def propose_edge(node, node_i, node_f, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch):  # type: ignore[no-untyped-def]
+def propose_edge(
+    node, node_i, node_f, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch
+):
     """A new (action, tau) for ``node`` by the configured proposal; cell is NO_CELL outside HOO.
 
     Returns (action, tau, cell, ok).
@@ -136,7 +138,9 @@ def propose_edge(node, node_i, node_f, cell_i, cell_f, meta_i, meta_f, params_f,
 
 
 @numba.njit(cache=True, nogil=True)
-def expand(node, node_i, node_f, kids, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch):  # type: ignore[no-untyped-def]
+def expand(
+    node, node_i, node_f, kids, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch
+):
     """Add one child edge to ``node`` (pruning the worst child at the cap); NO_NODE if none."""
     a, tau, cell, ok = propose_edge(
         node, node_i, node_f, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch
@@ -158,7 +162,9 @@ def expand(node, node_i, node_f, kids, cell_i, cell_f, meta_i, meta_f, params_f,
 
 
 @numba.njit(cache=True, nogil=True)
-def descend(node_i, node_f, kids, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch, path):  # type: ignore[no-untyped-def]
+def descend(
+    node_i, node_f, kids, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch, path
+):
     """Selection and expansion: walk down by UCB1 until a node may widen, and widen it.
 
     Returns:
@@ -173,8 +179,18 @@ def descend(node_i, node_f, kids, cell_i, cell_f, meta_i, meta_f, params_f, para
     while node_i[node, N_TERMINAL] == 0 and node_i[node, N_TIME] < horizon:
         if widening_allows(node, node_i, params_f, params_i):
             child = expand(
-                node, node_i, node_f, kids, cell_i, cell_f, meta_i, meta_f, params_f, params_i,
-                rng, scratch,
+                node,
+                node_i,
+                node_f,
+                kids,
+                cell_i,
+                cell_f,
+                meta_i,
+                meta_f,
+                params_f,
+                params_i,
+                rng,
+                scratch,
             )
             if child != NO_NODE:
                 path[length] = child
@@ -188,7 +204,7 @@ def descend(node_i, node_f, kids, cell_i, cell_f, meta_i, meta_f, params_f, para
 
 
 @numba.njit(cache=True, nogil=True)
-def record_transition(child, reward, steps, terminal, node_i, node_f):  # type: ignore[no-untyped-def]
+def record_transition(child, reward, steps, terminal, node_i, node_f):
     """Store what the model said about a new edge: discounted reward and steps really run."""
     node_f[child, N_REWARD] = reward
     node_i[child, N_STEPPED] = steps
@@ -197,7 +213,7 @@ def record_transition(child, reward, steps, terminal, node_i, node_f):  # type: 
 
 
 @numba.njit(cache=True, nogil=True)
-def rollout_steps(node, node_i, meta_i, params_i):  # type: ignore[no-untyped-def]
+def rollout_steps(node, node_i, meta_i, params_i):
     """Base steps left to the horizon below ``node`` (0 at a terminal)."""
     if node_i[node, N_TERMINAL] == 1:
         return 0
@@ -206,7 +222,7 @@ def rollout_steps(node, node_i, meta_i, params_i):  # type: ignore[no-untyped-de
 
 
 @numba.njit(cache=True, nogil=True)
-def backup(path, length, value, node_i, node_f, meta_f, params_f):  # type: ignore[no-untyped-def]
+def backup(path, length, value, node_i, node_f, meta_f, params_f):
     """Propagate the leaf value up: G <- r_edge + gamma**tau * G at every edge of the path."""
     gamma = params_f[P_GAMMA]
     g = value
@@ -223,7 +239,7 @@ def backup(path, length, value, node_i, node_f, meta_f, params_f):  # type: igno
 
 
 @numba.njit(cache=True, nogil=True)
-def random_action(rng, params_f, params_i):  # type: ignore[no-untyped-def]
+def random_action(rng, params_f, params_i):
     n_act = params_i[Q_N_ACTIONS]
     if n_act > 0:
         return float(randint(rng, n_act))
@@ -232,7 +248,7 @@ def random_action(rng, params_f, params_i):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(nogil=True)
-def _hold(step, state, action, steps, gamma):  # type: ignore[no-untyped-def]
+def _hold(step, state, action, steps, gamma):
     """Apply ``action`` for ``steps`` base steps in place; (discounted reward, steps, terminal)."""
     total = 0.0
     disc = 1.0
@@ -246,7 +262,7 @@ def _hold(step, state, action, steps, gamma):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(nogil=True)
-def _rollout(step, state, steps, rng, params_f, params_i):  # type: ignore[no-untyped-def]
+def _rollout(step, state, steps, rng, params_f, params_i):
     """Random rollout of ``steps`` base steps, actions uniform and held ``rollout_hold`` steps.
 
     Returns (discounted return, steps run).
@@ -268,13 +284,40 @@ def _rollout(step, state, steps, rng, params_f, params_i):  # type: ignore[no-un
 
 
 @numba.njit(nogil=True)
-def simulate_compiled(step, n, node_i, node_f, kids, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch, path, states, work):  # type: ignore[no-untyped-def]
+def simulate_compiled(
+    step,
+    n,
+    node_i,
+    node_f,
+    kids,
+    cell_i,
+    cell_f,
+    meta_i,
+    meta_f,
+    params_f,
+    params_i,
+    rng,
+    scratch,
+    path,
+    states,
+    work,
+):
     """Run ``n`` simulations with a compiled model step ``step(state, action, out)``."""
     gamma = params_f[P_GAMMA]
     for _ in range(n):
         length, expanded = descend(
-            node_i, node_f, kids, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng,
-            scratch, path,
+            node_i,
+            node_f,
+            kids,
+            cell_i,
+            cell_f,
+            meta_i,
+            meta_f,
+            params_f,
+            params_i,
+            rng,
+            scratch,
+            path,
         )
         leaf = path[length - 1]
         if expanded:

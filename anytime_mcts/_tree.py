@@ -183,7 +183,7 @@ def _grow(a: np.ndarray, rows: int, fill: float) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True)
-def init_node(node_i, node_f, node, parent, action, tau, time):  # type: ignore[no-untyped-def]
+def init_node(node_i, node_f, node, parent, action, tau, time):
     node_i[node, :] = 0
     node_i[node, N_PARENT] = parent
     node_i[node, N_HOO_ROOT] = NO_CELL
@@ -197,7 +197,7 @@ def init_node(node_i, node_f, node, parent, action, tau, time):  # type: ignore[
 
 
 @numba.njit(cache=True, nogil=True)
-def _compaction_maps(node_i, cell_i, num_nodes, num_cells, root):  # type: ignore[no-untyped-def]
+def _compaction_maps(node_i, cell_i, num_nodes, num_cells, root):
     """Old-to-new id maps (-1 = dropped) keeping ``root``'s live subtree and its HOO cells."""
     node_map = np.full(num_nodes, -1, np.int64)
     node_map[root] = 0

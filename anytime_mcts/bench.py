@@ -8,21 +8,32 @@ from typing import Any
 from clocks import RealClock
 
 from ._config import SSPConfig
+from ._model import Model
 from ._planner import SSPPlanner
 from .runtime import Plant
 
 
 def bench_planner(
-    plant: Plant, config: SSPConfig, *, seconds: float, sims_per_decision: int = 2000, seed: int = 0
+    plant: Plant,
+    config: SSPConfig,
+    *,
+    seconds: float,
+    sims_per_decision: int = 2000,
+    seed: int = 0,
+    driver: str = "compiled",
 ) -> dict[str, Any]:
     """Simulations and model steps per second of one planner on one core.
 
     The planner searches from the plant's start state, deciding and advancing every
     ``sims_per_decision`` simulations (as in an episode), for ``seconds`` of wall time.
-    ``warmup_s`` is the first call (compilation when the model is compiled).
+    ``warmup_s`` is the first call (compilation when the model is compiled). ``driver``
+    "python" hides the model's compiled kernel so that the planner calls its Python ``step``
+    like any plain-Python model.
     """
     clock = RealClock()
-    model = plant.model_spec.build()
+    model: Model = plant.model_spec.build()
+    if driver == "python":
+        model = _PythonOnly(model)
     planner = SSPPlanner(model, config, seed=seed)
     planner.reset(plant.reset(seed))
     t0 = clock.now()
@@ -53,4 +64,13 @@ def bench_planner(
         "seconds": elapsed,
         "warmup_s": warmup,
         "sims_per_decision": sims_per_decision,
+        "driver": driver,
     }
+
+
+class _PythonOnly:
+    """A model seen through its Python ``step`` alone."""
+
+    def __init__(self, model: Model) -> None:
+        self.action_space = model.action_space
+        self.step = model.step

@@ -51,7 +51,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     for k in range(args.episodes):
         seed = args.seed + k
         ep = run_episode_inline(
-            plant, model, make_planner, sims_per_step=args.sims_per_step, seed=seed,
+            plant,
+            model,
+            make_planner,
+            sims_per_step=args.sims_per_step,
+            seed=seed,
             max_steps=args.max_steps,
         )
         episodes.append(ep)
@@ -90,7 +94,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     plant = _make_plant(args.plant)
     cfg = planner_config(plant, args.planner, args)
-    result = bench_planner(plant, cfg, seconds=args.seconds, sims_per_decision=args.sims_per_decision)
+    result = bench_planner(
+        plant,
+        cfg,
+        seconds=args.seconds,
+        sims_per_decision=args.sims_per_decision,
+        driver=args.driver,
+    )
     result.update(plant=args.plant, planner=args.planner, config=_config_json(cfg))
     plant.close()
     if args.json:
@@ -138,6 +148,12 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--seconds", type=float, default=5.0, help="measuring time (wall seconds)")
     bp.add_argument(
         "--sims-per-decision", type=int, default=2000, help="simulations between advances"
+    )
+    bp.add_argument(
+        "--driver",
+        default="compiled",
+        choices=["compiled", "python"],
+        help="python: call the model's Python step, as for a plain-Python user model",
     )
     bp.set_defaults(func=cmd_bench)
 

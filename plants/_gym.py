@@ -35,7 +35,9 @@ class GymPlant:
         planning: dict[str, Any],
         max_episode_steps: int | None = None,
     ) -> None:
-        kwargs = {} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}
+        kwargs: dict[str, Any] = {}
+        if max_episode_steps is not None:
+            kwargs["max_episode_steps"] = max_episode_steps
         self.env = gym.make(env_id, **kwargs)
         self.env_id = env_id
         self.model_spec = model_spec

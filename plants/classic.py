@@ -31,7 +31,7 @@ _powf.restype = ctypes.c_float
 
 
 @numba.njit(nogil=True)  # not cached: it calls powf through a ctypes pointer
-def pendulum_step(state, action, out):  # type: ignore[no-untyped-def]
+def pendulum_step(state, action, out):
     """gymnasium Pendulum-v1 (g = 10): state (theta, theta_dot) float64, action torque."""
     th = state[0]
     thdot = state[1]
@@ -47,12 +47,12 @@ def pendulum_step(state, action, out):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True, nogil=True)
-def _round(x, wide):  # type: ignore[no-untyped-def]
+def _round(x, wide):
     return x if wide else np.float64(_F32(x))
 
 
 @numba.njit(cache=True, nogil=True)
-def mountain_car_step(state, action, out):  # type: ignore[no-untyped-def]
+def mountain_car_step(state, action, out):
     """gymnasium MountainCarContinuous-v0: state (position, velocity).
 
     gymnasium keeps the state in float32, except right after reset where it is float64; it

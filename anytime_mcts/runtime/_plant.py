@@ -31,7 +31,9 @@ class ModelSpec:
     def build(self) -> Model:
         module_name, _, func_name = self.factory.partition(":")
         if not func_name:
-            raise ConfigError(f"model factory {self.factory!r} is not of the form 'module:function'")
+            raise ConfigError(
+                f"model factory {self.factory!r} is not of the form 'module:function'"
+            )
         func = getattr(importlib.import_module(module_name), func_name)
         model: Model = func(**self.kwargs)
         return model

@@ -1,0 +1,64 @@
+"""Small models with known answers, shared by the planner tests."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numba
+import numpy as np
+import pytest
+
+from anytime_mcts import Box, Discrete
+
+
+class BanditModel:
+    """One pull, then the episode ends: reward ``means[action]``."""
+
+    def __init__(self, means: list[float]) -> None:
+        self.means = means
+        self.action_space = Discrete(len(means))
+
+    def step(self, state: Any, action: int) -> tuple[Any, float, bool]:
+        return state + 1, self.means[action], True
+
+
+class HoldModel:
+    """A chain: action 1 moves right, action 0 stays. Pressing 0 at position ``goal`` wins 1
+    and ends the episode; moving past ``goal`` ends it with nothing. The best first edge is
+    "hold 1 for exactly ``goal`` steps"."""
+
+    def __init__(self, goal: int) -> None:
+        self.goal = goal
+        self.action_space = Discrete(2)
+
+    def step(self, x: int, action: int) -> tuple[int, float, bool]:
+        if action == 1:
+            return x + 1, 0.0, x + 1 > self.goal
+        if x == self.goal:
+            return x, 1.0, True
+        return x, 0.0, False
+
+
+@numba.njit(cache=True)
+def _peak_step(state, action, out):
+    # Reward -(a - 0.3)^2 each step; state counts steps.
+    out[0] = state[0] + 1.0
+    return -((action - 0.3) ** 2), False
+
+
+class PeakModel:
+    """A compiled box model whose best action is a = 0.3 at every step."""
+
+    action_space = Box(-1.0, 1.0)
+    state_dim = 1
+    step_kernel = staticmethod(_peak_step)
+
+    def step(self, state: Any, action: float) -> tuple[np.ndarray, float, bool]:
+        out = np.empty(1)
+        r, done = _peak_step(np.asarray(state, np.float64), float(action), out)
+        return out, float(r), bool(done)
+
+
+@pytest.fixture
+def peak_model() -> PeakModel:
+    return PeakModel()

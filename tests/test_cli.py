@@ -1,0 +1,143 @@
+"""The command line: episodes with the simulated clock, benchmarks, errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import plants
+from anytime_mcts import ConfigError, ModelError
+from anytime_mcts.cli import main
+
+
+def _run_json(capsys, *argv):
+    assert main(list(argv)) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_run_prints_the_documented_json_and_repeats_itself(capsys):
+    argv = [
+        "run",
+        "--plant",
+        "Pendulum-v1",
+        "--planner",
+        "ssp",
+        "--clock",
+        "sim",
+        "--sims-per-step",
+        "20",
+        "--episodes",
+        "2",
+        "--seed",
+        "3",
+        "--mode",
+        "inline",
+        "--max-steps",
+        "60",
+        "--json",
+    ]
+    first = _run_json(capsys, *argv)
+    assert {"plant", "planner", "clock", "sims_per_step", "episodes", "mean_return", "ci95"} <= set(
+        first
+    )
+    assert [e["seed"] for e in first["episodes"]] == [3, 4]
+    for ep in first["episodes"]:
+        assert {"seed", "return", "steps", "decisions", "tau_hist"} <= set(ep)
+        assert ep["steps"] == 60
+        assert sum(ep["tau_hist"].values()) == ep["decisions"]
+        assert all(1 <= int(t) <= 10 for t in ep["tau_hist"])
+        assert ep["corrections"] == 0  # the model is exact
+    assert first["mean_return"] == pytest.approx(np.mean([e["return"] for e in first["episodes"]]))
+    assert _run_json(capsys, *argv) == first
+
+
+def test_run_in_a_fresh_process_gives_the_same_output():
+    argv = [
+        sys.executable,
+        "-m",
+        "anytime_mcts.cli",
+        "run",
+        "--plant",
+        "MountainCarContinuous-v0",
+        "--planner",
+        "pw_hoot",
+        "--sims-per-step",
+        "10",
+        "--max-steps",
+        "40",
+        "--json",
+    ]
+    a = subprocess.run(argv, capture_output=True, text=True, check=True).stdout
+    b = subprocess.run(argv, capture_output=True, text=True, check=True).stdout
+    assert a == b
+    out = json.loads(a)
+    assert out["episodes"][0]["tau_hist"] == {"1": out["episodes"][0]["decisions"]}
+
+
+def test_bench_planner_smoke(capsys):
+    out = _run_json(
+        capsys,
+        "bench",
+        "planner",
+        "--plant",
+        "Pendulum-v1",
+        "--planner",
+        "ssp",
+        "--depth",
+        "50",
+        "--seconds",
+        "0.3",
+        "--sims-per-decision",
+        "500",
+        "--json",
+    )
+    assert out["sims_per_s"] > 0 and out["model_steps_per_s"] > out["sims_per_s"]
+    assert out["warmup_s"] >= 0 and out["segments"] >= 1
+    assert out["config"]["depth"] == 50 and out["config"]["tau_max"] == 10
+
+
+def test_bench_planner_python_driver(capsys):
+    out = _run_json(
+        capsys,
+        "bench",
+        "planner",
+        "--plant",
+        "Pendulum-v1",
+        "--driver",
+        "python",
+        "--seconds",
+        "0.3",
+        "--sims-per-decision",
+        "200",
+        "--json",
+    )
+    assert out["driver"] == "python" and out["sims_per_s"] > 0
+
+
+def test_unknown_plant_names_close_matches(capsys):
+    with pytest.raises(
+        ConfigError, match=r"unknown plant 'Pendulum-v2'.*did you mean.*Pendulum-v1"
+    ):
+        plants.make("Pendulum-v2")
+    assert main(["run", "--plant", "Pendulm-v1"]) == 2
+    assert "did you mean" in capsys.readouterr().err
+
+
+def test_plant_rejects_actions_outside_its_space_and_steps_after_the_end():
+    plant = plants.make("Pendulum-v1")
+    plant.reset(0)
+    with pytest.raises(ModelError, match=r"action 2.5 is outside the box \[-2.0, 2.0\]"):
+        plant.step(2.5)
+    with pytest.raises(ModelError, match="outside the box"):
+        plant.step(float("nan"))
+    before = plant.state()
+    plant.step(0.0)
+    assert not np.array_equal(before, plant.state())
+    for _ in range(199):
+        plant.step(0.0)
+    with pytest.raises(ModelError, match="step after the episode ended"):
+        plant.step(0.0)

@@ -1,0 +1,159 @@
+"""Known-answer and invariant tests of the HOO trees (paper eqs. 2-4)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from anytime_mcts import Discrete, SSPConfig, SSPPlanner
+from anytime_mcts import _tree as T
+from anytime_mcts._hoo import hoo_root, propose, refresh
+from anytime_mcts._planner import pack_params
+from anytime_mcts._rng import new_rng
+
+
+def _run_hoo(f, n_pulls, *, tau=(1, 1), n_actions=0, a=(0.0, 1.0), seed=0):
+    """Drive one HOO tree alone: every proposal becomes an edge whose value is f(a, tau)."""
+    cfg = SSPConfig(tau_min=tau[0], tau_max=tau[1], depth=max(tau[1], 1), hoo_c=0.5, hoo_v1=1.0)
+    tree = T.new_tree(n_pulls + 2, 8 * n_pulls + 64, n_pulls + 1, cfg.depth, 1)
+    T.set_root(tree, np.zeros(1))
+    pf, pi = pack_params(cfg, n_actions, a[0], a[1], n_pulls)
+    rng = new_rng(seed)
+    values = []
+    for _ in range(n_pulls):
+        action, t, cell = propose(
+            0,
+            tree.node_i,
+            tree.node_f,
+            tree.cell_i,
+            tree.cell_f,
+            tree.meta_i,
+            tree.meta_f,
+            pf,
+            pi,
+            rng,
+            tree.scratch,
+        )
+        assert cell != T.NO_CELL
+        child = int(tree.meta_i[T.M_NODES])
+        tree.meta_i[T.M_NODES] += 1
+        T.init_node(tree.node_i, tree.node_f, child, 0, action, t, t)
+        v = f(action, t)
+        values.append(v)
+        tree.node_i[child, T.N_VISITS] = 1
+        tree.node_f[child, T.N_VALUE_SUM] = v
+        tree.cell_i[cell, T.C_EDGE] = child
+        tree.meta_f[:] = (min(values), max(values))
+    root = hoo_root(0, tree.node_i, tree.cell_i, tree.cell_f, tree.meta_i, pf, pi)
+    refresh(root, tree.node_i, tree.node_f, tree.cell_i, tree.cell_f, tree.meta_f, pf, tree.scratch)
+    return tree, int(root)
+
+
+def _most_pulled_leafward(tree, root, depth):
+    """Follow the most pulled child ``depth`` levels down from the root cell."""
+    c = root
+    for _ in range(depth):
+        n = tree.cell_i[c, T.C_NUM_CHILDREN]
+        if n == 0:
+            break
+        first = tree.cell_i[c, T.C_FIRST_CHILD]
+        c = max(range(first, first + n), key=lambda j: tree.cell_i[j, T.C_PULLS])
+    return c
+
+
+def test_hoo_1d_concentrates_on_the_maximum():
+    tree, root = _run_hoo(lambda a, t: -abs(a - 0.71), 400)
+    c = _most_pulled_leafward(tree, root, 5)
+    lo, hi = tree.cell_f[c, T.C_A_LO], tree.cell_f[c, T.C_A_HI]
+    assert tree.cell_i[c, T.C_DEPTH] == 5
+    assert lo <= 0.71 <= hi, (lo, hi)
+
+
+def test_hoo_2d_splits_four_ways_and_finds_the_peak():
+    f = lambda a, t: -((a - 0.2) ** 2) - 0.02 * (t - 7) ** 2  # noqa: E731
+    tree, root = _run_hoo(f, 600, tau=(1, 10))
+    assert tree.cell_i[root, T.C_NUM_CHILDREN] == 4
+    c = _most_pulled_leafward(tree, root, 3)
+    assert tree.cell_f[c, T.C_A_LO] <= 0.2 <= tree.cell_f[c, T.C_A_HI]
+    assert tree.cell_i[c, T.C_TAU_LO] <= 7 <= tree.cell_i[c, T.C_TAU_HI]
+
+
+def test_tau_is_not_split_below_one_step():
+    tree, _ = _run_hoo(lambda a, t: -abs(a - 0.5), 300, tau=(1, 4))
+    n = tree.num_cells
+    widths = tree.cell_i[:n, T.C_TAU_HI] - tree.cell_i[:n, T.C_TAU_LO]
+    assert widths.min() == 0
+    for c in range(n):
+        k = tree.cell_i[c, T.C_NUM_CHILDREN]
+        if k:
+            expected = 4 if widths[c] > 0 else 2
+            assert k == expected, (c, widths[c], k)
+
+
+def test_hoo_invariants_r_hat_b_value_and_pulls(peak_model):
+    planner = SSPPlanner(peak_model, SSPConfig(depth=20, tau_max=5), seed=3)
+    planner.reset(np.zeros(1))
+    planner.improve(3000)
+    tree = planner._tree
+    pf = planner._params_f
+    root_cell = int(tree.node_i[tree.root, T.N_HOO_ROOT])
+    refresh(
+        root_cell, tree.node_i, tree.node_f, tree.cell_i, tree.cell_f, tree.meta_f, pf, tree.scratch
+    )
+    ci, cf = tree.cell_i, tree.cell_f
+    n_total = ci[root_cell, T.C_PULLS]
+    cells = [c.pulls for c in planner.hoo_cells()]
+    assert n_total == tree.node_i[tree.root, T.N_PROPOSED] == cells[0]
+    checked = 0
+    for c in range(tree.num_cells):
+        if ci[c, T.C_OWNER] != tree.root or ci[c, T.C_PULLS] == 0:
+            continue
+        first, k = ci[c, T.C_FIRST_CHILD], ci[c, T.C_NUM_CHILDREN]
+        kids = range(first, first + k)
+        assert ci[c, T.C_PULLS] == ci[c, T.C_HAS_X] + sum(ci[j, T.C_PULLS] for j in kids)
+        edge = ci[c, T.C_EDGE]
+        if edge != T.NO_NODE:
+            raw = tree.node_f[edge, T.N_VALUE_SUM] / tree.node_i[edge, T.N_VISITS]
+        else:
+            raw = cf[c, T.C_X_RAW]
+        lo, hi = tree.meta_f
+        x = (raw - lo) / (hi - lo)
+        r_hat = (x * ci[c, T.C_HAS_X] + sum(ci[j, T.C_PULLS] * cf[j, T.C_R] for j in kids)) / ci[
+            c, T.C_PULLS
+        ]
+        assert cf[c, T.C_R] == pytest.approx(r_hat, rel=1e-12, abs=1e-12)
+        u = (
+            r_hat
+            + 0.5 * math.sqrt(2 * math.log(n_total) / ci[c, T.C_PULLS])
+            + 0.5 ** ci[c, T.C_DEPTH]
+        )
+        if k:
+            assert cf[c, T.C_B] == pytest.approx(min(u, max(cf[j, T.C_B] for j in kids)))
+        checked += 1
+    assert checked > 20
+
+
+def test_discrete_actions_times_tau_partition():
+    class Three:
+        action_space = Discrete(3)
+
+        def step(self, s, a):
+            return s + 1, float(a == 2), False
+
+    planner = SSPPlanner(Three(), SSPConfig(tau_min=1, tau_max=6, depth=12), seed=0)
+    planner.reset(0)
+    planner.improve(800)
+    cells = planner.hoo_cells()
+    root, tops = cells[0], cells[1:4]
+    assert (root.tau_lo, root.tau_hi) == (1, 6)
+    assert [c.a_lo for c in tops] == [0, 1, 2]
+    assert all((c.tau_lo, c.tau_hi, c.depth) == (1, 6, 1) for c in tops)
+    for action in range(3):
+        leaves = sorted(
+            (c.tau_lo, c.tau_hi) for c in cells if c.is_leaf and c.a_lo == action and c.depth >= 1
+        )
+        covered = [t for lo, hi in leaves for t in range(lo, hi + 1)]
+        assert covered == list(range(1, 7)), (action, leaves)
+    assert all(isinstance(e.action, int) and 1 <= e.tau <= 6 for e in planner.root_edges())

@@ -1,0 +1,87 @@
+"""The fast classic-control models against gymnasium's own step, and the core's imports."""
+
+from __future__ import annotations
+
+import ast
+import pathlib
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from plants import mountain_car_model, pendulum_model
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize(
+    ("env_id", "make_model"),
+    [("Pendulum-v1", pendulum_model), ("MountainCarContinuous-v0", mountain_car_model)],
+)
+def test_model_matches_gymnasium_bit_for_bit(env_id, make_model):
+    env = gym.make(env_id)
+    model = make_model()
+    raw = env.unwrapped
+    rng = np.random.default_rng(0)
+    low, high = env.action_space.low[0], env.action_space.high[0]
+    episode = 0
+    env.reset(seed=episode)
+    state = np.array(raw.state, dtype=np.float64)
+    compared = 0
+    for i in range(10_000):
+        # Mostly inside the space, sometimes outside (both clip), always float32 like the plant.
+        a = (
+            np.float32(rng.uniform(1.5 * low, 1.5 * high))
+            if i % 5 == 0
+            else np.float32(rng.uniform(low, high))
+        )
+        _, reward, terminated, truncated, _ = env.step(np.array([a], dtype=np.float32))
+        predicted, model_reward, model_done = model.step(state, float(a))
+        observed = np.array(raw.state, dtype=np.float64)
+        assert predicted.tobytes() == observed.tobytes(), (i, predicted, observed)
+        assert model_reward == reward, (i, model_reward, reward)
+        assert model_done == terminated
+        compared += 1
+        state = observed
+        if terminated or truncated:
+            episode += 1
+            env.reset(seed=episode)
+            state = np.array(raw.state, dtype=np.float64)
+    assert compared == 10_000
+    assert episode >= 10
+
+
+def test_mountain_car_state_stays_float32_values():
+    model = mountain_car_model()
+    s = np.array([-0.5, 0.0])
+    for _ in range(50):
+        s, _, _ = model.step(s, 1.0)
+        assert np.array_equal(s.astype(np.float32).astype(np.float64), s)
+
+
+CORE = [p for p in (ROOT / "anytime_mcts").glob("_*.py")]
+FORBIDDEN = {"gymnasium", "ale_py", "multiprocessing", "time", "plants", "asyncio", "threading"}
+
+
+@pytest.mark.parametrize("path", CORE, ids=lambda p: p.name)
+def test_core_modules_import_nothing_forbidden(path):
+    tree = ast.parse(path.read_text())
+    names = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names.add(node.module.split(".")[0])
+    assert not names & FORBIDDEN, f"{path.name} imports {names & FORBIDDEN}"
+
+
+def test_importing_the_planner_loads_no_gymnasium():
+    code = (
+        "import sys, anytime_mcts, anytime_mcts.runtime;"
+        "bad = [m for m in ('gymnasium', 'ale_py', 'plants') if m in sys.modules];"
+        "print(bad); sys.exit(1 if bad else 0)"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout + proc.stderr

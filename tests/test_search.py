@@ -1,0 +1,199 @@
+"""Known-answer tests of the search: bandits, a hold-for-tau MDP, widening, pruning, reuse."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from conftest import BanditModel, HoldModel
+
+from anytime_mcts import (
+    ConfigError,
+    ModelError,
+    PlannerStateError,
+    SSPConfig,
+    SSPPlanner,
+    preset,
+)
+from anytime_mcts import _tree as T
+
+
+def test_uct_finds_the_best_arm():
+    means = [0.80, 0.10, 0.85, 0.79, 0.30]
+    planner = SSPPlanner(BanditModel(means), preset("uct", depth=1), seed=0)
+    planner.reset(0)
+    planner.improve(500)
+    decision = planner.decide()
+    assert decision.action == 2
+    assert decision.tau == 1
+    edges = planner.root_edges()
+    assert sorted(e.action for e in edges) == [0, 1, 2, 3, 4]  # every action tried
+    assert decision.visits == max(e.visits for e in edges)
+    assert decision.value == pytest.approx(0.85)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_ssp_finds_the_hold_that_reaches_the_goal(seed):
+    planner = SSPPlanner(
+        HoldModel(goal=5), preset("ssp", tau_max=8, depth=8, gamma=0.95), seed=seed
+    )
+    planner.reset(0)
+    planner.improve(3000)
+    decision = planner.decide()
+    assert (decision.action, decision.tau) == (1, 5)
+    assert 0.6 < decision.value <= 0.95**5 + 1e-12  # a mean: exploration below costs a little
+
+
+def test_one_step_planners_cannot_hold():
+    planner = SSPPlanner(HoldModel(goal=5), preset("uct", depth=8, gamma=0.95), seed=0)
+    planner.reset(0)
+    planner.improve(3000)
+    assert planner.decide().tau == 1
+
+
+def test_widening_cap_and_pruning(peak_model):
+    cfg = SSPConfig(max_children=3, widening_k=2.0, widening_alpha=0.5, depth=10, tau_max=3)
+    planner = SSPPlanner(peak_model, cfg, seed=1)
+    planner.reset(np.zeros(1))
+    planner.improve(400)
+    tree = planner._tree
+    n = tree.num_nodes
+    ni = tree.node_i[:n]
+    visits = np.maximum(ni[:, T.N_VISITS], 1)
+    # Progressive widening bounds the proposals of every node.
+    assert np.all(ni[:, T.N_PROPOSED] <= np.ceil(2.0 * visits**0.5))
+    # The child cap holds, and the root pruned to keep it.
+    assert ni[:, T.N_CHILDREN].max() <= 3
+    root = tree.root
+    assert ni[root, T.N_PROPOSED] > 3
+    # The root widens whenever allowed: after the last simulation (root seen 399 times before).
+    assert ni[root, T.N_PROPOSED] == math.ceil(2.0 * 399**0.5)
+    pruned = np.flatnonzero((ni[:, T.N_PARENT] == root) & (ni[:, T.N_PRUNED] == 1))
+    assert len(pruned) == ni[root, T.N_PROPOSED] - ni[root, T.N_CHILDREN]
+    # A pruned edge's HOO cell is unlinked but keeps its pull and frozen value.
+    for child in pruned:
+        cell = ni[child, T.N_HOO_CELL]
+        assert tree.cell_i[cell, T.C_EDGE] == T.NO_NODE
+        assert tree.cell_i[cell, T.C_PULLS] >= 1
+        assert tree.cell_f[cell, T.C_X_RAW] <= 0.0
+
+
+def test_pruning_drops_the_lowest_valued_child():
+    means = [0.9, 0.1, 0.5]
+    cfg = preset("pw", max_children=2, widening_k=math.inf, depth=1)
+    planner = SSPPlanner(BanditModel(means), cfg, seed=0)
+    planner.reset(0)
+    planner.improve(60)
+    values = sorted(e.value for e in planner.root_edges())
+    # With two slots the 0.1 arm never survives a proposal of a better one.
+    assert values[-1] == pytest.approx(0.9)
+    assert len(values) == 2
+
+
+def test_terminal_edges_end_the_path():
+    planner = SSPPlanner(BanditModel([1.0, 2.0]), preset("uct", depth=5), seed=0)
+    planner.reset(0)
+    planner.improve(50)
+    assert all(e.terminal for e in planner.root_edges())
+    tree = planner._tree
+    assert tree.num_nodes == 3  # root and two terminal children, nothing below
+
+
+def test_same_seed_same_search_and_other_seed_differs(peak_model):
+    def run(seed):
+        p = SSPPlanner(peak_model, SSPConfig(depth=15), seed=seed)
+        p.reset(np.zeros(1))
+        p.improve(700)
+        return [(e.action, e.tau, e.visits) for e in p.root_edges()], p.decide()
+
+    assert run(7) == run(7)
+    assert run(7)[0] != run(8)[0]
+
+
+def test_advance_keeps_the_subtree_and_rebuilds_on_mismatch(peak_model):
+    planner = SSPPlanner(peak_model, SSPConfig(depth=20), seed=0)
+    planner.reset(np.zeros(1))
+    planner.improve(2000)
+    d = planner.decide()
+    predicted = planner.predicted_state(d)
+    assert predicted[0] == d.tau  # PeakModel counts steps
+    assert planner.advance(d, observed_state=predicted.copy())
+    tree = planner._tree
+    assert tree.node_i[tree.root, T.N_VISITS] == d.visits
+    n = tree.num_nodes
+    # The kept subtree is consistent: every child's parent lists it, every cell has an owner.
+    for node in range(n):
+        for k in tree.kids[node, : tree.node_i[node, T.N_CHILDREN]]:
+            assert tree.node_i[k, T.N_PARENT] == node
+    assert np.all(tree.cell_i[: tree.num_cells, T.C_OWNER] < n)
+    planner.improve(100)
+    d2 = planner.decide()
+    assert not planner.advance(d2, observed_state=np.array([123.0]))
+    assert planner._tree.num_nodes == 1
+    np.testing.assert_array_equal(planner.root_state, [123.0])
+
+
+def test_plain_python_model_runs_the_same_search():
+    class PyPeak:
+        from anytime_mcts import Box
+
+        action_space = Box(-1.0, 1.0)
+
+        def step(self, s, a):
+            return s + 1, -((a - 0.3) ** 2), False
+
+    planner = SSPPlanner(PyPeak(), SSPConfig(depth=10, tau_max=4), seed=0)
+    planner.reset(0)
+    planner.improve(3000)
+    d = planner.decide()
+    assert isinstance(d.action, float)
+    assert abs(d.action - 0.3) < 0.1
+    assert planner.model_steps > 3000
+
+
+def test_budget_stops_improve(peak_model):
+    class Count:
+        def exhausted(self, simulations):
+            return simulations >= 128
+
+    planner = SSPPlanner(peak_model, SSPConfig(), seed=0)
+    planner.reset(np.zeros(1))
+    assert planner.improve(budget=Count()) == 128
+    assert planner.improve(10, budget=Count()) == 10
+
+
+def test_misuse_errors_say_what_was_wrong(peak_model):
+    planner = SSPPlanner(peak_model, SSPConfig(), seed=0)
+    with pytest.raises(PlannerStateError, match="call reset"):
+        planner.improve(1)
+    with pytest.raises(ModelError, match=r"non-finite entries: \[nan\]"):
+        planner.reset(np.array([np.nan]))
+    with pytest.raises(ModelError, match=r"shape \(2,\); the model expects \(1,\)"):
+        planner.reset(np.zeros(2))
+    planner.reset(np.zeros(1))
+    with pytest.raises(PlannerStateError, match="no edge to decide on"):
+        planner.decide()
+    with pytest.raises(ConfigError, match="needs discrete actions"):
+        SSPPlanner(peak_model, preset("uct"))
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"tau_min": 0}, "tau_min is 0; allowed: an integer >= 1"),
+        ({"tau_min": 5, "tau_max": 3}, r"tau_max is 3; allowed: an integer >= tau_min \(5\)"),
+        ({"tau_max": 60}, r"tau_max is 60; allowed: at most depth \(50 base steps\)"),
+        ({"gamma": 1.5}, "gamma is 1.5; allowed: 0 < gamma <= 1"),
+        ({"hoo_rho": 1.0}, "hoo_rho is 1.0; allowed: 0 < rho < 1"),
+        ({"proposal": "best"}, "proposal is 'best'"),
+    ],
+)
+def test_config_validation(changes, message):
+    with pytest.raises(ConfigError, match=message):
+        SSPConfig(**changes)
+
+
+def test_unknown_preset_lists_the_known_ones():
+    with pytest.raises(ConfigError, match="allowed: pw, pw_hoot, ssp, uct"):
+        preset("hoot")
