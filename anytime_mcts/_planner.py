@@ -17,7 +17,7 @@ from ._search import (
     backup,
     descend,
     mean_return,
-    random_action,
+    random_actions,
     record_transition,
     rollout_steps,
     simulate_compiled,
@@ -346,9 +346,7 @@ class SSPPlanner:
     def _simulate_python(self, tree: T.Tree, n: int) -> None:
         step = self.model.step
         gamma = self.config.gamma
-        hold = self.config.rollout_hold
         pf, pi, rng = self._params_f, self._params_i, self._rng
-        discrete = isinstance(self._space, Discrete)
         for _ in range(n):
             length, expanded = descend(
                 tree.node_i,
@@ -374,20 +372,27 @@ class SSPPlanner:
                 tree.meta_i[T.M_STEPS] += ran
             left = int(rollout_steps(leaf, tree.node_i, tree.meta_i, pi))
             value = 0.0
-            state = tree.states[leaf]
-            disc = 1.0
-            while left > 0:
-                a = random_action(rng, pf, pi)
-                state, r, ran, done = _hold(
-                    step, state, int(a) if discrete else a, min(hold, left), gamma
-                )
-                value += disc * r
-                disc *= gamma**ran
-                left -= ran
+            if left > 0:
+                value, ran = self._rollout_python(tree.states[leaf], left)
                 tree.meta_i[T.M_STEPS] += ran
-                if done:
-                    break
             backup(tree.path, length, value, tree.node_i, tree.node_f, tree.meta_f, pf)
+
+    def _rollout_python(self, state: Any, steps: int) -> tuple[float, int]:
+        """Random rollout with the model's Python step; (discounted return, steps run)."""
+        step, gamma, hold = self.model.step, self.config.gamma, self.config.rollout_hold
+        actions = random_actions(self._rng, self._params_f, self._params_i, -(-steps // hold))
+        if isinstance(self._space, Discrete):
+            actions = actions.astype(np.int64)
+        total, disc, ran = 0.0, 1.0, 0
+        for a in actions.tolist():
+            for _ in range(min(hold, steps - ran)):
+                state, r, done = step(state, a)
+                total += disc * r
+                disc *= gamma
+                ran += 1
+                if done:
+                    return total, ran
+        return total, ran
 
 
 def pack_params(

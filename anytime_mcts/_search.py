@@ -247,6 +247,15 @@ def random_action(rng, params_f, params_i):
     return lo + uniform(rng) * (params_f[P_A_HI] - lo)
 
 
+@numba.njit(cache=True, nogil=True)
+def random_actions(rng, params_f, params_i, k):
+    """``k`` rollout actions at once (for the Python driver)."""
+    out = np.empty(k)
+    for j in range(k):
+        out[j] = random_action(rng, params_f, params_i)
+    return out
+
+
 @numba.njit(nogil=True)
 def _hold(step, state, action, steps, gamma):
     """Apply ``action`` for ``steps`` base steps in place; (discounted reward, steps, terminal)."""

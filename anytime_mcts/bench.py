@@ -10,7 +10,7 @@ from clocks import RealClock
 from ._config import SSPConfig
 from ._model import Model
 from ._planner import SSPPlanner
-from .runtime import Plant
+from .runtime import Plant, ci95, run_episode_inline, ssp_factory
 
 
 def bench_planner(
@@ -27,13 +27,14 @@ def bench_planner(
     The planner searches from the plant's start state, deciding and advancing every
     ``sims_per_decision`` simulations (as in an episode), for ``seconds`` of wall time.
     ``warmup_s`` is the first call (compilation when the model is compiled). ``driver``
-    "python" hides the model's compiled kernel so that the planner calls its Python ``step``
-    like any plain-Python model.
+    "python" plans with the plant's plain-Python model where it has one, else with its
+    model's Python ``step`` alone.
     """
     clock = RealClock()
     model: Model = plant.model_spec.build()
     if driver == "python":
-        model = _PythonOnly(model)
+        spec = getattr(plant, "python_model_spec", None)
+        model = spec.build() if spec is not None else _PythonOnly(model)
     planner = SSPPlanner(model, config, seed=seed)
     planner.reset(plant.reset(seed))
     t0 = clock.now()
@@ -66,6 +67,54 @@ def bench_planner(
         "sims_per_decision": sims_per_decision,
         "driver": driver,
     }
+
+
+def bench_quality(
+    plant_ids: list[str],
+    planners: list[str],
+    *,
+    sims_per_step: int,
+    episodes: int,
+    seed: int = 0,
+    max_steps: int | None = None,
+) -> list[dict[str, Any]]:
+    """Mean return (95% CI) and goal rate of each planner on each plant, simulated clock."""
+    import plants
+
+    from .cli import planner_config
+
+    rows = []
+    for env_id in plant_ids:
+        plant = plants.make(env_id)
+        model = plant.model_spec.build()
+        for name in planners:
+            cfg = planner_config(plant, name)
+            results = [
+                run_episode_inline(
+                    plant,
+                    model,
+                    ssp_factory(cfg),
+                    sims_per_step=sims_per_step,
+                    seed=seed + k,
+                    max_steps=max_steps,
+                )
+                for k in range(episodes)
+            ]
+            returns = [r.ret for r in results]
+            rows.append(
+                {
+                    "plant": env_id,
+                    "planner": name,
+                    "sims_per_step": sims_per_step,
+                    "episodes": episodes,
+                    "mean_return": statistics.fmean(returns),
+                    "ci95": ci95(returns),
+                    "terminated_rate": statistics.fmean(r.terminated for r in results),
+                    "mean_steps": statistics.fmean(r.steps for r in results),
+                }
+            )
+        plant.close()
+    return rows
 
 
 class _PythonOnly:

@@ -10,9 +10,7 @@ from typing import Any
 
 from ._config import PRESETS, SSPConfig, preset
 from ._errors import AnytimeMCTSError
-from ._model import Model
-from ._planner import SSPPlanner
-from .runtime import Plant, ci95, run_episode_inline
+from .runtime import Plant, ci95, run_episode_inline, ssp_factory
 
 
 def planner_config(plant: Plant, name: str, args: argparse.Namespace | None = None) -> SSPConfig:
@@ -44,16 +42,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     cfg = planner_config(plant, args.planner, args)
     model = plant.model_spec.build()
 
-    def make_planner(m: Model, seed: int) -> SSPPlanner:
-        return SSPPlanner(m, cfg, seed=seed)
-
     episodes = []
     for k in range(args.episodes):
         seed = args.seed + k
         ep = run_episode_inline(
             plant,
             model,
-            make_planner,
+            ssp_factory(cfg),
             sims_per_step=args.sims_per_step,
             seed=seed,
             max_steps=args.max_steps,
@@ -111,6 +106,29 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_quality(args: argparse.Namespace) -> int:
+    from .bench import bench_quality
+
+    rows = bench_quality(
+        args.plants,
+        args.planners,
+        sims_per_step=args.sims_per_step,
+        episodes=args.episodes,
+        seed=args.seed,
+        max_steps=args.max_steps,
+    )
+    if args.json:
+        print(json.dumps({"rows": rows}))
+    else:
+        for r in rows:
+            print(
+                f"{r['plant']:26s} {r['planner']:8s} sims/step {r['sims_per_step']:4d}  "
+                f"return {r['mean_return']:8.2f} ± {r['ci95']:6.2f}  "
+                f"terminated {100 * r['terminated_rate']:5.1f}%  ({r['episodes']} episodes)"
+            )
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
@@ -156,6 +174,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="python: call the model's Python step, as for a plain-Python user model",
     )
     bp.set_defaults(func=cmd_bench)
+
+    bq = bench_sub.add_parser("quality", help="returns of the planners, simulated clock")
+    bq.add_argument("--plants", nargs="+", default=["Pendulum-v1", "MountainCarContinuous-v0"])
+    bq.add_argument("--planners", nargs="+", default=["ssp", "pw_hoot", "pw"])
+    bq.add_argument("--sims-per-step", type=int, default=100)
+    bq.add_argument("--episodes", type=int, default=20)
+    bq.add_argument("--seed", type=int, default=0)
+    bq.add_argument("--max-steps", type=int, help="cut episodes (smoke runs)")
+    bq.add_argument("--json", action="store_true")
+    bq.set_defaults(func=cmd_bench_quality)
 
     demo = sub.add_parser("demo", help="one Pendulum-v1 episode planned by SSP-MCTS")
     demo.add_argument("--sims-per-step", type=int, default=100)

@@ -8,15 +8,12 @@ from typing import Any
 
 from rich.console import Console
 
-from ._model import Model
-from ._planner import SSPPlanner
-
 
 def run_demo(args: argparse.Namespace) -> int:
     import plants
 
     from .cli import planner_config
-    from .runtime import run_episode_inline
+    from .runtime import run_episode_inline, ssp_factory
 
     console = Console(highlight=False)
     plant = plants.make("Pendulum-v1")
@@ -39,13 +36,10 @@ def run_demo(args: argparse.Namespace) -> int:
                 f"return so far {total:9.2f}"
             )
 
-    def make_planner(m: Model, seed: int) -> SSPPlanner:
-        return SSPPlanner(m, cfg, seed=seed)
-
     result = run_episode_inline(
         plant,
         model,
-        make_planner,
+        ssp_factory(cfg),
         sims_per_step=args.sims_per_step,
         seed=args.seed,
         on_step=on_step,

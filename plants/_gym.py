@@ -19,6 +19,7 @@ class GymPlant:
     Args:
         env_id: A registered gymnasium id.
         model_spec: Builds the planning model that mirrors this environment.
+        python_model_spec: A plain-Python version of that model, where one exists.
         get_state: Reads the true state from ``env.unwrapped`` as a model state.
         tau_range: Default (tau_min, tau_max) in base steps.
         planning: SSPConfig fields suited to this plant.
@@ -34,6 +35,7 @@ class GymPlant:
         tau_range: tuple[int, int],
         planning: dict[str, Any],
         max_episode_steps: int | None = None,
+        python_model_spec: ModelSpec | None = None,
     ) -> None:
         kwargs: dict[str, Any] = {}
         if max_episode_steps is not None:
@@ -41,6 +43,7 @@ class GymPlant:
         self.env = gym.make(env_id, **kwargs)
         self.env_id = env_id
         self.model_spec = model_spec
+        self.python_model_spec = python_model_spec
         self._get_state = get_state
         self.tau_range = tau_range
         self.planning = planning
@@ -92,6 +95,7 @@ def _vector_state(unwrapped: Any) -> np.ndarray:
 _CLASSIC: dict[str, dict[str, Any]] = {
     "Pendulum-v1": {
         "model": ModelSpec("plants.classic:pendulum_model"),
+        "python_model": ModelSpec("plants.classic:pendulum_model_python"),
         "tau_range": (1, 10),
         "planning": {"depth": 50, "gamma": 0.99},
     },
@@ -122,5 +126,6 @@ def make(env_id: str, **options: Any) -> GymPlant:
         _vector_state,
         tau_range=spec["tau_range"],
         planning=dict(spec["planning"]),
+        python_model_spec=spec.get("python_model"),
         **options,
     )

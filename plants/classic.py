@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import math
 from typing import Any
 
 import numba
@@ -111,6 +112,30 @@ class _ClassicModel:
         out = np.empty(2)
         r, done = self.step_kernel(s, a, out)
         return out, float(r), bool(done)
+
+
+class PendulumPython:
+    """Pendulum-v1 in plain Python floats, state a (theta, theta_dot) tuple.
+
+    A model as a user would write one, for the planner's Python driver (its benchmark and
+    examples). It computes the torque terms in float64 where gymnasium rounds them to
+    float32, so one step agrees with gymnasium to about 1e-7 rather than bit for bit; the compiled :func:`pendulum_model` is the exact one.
+    """
+
+    action_space = Box(-2.0, 2.0)
+
+    def step(self, state: tuple[float, float], u: float) -> tuple[tuple[float, float], float, bool]:
+        th, thdot = state
+        u = min(max(u, -2.0), 2.0)
+        th_n = ((th + math.pi) % (2 * math.pi)) - math.pi
+        costs = th_n**2 + 0.1 * thdot**2 + 0.001 * u**2
+        newthdot = min(max(thdot + (15.0 * math.sin(th) + 3.0 * u) * 0.05, -8.0), 8.0)
+        return (th + newthdot * 0.05, newthdot), -costs, False
+
+
+def pendulum_model_python() -> PendulumPython:
+    """The plain-Python planning model of Pendulum-v1."""
+    return PendulumPython()
 
 
 def pendulum_model() -> _ClassicModel:

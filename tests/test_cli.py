@@ -141,3 +141,31 @@ def test_plant_rejects_actions_outside_its_space_and_steps_after_the_end():
         plant.step(0.0)
     with pytest.raises(ModelError, match="step after the episode ended"):
         plant.step(0.0)
+
+
+def test_bench_quality_smoke(capsys):
+    out = _run_json(
+        capsys,
+        "bench",
+        "quality",
+        "--plants",
+        "MountainCarContinuous-v0",
+        "--planners",
+        "ssp",
+        "pw",
+        "--episodes",
+        "2",
+        "--sims-per-step",
+        "5",
+        "--max-steps",
+        "30",
+        "--json",
+    )
+    rows = out["rows"]
+    assert [(r["plant"], r["planner"]) for r in rows] == [
+        ("MountainCarContinuous-v0", "ssp"),
+        ("MountainCarContinuous-v0", "pw"),
+    ]
+    for r in rows:
+        assert r["episodes"] == 2 and r["mean_steps"] <= 30
+        assert 0.0 <= r["terminated_rate"] <= 1.0

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from plants import mountain_car_model, pendulum_model
+from plants.classic import pendulum_model_python
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -51,6 +52,19 @@ def test_model_matches_gymnasium_bit_for_bit(env_id, make_model):
             state = np.array(raw.state, dtype=np.float64)
     assert compared == 10_000
     assert episode >= 10
+
+
+def test_plain_python_pendulum_agrees_with_the_exact_model():
+    exact, plain = pendulum_model(), pendulum_model_python()
+    rng = np.random.default_rng(1)
+    s = (float(rng.uniform(-np.pi, np.pi)), 0.0)
+    for _ in range(2000):
+        u = float(np.float32(rng.uniform(-2.5, 2.5)))
+        s2, r2, _ = plain.step(s, u)
+        e2, er, _ = exact.step(np.array(s), u)
+        np.testing.assert_allclose(s2, e2, rtol=0, atol=1e-7)
+        assert r2 == pytest.approx(er, abs=1e-7)
+        s = (float(e2[0]), float(e2[1]))
 
 
 def test_mountain_car_state_stays_float32_values():

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from .._config import SSPConfig
 from .._errors import ConfigError
 from .._model import Model
 from .._planner import SSPPlanner
@@ -27,6 +28,7 @@ class EpisodeResult:
     decisions: int
     tau_hist: dict[int, int]
     corrections: int
+    terminated: bool  # the plant reported termination (MountainCar: the goal)
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -36,10 +38,20 @@ class EpisodeResult:
             "decisions": self.decisions,
             "tau_hist": {str(k): v for k, v in sorted(self.tau_hist.items())},
             "corrections": self.corrections,
+            "terminated": self.terminated,
         }
 
 
 PlannerFactory = Callable[[Model, int], SSPPlanner]
+
+
+def ssp_factory(config: SSPConfig) -> PlannerFactory:
+    """Planners of ``config`` for a model, seeded per episode."""
+
+    def make(model: Model, seed: int) -> SSPPlanner:
+        return SSPPlanner(model, config, seed=seed)
+
+    return make
 
 
 def run_episode_inline(
@@ -69,7 +81,7 @@ def run_episode_inline(
     decision = planner.decide()
     total, steps, decisions, corrections = 0.0, 0, 1, 0
     taus: Counter[int] = Counter()
-    done = False
+    done = terminated = False
     while True:
         taus[decision.tau] += 1
         action = decision.action
@@ -82,6 +94,7 @@ def run_episode_inline(
             steps += 1
             if on_step is not None:
                 on_step(steps, action, result.reward)
+            terminated = result.terminated
             done = result.terminated or result.truncated
             if done or (max_steps is not None and steps >= max_steps):
                 done = True
@@ -99,7 +112,7 @@ def run_episode_inline(
             break
         decision = planner.decide()
         decisions += 1
-    return EpisodeResult(seed, total, steps, decisions, dict(taus), corrections)
+    return EpisodeResult(seed, total, steps, decisions, dict(taus), corrections, terminated)
 
 
 def _same(a: Any, b: Any) -> bool:
