@@ -119,7 +119,8 @@ class PendulumPython:
 
     A model as a user would write one, for the planner's Python driver (its benchmark and
     examples). It computes the torque terms in float64 where gymnasium rounds them to
-    float32, so one step agrees with gymnasium to about 1e-7 rather than bit for bit; the compiled :func:`pendulum_model` is the exact one.
+    float32, so one step agrees with gymnasium to about 1e-7 rather than bit for bit; the
+    compiled :func:`pendulum_model` is the exact one.
     """
 
     action_space = Box(-2.0, 2.0)
