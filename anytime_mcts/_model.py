@@ -13,6 +13,14 @@ class Model(Protocol):
 
     ``step`` must not change the state it is given. Actions are floats for a :class:`Box` and
     integers for :class:`Discrete`. Any Python object can be a state.
+
+    Two optional methods let a model whose states are costly to load and save (an emulator)
+    do many steps per load; the planner uses them when present:
+
+    - ``hold(state, action, steps, gamma) -> (state, discounted reward, steps run,
+      terminated)``: apply one action for ``steps`` base steps, stopping at termination.
+    - ``rollout(state, actions, hold, steps, gamma) -> (discounted return, steps run)``: apply
+      ``actions`` in turn, each for ``hold`` base steps, ``steps`` in all or until termination.
     """
 
     @property

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -344,7 +345,7 @@ class SSPPlanner:
         )
 
     def _simulate_python(self, tree: T.Tree, n: int) -> None:
-        step = self.model.step
+        hold = getattr(self.model, "hold", None) or functools.partial(_hold, self.model.step)
         gamma = self.config.gamma
         pf, pi, rng = self._params_f, self._params_i, self._rng
         for _ in range(n):
@@ -366,7 +367,7 @@ class SSPPlanner:
             if expanded:
                 state = tree.states[int(tree.path[length - 2])]
                 a = self._action_out(tree.node_f[leaf, T.N_ACTION])
-                state, r, ran, done = _hold(step, state, a, int(tree.node_i[leaf, T.N_TAU]), gamma)
+                state, r, ran, done = hold(state, a, int(tree.node_i[leaf, T.N_TAU]), gamma)
                 tree.states[leaf] = state
                 record_transition(leaf, r, ran, done, tree.node_i, tree.node_f)
                 tree.meta_i[T.M_STEPS] += ran
@@ -383,6 +384,10 @@ class SSPPlanner:
         actions = random_actions(self._rng, self._params_f, self._params_i, -(-steps // hold))
         if isinstance(self._space, Discrete):
             actions = actions.astype(np.int64)
+        rollout = getattr(self.model, "rollout", None)
+        if rollout is not None:
+            result: tuple[float, int] = rollout(state, actions, hold, steps, gamma)
+            return result
         total, disc, ran = 0.0, 1.0, 0
         for a in actions.tolist():
             for _ in range(min(hold, steps - ran)):

@@ -18,18 +18,25 @@ def bench_planner(
     config: SSPConfig,
     *,
     seconds: float,
-    sims_per_decision: int = 2000,
+    sims_per_decision: int | None = None,
     seed: int = 0,
     driver: str = "compiled",
 ) -> dict[str, Any]:
     """Simulations and model steps per second of one planner on one core.
 
     The planner searches from the plant's start state, deciding and advancing every
-    ``sims_per_decision`` simulations (as in an episode), for ``seconds`` of wall time.
-    ``warmup_s`` is the first call (compilation when the model is compiled). ``driver``
-    "python" plans with the plant's plain-Python model where it has one, else with its
-    model's Python ``step`` alone.
+    ``sims_per_decision`` simulations (as in an episode; default 2000, 20 for Atari), for
+    ``seconds`` of wall time. ``warmup_s`` is the first call (compilation when the model is
+    compiled). ``driver`` "python" plans with the plant's plain-Python model where it has
+    one, else with its model's Python ``step`` alone.
+
+    For emulated plants (a model with ``raw_frames``), every planner segment is followed by
+    a segment of bare ``ale.act`` frames of the same length, and ``frames_ratio`` is the
+    median ratio of the planner's frame rate to the bare rate over those pairs.
     """
+    frame_skip = int(getattr(plant, "frame_skip", 1))
+    if sims_per_decision is None:
+        sims_per_decision = 20 if frame_skip > 1 else 2000
     clock = RealClock()
     model: Model = plant.model_spec.build()
     if driver == "python":
@@ -40,33 +47,45 @@ def bench_planner(
     t0 = clock.now()
     planner.improve(1)
     warmup = clock.now() - t0
-    rates, step_rates = [], []
-    sims_total, steps_total = 0, 0
+    raw_frames = getattr(model, "raw_frames", None)
+    rates, step_rates, raw_rates, ratios = [], [], [], []
+    sims_total, steps_total, busy = 0, 0, 0.0
     start = clock.now()
-    while clock.now() - start < seconds:
+    while busy < seconds:
         s0, t0 = planner.model_steps, clock.now()
         n = planner.improve(sims_per_decision)
         dt = clock.now() - t0
+        steps = planner.model_steps - s0
+        busy += dt
         rates.append(n / dt)
-        step_rates.append((planner.model_steps - s0) / dt)
+        step_rates.append(steps / dt)
         sims_total += n
-        steps_total += planner.model_steps - s0
+        steps_total += steps
+        if raw_frames is not None:
+            t0 = clock.now()
+            raw_frames(steps * frame_skip, seed=len(rates))
+            raw_rates.append(steps * frame_skip / (clock.now() - t0))
+            ratios.append(step_rates[-1] * frame_skip / raw_rates[-1])
         planner.advance(planner.decide())
         if planner.root_terminal:  # the episode would end here: start over
             planner.reset(plant.reset(seed))
-    elapsed = clock.now() - start
-    return {
+    out: dict[str, Any] = {
         "sims_per_s": statistics.median(rates),
         "model_steps_per_s": statistics.median(step_rates),
-        "sims_per_s_mean": sims_total / elapsed,
+        "sims_per_s_mean": sims_total / busy,
         "segments": len(rates),
         "simulations": sims_total,
         "model_steps": steps_total,
-        "seconds": elapsed,
+        "seconds": clock.now() - start,
         "warmup_s": warmup,
         "sims_per_decision": sims_per_decision,
         "driver": driver,
     }
+    if raw_frames is not None:
+        out["frames_per_s"] = statistics.median(step_rates) * frame_skip
+        out["raw_frames_per_s"] = statistics.median(raw_rates)
+        out["frames_ratio"] = statistics.median(ratios)
+    return out
 
 
 def bench_quality(

@@ -9,7 +9,7 @@ import sys
 from typing import Any
 
 from ._config import PRESETS, SSPConfig, preset
-from ._errors import AnytimeMCTSError
+from ._errors import AnytimeMCTSError, ConfigError
 from .runtime import Plant, ci95, run_episode_inline, ssp_factory
 
 
@@ -31,14 +31,28 @@ def planner_config(plant: Plant, name: str, args: argparse.Namespace | None = No
     return base.replace(**fields)
 
 
-def _make_plant(env_id: str) -> Plant:
+def _make_plant(env_id: str, options: list[str] | None = None) -> Plant:
     import plants  # the CLI composes plants and planner; the core never imports plants
 
-    return plants.make(env_id)
+    return plants.make(env_id, **_plant_options(options or []))
+
+
+def _plant_options(items: list[str]) -> dict[str, Any]:
+    """``KEY=VALUE`` pairs; values are JSON (numbers, true/false, objects) or else strings."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"plant option {item!r} is not KEY=VALUE")
+        try:
+            out[key] = json.loads(raw)
+        except json.JSONDecodeError:
+            out[key] = raw
+    return out
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    plant = _make_plant(args.plant)
+    plant = _make_plant(args.plant, args.plant_opt)
     cfg = planner_config(plant, args.planner, args)
     model = plant.model_spec.build()
 
@@ -87,7 +101,7 @@ def _config_json(cfg: SSPConfig) -> dict[str, Any]:
 def cmd_bench(args: argparse.Namespace) -> int:
     from .bench import bench_planner
 
-    plant = _make_plant(args.plant)
+    plant = _make_plant(args.plant, args.plant_opt)
     cfg = planner_config(plant, args.planner, args)
     result = bench_planner(
         plant,
@@ -148,6 +162,12 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--gamma", type=float, help="discount per base step")
         p.add_argument("--ucb-c", type=float, help="UCB1 exploration constant")
         p.add_argument("--json", action="store_true", help="print one JSON object")
+        p.add_argument(
+            "--plant-opt",
+            action="append",
+            metavar="KEY=VALUE",
+            help="plant option, e.g. sticky=0, actuator_noise=0.1, params='{\"m\": 1.2}'",
+        )
 
     run = sub.add_parser("run", help="run episodes of a plant planned by a planner")
     planner_options(run)
@@ -165,7 +185,9 @@ def build_parser() -> argparse.ArgumentParser:
     planner_options(bp)
     bp.add_argument("--seconds", type=float, default=5.0, help="measuring time (wall seconds)")
     bp.add_argument(
-        "--sims-per-decision", type=int, default=2000, help="simulations between advances"
+        "--sims-per-decision",
+        type=int,
+        help="simulations between advances (default 2000; 20 for Atari)",
     )
     bp.add_argument(
         "--driver",

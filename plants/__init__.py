@@ -1,6 +1,21 @@
-"""Plants (gymnasium environments) and the fast planning models that mirror them."""
+"""Plants (gymnasium and ALE environments) and the fast planning models that mirror them."""
 
-from ._gym import GymPlant, make
-from .classic import mountain_car_model, pendulum_model
+from ._gym import GymPlant
+from ._registry import Registration, SlowModelWarning, make, register
+from .atari import AtariModel, AtariPlant
+from .classic import mountain_car_model, pendulum_model, pendulum_model_python
+from .generic import StateCodecModel
 
-__all__ = ["GymPlant", "make", "mountain_car_model", "pendulum_model"]
+__all__ = [
+    "AtariModel",
+    "AtariPlant",
+    "GymPlant",
+    "Registration",
+    "SlowModelWarning",
+    "StateCodecModel",
+    "make",
+    "mountain_car_model",
+    "pendulum_model",
+    "pendulum_model_python",
+    "register",
+]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import difflib
 from collections.abc import Callable
 from typing import Any
 
@@ -13,17 +12,34 @@ from anytime_mcts import Box, ConfigError, Discrete, ModelError
 from anytime_mcts.runtime import ModelSpec, StepResult
 
 
+def spaces_of(env_id: str, space: Any) -> Box | Discrete:
+    """The planner's view of a gymnasium action space, or a ConfigError naming what works."""
+    if isinstance(space, gym.spaces.Box) and space.shape == (1,):
+        return Box(float(space.low[0]), float(space.high[0]))
+    if isinstance(space, gym.spaces.Discrete) and space.start == 0:
+        return Discrete(int(space.n))
+    raise ConfigError(
+        f"{env_id} has action space {space}; plants support a Box of shape (1,) and a "
+        "Discrete starting at 0"
+    )
+
+
 class GymPlant:
-    """A gymnasium environment with a one-dimensional Box or a Discrete action space.
+    """A gymnasium environment advanced one base step (one ``env.step``) at a time.
 
     Args:
         env_id: A registered gymnasium id.
         model_spec: Builds the planning model that mirrors this environment.
-        python_model_spec: A plain-Python version of that model, where one exists.
         get_state: Reads the true state from ``env.unwrapped`` as a model state.
         tau_range: Default (tau_min, tau_max) in base steps.
         planning: SSPConfig fields suited to this plant.
         max_episode_steps: Override of the registered time limit (base steps).
+        actuator_noise: Standard deviation of Gaussian noise added to every continuous action
+            before the environment sees it (action units); the model stays noiseless.
+        params: Attributes of ``env.unwrapped`` to set after construction, to make the plant
+            differ from the nominal model (for example ``{"m": 1.3}`` for Pendulum-v1).
+        python_model_spec: A plain-Python version of the model, where one exists.
+        make_kwargs: Extra keyword arguments of ``gymnasium.make``.
     """
 
     def __init__(
@@ -35,10 +51,15 @@ class GymPlant:
         tau_range: tuple[int, int],
         planning: dict[str, Any],
         max_episode_steps: int | None = None,
+        actuator_noise: float = 0.0,
+        params: dict[str, float] | None = None,
         python_model_spec: ModelSpec | None = None,
+        make_kwargs: dict[str, Any] | None = None,
     ) -> None:
-        kwargs: dict[str, Any] = {}
+        kwargs: dict[str, Any] = dict(make_kwargs or {})
         if max_episode_steps is not None:
+            if max_episode_steps < 1:
+                raise ConfigError(f"max_episode_steps is {max_episode_steps}; allowed: >= 1")
             kwargs["max_episode_steps"] = max_episode_steps
         self.env = gym.make(env_id, **kwargs)
         self.env_id = env_id
@@ -47,33 +68,50 @@ class GymPlant:
         self._get_state = get_state
         self.tau_range = tau_range
         self.planning = planning
-        space = self.env.action_space
-        if isinstance(space, gym.spaces.Box) and space.shape == (1,):
-            self.action_space: Box | Discrete = Box(float(space.low[0]), float(space.high[0]))
-        elif isinstance(space, gym.spaces.Discrete) and space.start == 0:
-            self.action_space = Discrete(int(space.n))
-        else:
+        self.action_space = spaces_of(env_id, self.env.action_space)
+        self._gym_space = self.env.action_space
+        if not (actuator_noise >= 0.0 and np.isfinite(actuator_noise)):
+            raise ConfigError(f"actuator_noise is {actuator_noise!r}; allowed: a number >= 0")
+        if actuator_noise > 0.0 and not isinstance(self.action_space, Box):
             raise ConfigError(
-                f"{env_id} has action space {space}; plants support Box of shape (1,) "
-                "and Discrete starting at 0"
+                f"actuator_noise needs continuous actions; {env_id} has {self.action_space}"
             )
-        self._gym_space = space
-        dt = getattr(self.env.unwrapped, "dt", None)
-        fps = self.env.metadata.get("render_fps") or 30
-        self.control_period = float(dt) if dt is not None else 1.0 / float(fps)
+        self.actuator_noise = float(actuator_noise)
+        self._set_params(params or {})
+        self.exact = actuator_noise == 0.0 and not params
+        unwrapped = self.env.unwrapped
+        period = getattr(unwrapped, "dt", None) or getattr(unwrapped, "tau", None)
+        self.control_period = (
+            float(period) if period else 1.0 / float(self.env.metadata.get("render_fps") or 30)
+        )
+        self._noise = np.random.default_rng(0)
         self._done = True
+
+    def _set_params(self, params: dict[str, float]) -> None:
+        unwrapped = self.env.unwrapped
+        settable = sorted(
+            k for k, v in vars(unwrapped).items() if isinstance(v, float) and not k.startswith("_")
+        )
+        for name, value in params.items():
+            if name not in settable:
+                raise ConfigError(
+                    f"{self.env_id} has no parameter {name!r}; settable: {', '.join(settable)}"
+                )
+            setattr(unwrapped, name, float(value))
 
     def reset(self, seed: int) -> Any:
         self.env.reset(seed=seed)
-        self.env.action_space.seed(seed)
+        self._noise = np.random.default_rng([seed, 0x5EED])
         self._done = False
         return self.state()
 
     def step(self, action: Any) -> StepResult:
         if self._done:
             raise ModelError(f"{self.env_id}: step after the episode ended; call reset first")
-        self.action_space.check(action)
+        action = self.action_space.check(action)
         if isinstance(self.action_space, Box):
+            if self.actuator_noise:
+                action = action + self._noise.normal(0.0, self.actuator_noise)
             a: Any = np.array([action], dtype=self._gym_space.dtype)
         else:
             a = int(action)
@@ -88,44 +126,6 @@ class GymPlant:
         self.env.close()
 
 
-def _vector_state(unwrapped: Any) -> np.ndarray:
+def vector_state(unwrapped: Any) -> np.ndarray:
+    """The ``state`` attribute of a classic-control environment as a float64 vector."""
     return np.array(unwrapped.state, dtype=np.float64)
-
-
-_CLASSIC: dict[str, dict[str, Any]] = {
-    "Pendulum-v1": {
-        "model": ModelSpec("plants.classic:pendulum_model"),
-        "python_model": ModelSpec("plants.classic:pendulum_model_python"),
-        "tau_range": (1, 10),
-        "planning": {"depth": 50, "gamma": 0.99},
-    },
-    "MountainCarContinuous-v0": {
-        "model": ModelSpec("plants.classic:mountain_car_model"),
-        "tau_range": (1, 20),
-        "planning": {"depth": 200, "gamma": 1.0, "rollout_hold": 20},
-    },
-}
-
-
-def make(env_id: str, **options: Any) -> GymPlant:
-    """A plant for a gymnasium id; ``options`` go to the plant (e.g. ``max_episode_steps``).
-
-    Raises:
-        ConfigError: ``env_id`` is not a plant this package can build; the message names
-            close matches.
-    """
-    spec = _CLASSIC.get(env_id)
-    if spec is None:
-        known = sorted(_CLASSIC)
-        close = difflib.get_close_matches(env_id, [*known, *gym.registry.keys()], n=3)
-        hint = f"; did you mean {', '.join(close)}?" if close else ""
-        raise ConfigError(f"unknown plant {env_id!r}; available: {', '.join(known)}{hint}")
-    return GymPlant(
-        env_id,
-        spec["model"],
-        _vector_state,
-        tau_range=spec["tau_range"],
-        planning=dict(spec["planning"]),
-        python_model_spec=spec.get("python_model"),
-        **options,
-    )

@@ -42,12 +42,36 @@ class ModelSpec:
 class Plant(Protocol):
     """A real environment advanced by the runtime, one base step at a time."""
 
-    env_id: str
-    action_space: ActionSpace
-    control_period: float  # seconds of plant time per base step
-    tau_range: tuple[int, int]  # default (tau_min, tau_max) in base steps
-    planning: dict[str, Any]  # SSPConfig fields suited to this plant (depth, gamma, ...)
-    model_spec: ModelSpec  # builds the planning model, in this process or another
+    @property
+    def env_id(self) -> str: ...
+
+    @property
+    def action_space(self) -> ActionSpace: ...
+
+    @property
+    def control_period(self) -> float:
+        """Seconds of plant time per base step."""
+        ...
+
+    @property
+    def tau_range(self) -> tuple[int, int]:
+        """Default (tau_min, tau_max) in base steps."""
+        ...
+
+    @property
+    def planning(self) -> dict[str, Any]:
+        """SSPConfig fields suited to this plant (depth, gamma, ...)."""
+        ...
+
+    @property
+    def model_spec(self) -> ModelSpec:
+        """Builds the planning model, in this process or another."""
+        ...
+
+    @property
+    def exact(self) -> bool:
+        """True when the plant is deterministic and its model reproduces it bit for bit."""
+        ...
 
     def reset(self, seed: int) -> Any:
         """Start an episode; returns the true state as a model state."""

@@ -1,0 +1,135 @@
+"""Which plant and planning model a gymnasium id gets; users add their own in a few lines."""
+
+from __future__ import annotations
+
+import difflib
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+
+from anytime_mcts import ConfigError
+from anytime_mcts.runtime import ModelSpec, Plant
+
+from ._gym import GymPlant, vector_state
+from .atari import AtariPlant
+
+
+class SlowModelWarning(UserWarning):
+    """A plant is planned with gymnasium's own Python step instead of a fast model."""
+
+
+@dataclass(frozen=True, slots=True)
+class Registration:
+    """How to plan for one gymnasium id.
+
+    Attributes:
+        model: Builds the planning model (``module:function`` and plain-data kwargs).
+        state: Reads the true state from ``env.unwrapped`` as a model state.
+        tau_range: Default (tau_min, tau_max), base steps.
+        planning: SSPConfig fields suited to the environment.
+        python_model: An optional plain-Python twin of ``model``.
+    """
+
+    model: ModelSpec
+    state: Callable[[Any], Any] = vector_state
+    tau_range: tuple[int, int] = (1, 10)
+    planning: dict[str, Any] = field(default_factory=dict)
+    python_model: ModelSpec | None = None
+
+
+_REGISTRY: dict[str, Registration] = {}
+_warned: set[str] = set()
+
+
+def register(
+    env_id: str,
+    model: str | ModelSpec,
+    *,
+    state: Callable[[Any], Any] = vector_state,
+    tau_range: tuple[int, int] = (1, 10),
+    planning: dict[str, Any] | None = None,
+) -> None:
+    """Plan for ``env_id`` with ``model``: a ``"module:function"`` returning the model (or a
+    :class:`ModelSpec` with keyword arguments); ``state`` reads the true state from the
+    environment's ``unwrapped`` object (default: its ``state`` attribute as a float64 vector).
+    """
+    spec = ModelSpec(model) if isinstance(model, str) else model
+    lo, hi = tau_range
+    if not (1 <= lo <= hi):
+        raise ConfigError(f"tau_range is {tau_range!r}; allowed: 1 <= tau_min <= tau_max")
+    _REGISTRY[env_id] = Registration(spec, state, tau_range, dict(planning or {}))
+
+
+_REGISTRY["Pendulum-v1"] = Registration(
+    ModelSpec("plants.classic:pendulum_model"),
+    tau_range=(1, 10),
+    planning={"depth": 50, "gamma": 0.99},
+    python_model=ModelSpec("plants.classic:pendulum_model_python"),
+)
+_REGISTRY["MountainCarContinuous-v0"] = Registration(
+    ModelSpec("plants.classic:mountain_car_model"),
+    tau_range=(1, 20),
+    planning={"depth": 200, "gamma": 1.0, "rollout_hold": 20},
+)
+
+
+def make(env_id: str, **options: Any) -> Plant:
+    """A plant for a gymnasium id.
+
+    ALE ids (``ALE/...``) take ``frame_skip``, ``sticky``, ``max_frames``; other plants take
+    ``max_episode_steps``, ``actuator_noise`` and ``params``. Registered ids use their model;
+    other environments that keep their state in ``unwrapped.state`` get a generic model
+    (with a one-time :class:`SlowModelWarning`).
+
+    Raises:
+        ConfigError: ``env_id`` is unknown (the message names close matches), or an option
+            is not one the plant takes.
+    """
+    if env_id not in gym.registry:
+        known = sorted({*gym.registry.keys(), *_REGISTRY})
+        close = difflib.get_close_matches(env_id, known, n=3, cutoff=0.6)
+        hint = f"; did you mean {', '.join(close)}?" if close else ""
+        raise ConfigError(f"unknown plant {env_id!r}{hint}")
+    try:
+        if env_id.startswith("ALE/"):
+            return AtariPlant(env_id, **options)
+        reg = _REGISTRY.get(env_id) or _generic(env_id)
+        return GymPlant(
+            env_id,
+            reg.model,
+            reg.state,
+            tau_range=reg.tau_range,
+            planning=dict(reg.planning),
+            python_model_spec=reg.python_model,
+            **options,
+        )
+    except TypeError as err:
+        if "unexpected keyword argument" not in str(err):
+            raise
+        raise ConfigError(f"{env_id}: {err}") from None
+
+
+def _generic(env_id: str) -> Registration:
+    probe = gym.make(env_id).unwrapped
+    try:
+        probe.reset(seed=0)
+        has_state = getattr(probe, "state", None) is not None
+    finally:
+        probe.close()
+    if not has_state:
+        raise ConfigError(
+            f"no planning model for {env_id!r}: it keeps no state vector in unwrapped.state; "
+            "add one with plants.register(env_id, 'module:function', state=...)"
+        )
+    if env_id not in _warned:
+        _warned.add(env_id)
+        warnings.warn(
+            f"{env_id} has no fast model: planning steps gymnasium's Python env.step through its "
+            "state vector, about 10 to 50 us a step instead of well under 1 us",
+            SlowModelWarning,
+            stacklevel=3,
+        )
+    return Registration(ModelSpec("plants.generic:state_codec_model", {"env_id": env_id}))
