@@ -221,6 +221,12 @@ class SSPPlanner:
         return 0 if self._tree is None else int(self._tree.meta_i[T.M_STEPS])
 
     @property
+    def can_decide(self) -> bool:
+        """True when the root has an edge to decide on."""
+        tree = self._require_tree()
+        return bool(tree.node_i[tree.root, T.N_CHILDREN] > 0)
+
+    @property
     def root_terminal(self) -> bool:
         """True when the model terminated on the way to the root: nothing left to decide."""
         tree = self._require_tree()

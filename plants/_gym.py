@@ -126,6 +126,17 @@ class GymPlant:
         self.env.close()
 
 
+def as_vector(state: Any, shape: tuple[int, ...], env_id: str) -> np.ndarray:
+    """``state`` as a finite float64 vector of ``shape``, or a ModelError saying what it was."""
+    try:
+        s = np.asarray(state, dtype=np.float64)
+    except (TypeError, ValueError):
+        s = None
+    if s is None or s.shape != shape or not np.all(np.isfinite(s)):
+        raise ModelError(f"{env_id} state must be {shape[0]} finite floats, got {state!r}")
+    return s
+
+
 def vector_state(unwrapped: Any) -> np.ndarray:
     """The ``state`` attribute of a classic-control environment as a float64 vector."""
     return np.array(unwrapped.state, dtype=np.float64)

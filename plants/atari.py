@@ -1,12 +1,14 @@
 """Atari 2600 games through ale-py: a sticky gymnasium plant and a private, never sticky
 emulator as the planning model.
 
-One base step is ``frame_skip`` frames. Model states are the emulator's serialized state
-(``bytes``), so a worker in another process can load the plant's state as a correction.
+One base step is ``frame_skip`` frames. Model states are ``bytes``: the emulator's serialized
+state followed by its CRC-32 (4 bytes, little endian), so that a worker in another process
+can load the plant's state as a correction and any damage to it is caught.
 """
 
 from __future__ import annotations
 
+import zlib
 from typing import Any, cast
 
 import ale_py
@@ -24,11 +26,20 @@ DEFAULT_MAX_FRAMES = 18_000  # five minutes of play
 DEFAULT_STICKY = 0.25  # as in the v5 environments
 
 
+def encode_state(ale: Any) -> bytes:
+    """The emulator's current state as a model state."""
+    payload = ale.cloneState().serialize()
+    return bytes(payload) + zlib.crc32(payload).to_bytes(4, "little")
+
+
 def _load_state(ale: Any, state: Any) -> None:
     if not isinstance(state, bytes):
         raise ModelError(f"an ALE state is bytes (serialized emulator state), got {type(state)}")
+    payload, crc = state[:-4], state[-4:]
+    if len(state) < 5 or zlib.crc32(payload).to_bytes(4, "little") != crc:
+        raise ModelError(f"corrupted ALE state ({len(state)} bytes): its CRC-32 does not match")
     try:
-        decoded = ale_py.ALEState(state)
+        decoded = ale_py.ALEState(payload)
     except Exception as err:  # the emulator rejects it with a bare SystemError
         raise ModelError(
             f"corrupted ALE state ({len(state)} bytes): the emulator could not decode it"
@@ -92,7 +103,7 @@ class AtariModel:
         """Apply ``action`` for ``steps`` base steps: one restore and one clone in all."""
         _load_state(self.ale, state)
         total, ran, done = self._act(action, steps, gamma)
-        return self.ale.cloneState().serialize(), total, ran, done
+        return encode_state(self.ale), total, ran, done
 
     def rollout(
         self, state: Any, actions: np.ndarray, hold: int, steps: int, gamma: float
@@ -204,7 +215,7 @@ class AtariPlant:
         return StepResult(float(reward), bool(terminated), bool(truncated))
 
     def state(self) -> bytes:
-        return bytes(self.env.unwrapped.ale.cloneState().serialize())
+        return encode_state(self.env.unwrapped.ale)
 
     def close(self) -> None:
         self.env.close()

@@ -17,6 +17,8 @@ import numpy as np
 
 from anytime_mcts import Box, ModelError
 
+from ._gym import as_vector
+
 _F32 = np.float32
 
 # gymnasium squares with NumPy's scalar ``**``, which calls the C library's pow and powf; those
@@ -103,9 +105,7 @@ class _ClassicModel:
         self.name = name
 
     def step(self, state: Any, action: Any) -> tuple[np.ndarray, float, bool]:
-        s = np.asarray(state, dtype=np.float64)
-        if s.shape != (2,) or not np.all(np.isfinite(s)):
-            raise ModelError(f"{self.name} state must be 2 finite floats, got {state!r}")
+        s = as_vector(state, (2,), self.name)
         a = float(np.asarray(action).reshape(-1)[0]) if np.ndim(action) else float(action)
         if not np.isfinite(a):
             raise ModelError(f"{self.name} action must be finite, got {action!r}")

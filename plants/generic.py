@@ -12,9 +12,9 @@ from typing import Any, cast
 import gymnasium as gym
 import numpy as np
 
-from anytime_mcts import Box, ModelError
+from anytime_mcts import Box
 
-from ._gym import spaces_of
+from ._gym import as_vector, spaces_of
 
 
 class StateCodecModel:
@@ -29,11 +29,7 @@ class StateCodecModel:
         self._dtype = getattr(self._env.action_space, "dtype", np.float32)
 
     def step(self, state: Any, action: Any) -> tuple[np.ndarray, float, bool]:
-        s = np.asarray(state, dtype=np.float64)
-        if s.shape != self._shape or not np.all(np.isfinite(s)):
-            raise ModelError(
-                f"{self.env_id} state must be {self._shape[0]} finite floats, got {state!r}"
-            )
+        s = as_vector(state, self._shape, self.env_id)
         env = self._env
         env.state = s.copy()
         if hasattr(env, "steps_beyond_terminated"):

@@ -27,7 +27,8 @@ class EpisodeResult:
     steps: int
     decisions: int
     tau_hist: dict[int, int]
-    corrections: int
+    corrections: int  # tree rebuilds after the plant differed from the prediction
+    misses: int  # decisions not ready in time (the plant held the action one more step)
     terminated: bool  # the plant reported termination (MountainCar: the goal)
 
     def to_json(self) -> dict[str, Any]:
@@ -38,6 +39,7 @@ class EpisodeResult:
             "decisions": self.decisions,
             "tau_hist": {str(k): v for k, v in sorted(self.tau_hist.items())},
             "corrections": self.corrections,
+            "misses": self.misses,
             "terminated": self.terminated,
         }
 
@@ -68,9 +70,13 @@ def run_episode_inline(
 
     Budget rule: the first decision gets ``sims_per_step`` simulations while the plant waits;
     while decision i-1 executes for tau_{i-1} base steps, decision i is searched from the
-    state predicted at its end, ``sims_per_step`` simulations per base step. After every
-    plant step the observed state is compared with the model's prediction; on a mismatch the
-    root is re-predicted from the observation and the tree rebuilt (a correction).
+    state predicted at its end, ``sims_per_step`` simulations during each base step.
+
+    Corrections: after every plant step the observed state is compared with the model's
+    prediction; on a mismatch the root is re-predicted from the observation and the tree
+    rebuilt. A rebuild on the last step of an edge leaves the new tree no simulation: that
+    decision is missed, and the plant holds the action one more base step (the runtime's
+    default miss policy) while the planner searches from the state after it.
     """
     if sims_per_step < 1:
         raise ConfigError(f"sims_per_step is {sims_per_step}; allowed: an integer >= 1")
@@ -79,40 +85,46 @@ def run_episode_inline(
     planner.reset(state)
     planner.improve(sims_per_step)
     decision = planner.decide()
-    total, steps, decisions, corrections = 0.0, 0, 1, 0
+    total, steps, decisions, corrections, misses = 0.0, 0, 1, 0, 0
     taus: Counter[int] = Counter()
-    done = terminated = False
+    terminated = False
     while True:
         taus[decision.tau] += 1
         action = decision.action
         planner.advance(decision)
         predicted = state
-        for k in range(decision.tau):
+        left = decision.tau
+        while left > 0:
             planner.improve(sims_per_step)
             result = plant.step(action)
+            left -= 1
             total += result.reward
             steps += 1
             if on_step is not None:
                 on_step(steps, action, result.reward)
             terminated = result.terminated
-            done = result.terminated or result.truncated
-            if done or (max_steps is not None and steps >= max_steps):
-                done = True
-                break
+            if result.terminated or result.truncated or steps == max_steps:
+                return EpisodeResult(
+                    seed, total, steps, decisions, dict(taus), corrections, misses, terminated
+                )
             predicted, _, _ = model.step(predicted, action)
             state = plant.state()
             if not _same(state, predicted):
                 corrections += 1
-                root = state
-                for _ in range(decision.tau - k - 1):
-                    root, _, _ = model.step(root, action)
-                planner.reset(root)
                 predicted = state
-        if done:
-            break
+                planner.reset(_predict(model, state, action, left))
+            if left == 0 and not planner.can_decide:
+                misses += 1
+                left = 1
+                planner.reset(_predict(model, state, action, 1))
         decision = planner.decide()
         decisions += 1
-    return EpisodeResult(seed, total, steps, decisions, dict(taus), corrections, terminated)
+
+
+def _predict(model: Model, state: Any, action: Any, steps: int) -> Any:
+    for _ in range(steps):
+        state, _, _ = model.step(state, action)
+    return state
 
 
 def _same(a: Any, b: Any) -> bool:

@@ -1,0 +1,136 @@
+"""Rules every plant and every planning model obey, stated once (dm_env style mixins).
+
+A plant's test subclasses both and sets ``env_id`` and ``options``; the rules run against
+the real environment and the real model.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import pickle
+from typing import Any, ClassVar
+
+import numpy as np
+import pytest
+
+import plants
+from anytime_mcts import Box, Discrete, ModelError
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, np.ndarray):
+        return a.tobytes() == np.asarray(b).tobytes()
+    return bool(a == b)
+
+
+def _build_and_describe(spec_bytes: bytes) -> str:
+    spec = pickle.loads(spec_bytes)
+    return repr(spec.build().action_space)
+
+
+def _random_actions(space: Box | Discrete, n: int, seed: int) -> list[Any]:
+    rng = np.random.default_rng(seed)
+    if isinstance(space, Box):
+        return [float(np.float32(rng.uniform(space.low, space.high))) for _ in range(n)]
+    return [int(a) for a in rng.integers(space.n, size=n)]
+
+
+class PlantContract:
+    env_id: ClassVar[str]
+    options: ClassVar[dict[str, Any]] = {}
+    distinct_starts: ClassVar[bool] = True  # different seeds give different start states
+    episode_steps: ClassVar[int] = 400  # enough base steps to end an episode (with options)
+
+    @pytest.fixture
+    def plant(self):
+        p = plants.make(self.env_id, **self.options)
+        yield p
+        p.close()
+
+    def test_same_seed_same_start(self, plant):
+        a = plant.reset(11)
+        b = plant.reset(11)
+        assert _same(a, b)
+        if self.distinct_starts:
+            assert not _same(a, plant.reset(12))
+
+    def test_state_is_a_snapshot(self, plant):
+        before = plant.reset(0)
+        copy = pickle.loads(pickle.dumps(before))
+        plant.step(_random_actions(plant.action_space, 1, 0)[0])
+        assert _same(before, copy)
+
+    def test_actions_outside_the_space_are_rejected(self, plant):
+        plant.reset(0)
+        space = plant.action_space
+        bad = [float("nan")] + (
+            [space.high + 1.0, space.low - 1.0] if isinstance(space, Box) else [space.n, -1, 0.5]
+        )
+        for action in bad:
+            with pytest.raises(ModelError, match=r"outside the box|not one of the integers"):
+                plant.step(action)
+
+    def test_step_after_the_end_is_an_error(self, plant):
+        plant.reset(0)
+        for a in _random_actions(plant.action_space, self.episode_steps, 1):
+            result = plant.step(a)
+            if result.terminated or result.truncated:
+                break
+        else:
+            pytest.fail(f"{self.env_id} did not end within {self.episode_steps} steps")
+        with pytest.raises(ModelError, match="step after the episode ended"):
+            plant.step(a)
+
+    def test_timing_and_tau_defaults(self, plant):
+        assert plant.control_period > 0.0
+        lo, hi = plant.tau_range
+        assert 1 <= lo <= hi
+
+    def test_model_builds_in_a_fresh_process_from_plain_data(self, plant):
+        ctx = multiprocessing.get_context("spawn")
+        with ctx.Pool(1) as pool:
+            described = pool.apply(_build_and_describe, (pickle.dumps(plant.model_spec),))
+        assert described == repr(plant.action_space)
+
+
+class ModelContract:
+    env_id: ClassVar[str]
+    options: ClassVar[dict[str, Any]] = {}
+    steps: ClassVar[int] = 300
+
+    @pytest.fixture
+    def plant_and_model(self):
+        p = plants.make(self.env_id, **self.options)
+        yield p, p.model_spec.build()
+        p.close()
+
+    def bad_states(self) -> list[Any]:
+        return [np.zeros(17), np.array([np.nan] * 2), "not a state"]
+
+    def test_model_reproduces_the_deterministic_plant(self, plant_and_model):
+        plant, model = plant_and_model
+        assert plant.exact
+        state = plant.reset(5)
+        for i, a in enumerate(_random_actions(plant.action_space, self.steps, 2)):
+            predicted, reward, done = model.step(state, a)
+            result = plant.step(a)
+            state = plant.state()
+            assert _same(predicted, state), f"state differs after step {i}"
+            assert reward == result.reward, (i, reward, result.reward)
+            assert done == result.terminated
+            if result.terminated or result.truncated:
+                state = plant.reset(6 + i)
+
+    def test_step_leaves_its_input_alone(self, plant_and_model):
+        plant, model = plant_and_model
+        state = plant.reset(0)
+        copy = pickle.loads(pickle.dumps(state))
+        model.step(state, _random_actions(plant.action_space, 1, 3)[0])
+        assert _same(state, copy)
+
+    def test_bad_states_are_rejected(self, plant_and_model):
+        plant, model = plant_and_model
+        action = _random_actions(plant.action_space, 1, 4)[0]
+        for bad in self.bad_states():
+            with pytest.raises(ModelError):
+                model.step(bad, action)

@@ -1,0 +1,152 @@
+"""Every plant obeys the contracts; noise, mismatch, stickiness and the registry."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+import pytest
+from contracts import ModelContract, PlantContract
+
+import plants
+from anytime_mcts import ConfigError, ModelError, preset
+from anytime_mcts.runtime import run_episode_inline, ssp_factory
+
+pytestmark = pytest.mark.filterwarnings("ignore::plants.SlowModelWarning")
+
+
+class TestPendulum(PlantContract, ModelContract):
+    env_id = "Pendulum-v1"
+
+
+class TestMountainCarContinuous(PlantContract, ModelContract):
+    env_id = "MountainCarContinuous-v0"
+    episode_steps = 1000
+
+
+class TestAcrobot(PlantContract, ModelContract):
+    env_id = "Acrobot-v1"
+    options: ClassVar[dict[str, Any]] = {"max_episode_steps": 50}
+    steps = 120
+
+
+class TestCartPole(PlantContract, ModelContract):
+    env_id = "CartPole-v1"
+    steps = 200
+
+
+class TestPong(PlantContract, ModelContract):
+    env_id = "ALE/Pong-v5"
+    options: ClassVar[dict[str, Any]] = {"sticky": 0.0, "max_frames": 500}
+    distinct_starts = False  # the game starts the same; seeds drive only the sticky draws
+    steps = 150
+
+    def bad_states(self):
+        plant = plants.make(self.env_id, **self.options)
+        good = plant.reset(0)
+        plant.close()
+        return [good[:100], good[:-7] + b"garbage", np.zeros(3), "pong"]
+
+
+def test_corrupted_ale_state_says_so():
+    model = plants.make("ALE/Pong-v5", sticky=0.0).model_spec.build()
+    with pytest.raises(ModelError, match=r"corrupted ALE state \(5 bytes\): its CRC-32"):
+        model.step(b"12345", 0)
+    good = plants.make("ALE/Pong-v5", sticky=0.0).reset(0)
+    flipped = bytearray(good)
+    flipped[len(good) // 2] ^= 1
+    with pytest.raises(ModelError, match="CRC-32 does not match"):
+        model.step(bytes(flipped), 0)
+
+
+def test_ale_base_step_is_frame_skip_frames_and_period_follows():
+    plant = plants.make("ALE/Freeway-v5", frame_skip=4, sticky=0.0)
+    plant.reset(0)
+    ale = plant.env.unwrapped.ale
+    before = ale.getEpisodeFrameNumber()
+    plant.step(0)
+    assert ale.getEpisodeFrameNumber() - before == 4
+    assert plant.control_period == pytest.approx(4 / 60)
+    assert plant.planning["depth"] == 300 // 4
+
+
+def test_sticky_plant_drifts_from_its_model_and_corrections_follow():
+    cfg = preset("pw", depth=6)  # uniformly proposed actions change often
+    results = {}
+    for sticky in (0.0, 0.5):
+        plant = plants.make("ALE/Freeway-v5", sticky=sticky, max_frames=2000)
+        model = plant.model_spec.build()
+        r = run_episode_inline(
+            plant, model, ssp_factory(cfg), sims_per_step=3, seed=0, max_steps=60
+        )
+        results[sticky] = r.corrections
+        plant.close()
+    assert results[0.0] == 0
+    assert results[0.5] > 0
+
+
+def test_actuator_noise_and_parameter_mismatch_make_the_plant_differ():
+    nominal = plants.make("Pendulum-v1")
+    noisy = plants.make("Pendulum-v1", actuator_noise=0.3)
+    heavy = plants.make("Pendulum-v1", params={"m": 1.5})
+    assert nominal.exact and not noisy.exact and not heavy.exact
+    starts = {id(p): p.reset(3) for p in (nominal, noisy, heavy)}
+    assert all(np.array_equal(s, starts[id(nominal)]) for s in starts.values())
+    for _ in range(20):
+        for p in (nominal, noisy, heavy):
+            p.step(1.0)
+    assert not np.array_equal(nominal.state(), noisy.state())
+    assert not np.array_equal(nominal.state(), heavy.state())
+    # Noise is seeded by reset: the same seed repeats the same noisy run.
+    noisy.reset(3)
+    again = [noisy.step(1.0).reward for _ in range(5)]
+    noisy.reset(3)
+    assert again == [noisy.step(1.0).reward for _ in range(5)]
+    model = nominal.model_spec.build()
+    r = run_episode_inline(
+        noisy,
+        model,
+        ssp_factory(preset("ssp", depth=20)),
+        sims_per_step=5,
+        seed=0,
+        max_steps=30,
+    )
+    assert r.corrections > 0
+
+
+def test_bad_plant_options_are_named():
+    with pytest.raises(ConfigError, match=r"has no parameter 'mass'; settable: .*m"):
+        plants.make("Pendulum-v1", params={"mass": 2.0})
+    with pytest.raises(ConfigError, match="actuator_noise needs continuous actions"):
+        plants.make("CartPole-v1", actuator_noise=0.1)
+    with pytest.raises(ConfigError, match="unexpected keyword argument 'sticky'"):
+        plants.make("Pendulum-v1", sticky=0.1)
+    with pytest.raises(ConfigError, match=r"sticky is 1.5; allowed: 0 <= sticky < 1"):
+        plants.make("ALE/Pong-v5", sticky=1.5)
+    with pytest.raises(ConfigError, match=r"unknown plant 'ALE/Pongg-v5'.*ALE/Pong-v5"):
+        plants.make("ALE/Pongg-v5")
+
+
+def test_generic_model_warns_once_and_the_fast_models_stay_default():
+    import plants._registry as registry
+
+    registry._warned.discard("Acrobot-v1")
+    with pytest.warns(plants.SlowModelWarning, match="Acrobot-v1 has no fast model"):
+        plants.make("Acrobot-v1")
+    plants.make("Acrobot-v1")  # no second warning (filterwarnings=error would raise)
+    assert plants.make("Pendulum-v1").model_spec.factory == "plants.classic:pendulum_model"
+
+
+def test_a_user_registers_a_model_in_a_few_lines():
+    plants.register(
+        "CartPole-v1",
+        "plants.generic:state_codec_model",
+        tau_range=(1, 4),
+        planning={"depth": 30},
+    )
+    try:
+        plant = plants.make("CartPole-v1")
+        assert plant.tau_range == (1, 4) and plant.planning == {"depth": 30}
+        assert plant.model_spec.factory == "plants.generic:state_codec_model"
+    finally:
+        plants._registry._REGISTRY.pop("CartPole-v1")
