@@ -233,7 +233,10 @@ def compact(tree: Tree, new_root: int) -> Tree:
     node_i[:, N_HOO_CELL] = remap(node_i[:, N_HOO_CELL], cell_map)
     node_i[0, N_PARENT] = NO_NODE
     node_i[0, N_HOO_CELL] = NO_CELL
-    kids = remap(tree.kids[keep_n], node_map)
+    # Slots past a node's live children hold stale ids (pruned, or from before a reset).
+    kids = tree.kids[keep_n]
+    live = np.arange(kids.shape[1])[None, :] < node_i[:, N_CHILDREN][:, None]
+    kids = remap(np.where(live, kids, NO_NODE), node_map)
     cell_i = tree.cell_i[keep_c].copy()
     cell_i[:, C_FIRST_CHILD] = remap(cell_i[:, C_FIRST_CHILD], cell_map)
     cell_i[:, C_EDGE] = remap(cell_i[:, C_EDGE], node_map)

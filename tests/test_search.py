@@ -197,3 +197,15 @@ def test_config_validation(changes, message):
 def test_unknown_preset_lists_the_known_ones():
     with pytest.raises(ConfigError, match="allowed: pw, pw_hoot, ssp, uct"):
         preset("hoot")
+
+
+def test_advance_after_a_reset_ignores_stale_child_slots(peak_model):
+    planner = SSPPlanner(peak_model, SSPConfig(depth=10, max_children=4), seed=0)
+    planner.reset(np.zeros(1))
+    planner.improve(3000)  # a big tree whose child slots stay filled
+    planner.reset(np.zeros(1))  # a small new tree over the same arrays
+    planner.improve(5)
+    d = planner.decide()
+    assert planner.advance(d)
+    planner.improve(50)
+    assert planner.decide().visits > 0
