@@ -6,6 +6,7 @@ import argparse
 import json
 import statistics
 import sys
+import warnings
 from typing import Any
 
 from ._config import PRESETS, SSPConfig, preset
@@ -214,9 +215,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _show_warning(message: Warning | str, category: type[Warning], *_: Any, **__: Any) -> None:
+    print(f"anytime-mcts: warning: {message}", file=sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if argv is None:  # the console script: warnings as one line each, no source excerpt
+        warnings.showwarning = _show_warning
     try:
         code: int = args.func(args)
     except AnytimeMCTSError as err:
