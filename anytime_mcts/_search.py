@@ -256,6 +256,8 @@ def random_actions(rng, params_f, params_i, k):
     return out
 
 
+# The kernels below take the model's step kernel as an argument; numba keys such a
+# specialization on the dispatcher object, so they are compiled once per process (warmup_s).
 @numba.njit(nogil=True)
 def _hold(step, state, action, steps, gamma):
     """Apply ``action`` for ``steps`` base steps in place; (discounted reward, steps, terminal)."""

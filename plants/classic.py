@@ -7,13 +7,12 @@ precision, so states and rewards agree bit for bit.
 
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
 import math
 from typing import Any
 
 import numba
 import numpy as np
+from numba import types
 
 from anytime_mcts import Box, ModelError
 
@@ -23,17 +22,13 @@ _F32 = np.float32
 
 # gymnasium squares with NumPy's scalar ``**``, which calls the C library's pow and powf; those
 # are not always correctly rounded (they can differ from x * x by one ulp), so the model calls
-# the same functions to agree bit for bit.
-_libm = ctypes.CDLL(ctypes.util.find_library("m"))
-_pow = _libm.pow
-_pow.argtypes = [ctypes.c_double, ctypes.c_double]
-_pow.restype = ctypes.c_double
-_powf = _libm.powf
-_powf.argtypes = [ctypes.c_float, ctypes.c_float]
-_powf.restype = ctypes.c_float
+# the same functions to agree bit for bit. The exponent is computed at run time (2 + 0 * x)
+# because LLVM would rewrite pow(x, 2.0) with a constant exponent into x * x.
+_pow = types.ExternalFunction("pow", types.float64(types.float64, types.float64))
+_powf = types.ExternalFunction("powf", types.float32(types.float32, types.float32))
 
 
-@numba.njit(nogil=True)  # not cached: it calls powf through a ctypes pointer
+@numba.njit(cache=True, nogil=True)
 def pendulum_step(state, action, out):
     """gymnasium Pendulum-v1 (g = 10): state (theta, theta_dot) float64, action torque."""
     th = state[0]
@@ -41,7 +36,8 @@ def pendulum_step(state, action, out):
     u = min(max(_F32(action), _F32(-2.0)), _F32(2.0))
     th_n = ((th + np.pi) % (2 * np.pi)) - np.pi
     # 0.001 * u**2 and 3 / (m l**2) * u are float32 in gymnasium (u is float32).
-    costs = _pow(th_n, 2.0) + 0.1 * _pow(thdot, 2.0) + np.float64(_F32(0.001) * _powf(u, _F32(2.0)))
+    two = 2.0 + 0.0 * th
+    costs = _pow(th_n, two) + 0.1 * _pow(thdot, two) + np.float64(_F32(0.001) * _powf(u, _F32(two)))
     newthdot = thdot + (15.0 * np.sin(th) + np.float64(_F32(3.0) * u)) * 0.05
     newthdot = min(max(newthdot, -8.0), 8.0)
     out[0] = th + newthdot * 0.05
@@ -147,3 +143,4 @@ def pendulum_model() -> _ClassicModel:
 def mountain_car_model() -> _ClassicModel:
     """The planning model of MountainCarContinuous-v0 (force in [-1, 1])."""
     return _ClassicModel(mountain_car_step, -1.0, 1.0, "MountainCarContinuous-v0")
+
