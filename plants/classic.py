@@ -24,8 +24,8 @@ _F32 = np.float32
 # are not always correctly rounded (they can differ from x * x by one ulp), so the model calls
 # the same functions to agree bit for bit. The exponent is computed at run time (2 + 0 * x)
 # because LLVM would rewrite pow(x, 2.0) with a constant exponent into x * x.
-_pow = types.ExternalFunction("pow", types.float64(types.float64, types.float64))
-_powf = types.ExternalFunction("powf", types.float32(types.float32, types.float32))
+_pow: Any = types.ExternalFunction("pow", types.float64(types.float64, types.float64))
+_powf: Any = types.ExternalFunction("powf", types.float32(types.float32, types.float32))
 
 
 @numba.njit(cache=True, nogil=True)
