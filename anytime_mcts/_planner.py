@@ -147,6 +147,10 @@ class SSPPlanner:
         T.set_root(self._tree, state)
         self._sims_since_root = 0
 
+    def correct(self, state: Any) -> None:
+        """The plant is not where the tree predicted: search from ``state`` (a rebuild)."""
+        self.reset(state)
+
     def improve(self, simulations: int | None = None, budget: Budget | None = None) -> int:
         """Run up to ``simulations`` simulations, stopping early when ``budget`` is exhausted.
 

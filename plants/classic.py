@@ -143,4 +143,3 @@ def pendulum_model() -> _ClassicModel:
 def mountain_car_model() -> _ClassicModel:
     """The planning model of MountainCarContinuous-v0 (force in [-1, 1])."""
     return _ClassicModel(mountain_car_step, -1.0, 1.0, "MountainCarContinuous-v0")
-

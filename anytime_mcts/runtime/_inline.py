@@ -9,13 +9,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
 from .._config import SSPConfig
 from .._errors import ConfigError
 from .._model import Model
 from .._planner import SSPPlanner
 from ._plant import Plant
+from ._protocol import AnytimePlanner
+from ._session import Hold, PlannerSession
 
 
 @dataclass(frozen=True, slots=True)
@@ -44,7 +44,7 @@ class EpisodeResult:
         }
 
 
-PlannerFactory = Callable[[Model, int], SSPPlanner]
+PlannerFactory = Callable[[Model, int], AnytimePlanner]
 
 
 def ssp_factory(config: SSPConfig) -> PlannerFactory:
@@ -66,71 +66,30 @@ def run_episode_inline(
     max_steps: int | None = None,
     on_step: Callable[[int, Any, float], None] | None = None,
 ) -> EpisodeResult:
-    """Run one episode with the simulated clock, planner and plant in lockstep.
-
-    Budget rule: the first decision gets ``sims_per_step`` simulations while the plant waits;
-    while decision i-1 executes for tau_{i-1} base steps, decision i is searched from the
-    state predicted at its end, ``sims_per_step`` simulations during each base step.
-
-    Corrections: after every plant step the observed state is compared with the model's
-    prediction; on a mismatch the root is re-predicted from the observation and the tree
-    rebuilt. A rebuild on the last step of an edge leaves the new tree no simulation: that
-    decision is missed, and the plant holds the action one more base step (the runtime's
-    default miss policy) while the planner searches from the state after it.
-    """
+    """Run one episode with the simulated clock, planner and plant in lockstep in this
+    process (the budget and correction rules are :class:`PlannerSession`'s)."""
     if sims_per_step < 1:
         raise ConfigError(f"sims_per_step is {sims_per_step}; allowed: an integer >= 1")
     state = plant.reset(seed)
-    planner = make_planner(model, seed)
-    planner.reset(state)
-    planner.improve(sims_per_step)
-    decision = planner.decide()
-    total, steps, decisions, corrections, misses = 0.0, 0, 1, 0, 0
-    taus: Counter[int] = Counter()
-    terminated = False
+    session = PlannerSession(make_planner(model, seed), model, sims_per_step)
+    decision = session.start(state)
+    taus: Counter[int] = Counter([decision.tau])
+    total, steps = 0.0, 0
     while True:
-        taus[decision.tau] += 1
-        action = decision.action
-        planner.advance(decision)
-        predicted = state
-        left = decision.tau
-        while left > 0:
-            planner.improve(sims_per_step)
-            result = plant.step(action)
-            left -= 1
-            total += result.reward
-            steps += 1
-            if on_step is not None:
-                on_step(steps, action, result.reward)
-            terminated = result.terminated
-            if result.terminated or result.truncated or steps == max_steps:
-                return EpisodeResult(
-                    seed, total, steps, decisions, dict(taus), corrections, misses, terminated
-                )
-            predicted, _, _ = model.step(predicted, action)
-            state = plant.state()
-            if not _same(state, predicted):
-                corrections += 1
-                predicted = state
-                planner.reset(_predict(model, state, action, left))
-            if left == 0 and not planner.can_decide:
-                misses += 1
-                left = 1
-                planner.reset(_predict(model, state, action, 1))
-        decision = planner.decide()
-        decisions += 1
-
-
-def _predict(model: Model, state: Any, action: Any, steps: int) -> Any:
-    for _ in range(steps):
-        state, _, _ = model.step(state, action)
-    return state
-
-
-def _same(a: Any, b: Any) -> bool:
-    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
-        return bool(np.array_equal(a, b))
-    return bool(a == b)
+        session.think()
+        result = plant.step(session.action)
+        total += result.reward
+        steps += 1
+        if on_step is not None:
+            on_step(steps, session.action, result.reward)
+        if result.terminated or result.truncated or steps == max_steps:
+            return EpisodeResult(
+                seed, total, steps, session.decisions, dict(taus), session.corrections,
+                session.misses, result.terminated,
+            )  # fmt: skip
+        outcome = session.observe(plant.state())
+        if outcome is not None and not isinstance(outcome, Hold):
+            taus[outcome.tau] += 1
 
 
 # Two-sided 97.5% quantiles of Student's t for 1..30 degrees of freedom.

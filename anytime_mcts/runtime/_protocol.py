@@ -1,0 +1,79 @@
+"""The calls a runtime worker makes on a planner: SSP-MCTS is one implementation."""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
+
+from .._errors import ConfigError
+from .._model import Model
+from .._planner import Budget
+
+
+@runtime_checkable
+class DecisionLike(Protocol):
+    """What a planner decides: hold ``action`` for ``tau`` base steps."""
+
+    @property
+    def action(self) -> Any: ...
+
+    @property
+    def tau(self) -> int: ...
+
+
+@runtime_checkable
+class AnytimePlanner(Protocol):
+    """An anytime planner the runtime can drive.
+
+    The worker calls ``reset`` at the start of an episode, ``improve`` whenever it has time
+    (a number of simulations in simulated-clock mode, a deadline budget in real-clock mode),
+    ``decide`` when the plant needs the next (action, tau), ``advance`` right after, to move
+    to the state predicted at the end of that edge, and ``correct`` when the plant's state
+    differed from the prediction (the argument is the re-predicted root). ``can_decide`` is
+    False while there is nothing to decide on (then the plant applies its miss policy).
+    """
+
+    def reset(self, state: Any) -> None: ...
+
+    def improve(self, simulations: int | None = None, budget: Budget | None = None) -> int: ...
+
+    def decide(self) -> DecisionLike: ...
+
+    def advance(self, decision: Any, observed_state: Any = None) -> bool: ...
+
+    def correct(self, state: Any) -> None: ...
+
+    @property
+    def can_decide(self) -> bool: ...
+
+
+@dataclass(frozen=True, slots=True)
+class PlannerSpec:
+    """How to build a planner in a worker from plain data: ``module:function`` called as
+    ``function(model, seed, **kwargs)``."""
+
+    factory: str
+    kwargs: dict[str, Any] = field(default_factory=dict)
+
+    def build(self, model: Model, seed: int) -> AnytimePlanner:
+        module_name, _, func_name = self.factory.partition(":")
+        if not func_name:
+            raise ConfigError(f"planner factory {self.factory!r} is not 'module:function'")
+        func = getattr(importlib.import_module(module_name), func_name)
+        planner: AnytimePlanner = func(model, seed, **self.kwargs)
+        return planner
+
+
+def ssp_planner(model: Model, seed: int, **config: Any) -> AnytimePlanner:
+    """Factory of :class:`PlannerSpec` for SSP-MCTS; ``config`` are SSPConfig fields."""
+    from .._config import SSPConfig
+    from .._planner import SSPPlanner
+
+    return SSPPlanner(model, SSPConfig(**config), seed=seed)
+
+
+def ssp_spec(config: Any) -> PlannerSpec:
+    """The PlannerSpec of SSP-MCTS with ``config`` (an SSPConfig)."""
+    fields = {k: getattr(config, k) for k in config.__dataclass_fields__}
+    return PlannerSpec("anytime_mcts.runtime._protocol:ssp_planner", fields)
