@@ -30,6 +30,7 @@ class EpisodeResult:
     corrections: int  # tree rebuilds after the plant differed from the prediction
     misses: int  # decisions not ready in time (the plant held the action one more step)
     terminated: bool  # the plant reported termination (MountainCar: the goal)
+    restarts: int = 0  # worker restarts during the run, up to the end of this episode
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -40,6 +41,7 @@ class EpisodeResult:
             "tau_hist": {str(k): v for k, v in sorted(self.tau_hist.items())},
             "corrections": self.corrections,
             "misses": self.misses,
+            "restarts": self.restarts,
             "terminated": self.terminated,
         }
 

@@ -65,6 +65,7 @@ class PlannerSession:
         self.misses = 0
         self.decisions = 0
         self.simulations = 0  # since the current decision began
+        self.decision_sims = 0  # simulations behind the newest decision
         self.action: Any = None
         self._left = 0
         self._predicted: Any = None
@@ -106,5 +107,6 @@ class PlannerSession:
         self._left = int(decision.tau)
         self._predicted = state
         self.planner.advance(decision)
+        self.decision_sims = self.simulations
         self.simulations = 0
         return decision

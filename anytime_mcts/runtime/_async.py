@@ -1,0 +1,430 @@
+"""The asynchronous runtime: an asyncio plant loop and a planner in a worker process.
+
+The plant loop owns the shared memory and the workers. With the real clock it ticks
+against absolute deadlines and never waits for the worker: at the end of an edge it takes
+the newest decision, or applies the miss policy. With the simulated clock it runs in
+lockstep with the worker, which makes the run the inline run.
+
+Late decisions are re-targeted: a decision that arrives after its edge should have begun
+starts at the next decision point, and the worker re-roots its tree from the observations.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import multiprocessing
+import signal
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import IO, Any, Literal
+
+from clocks import RealClock
+
+from .._errors import AnytimeMCTSError, ConfigError
+from .._spaces import Discrete
+from ._channel import (
+    CMD_RESET,
+    CMD_STOP,
+    CMD_TAKEOVER,
+    REPLY_DECISION,
+    REPLY_HOLD,
+    Channel,
+    Control,
+    Observation,
+    Reply,
+    encode_state,
+    spin_then_wait,
+)
+from ._inline import EpisodeResult
+from ._plant import Plant
+from ._protocol import PlannerSpec
+from ._telemetry import StepRow, Telemetry
+from ._worker import ALL_WORKERS, WorkerConfig, worker_main
+
+MissPolicy = Literal["hold", "noop"] | Callable[[Any], Any]
+
+
+class WorkerLost(AnytimeMCTSError):
+    """No worker could be started to continue the run."""
+
+
+@dataclass(frozen=True, slots=True)
+class RuntimeConfig:
+    """How the runtime runs a plant and a planner.
+
+    Attributes:
+        clock: ``"sim"`` (simulations gate time, deterministic) or ``"real"`` (wall time).
+        sims_per_step: Simulated clock: simulations per base step.
+        loop: ``"uvloop"`` or ``"asyncio"``.
+        scale: Real clock: plant seconds per wall second (0.25 runs at quarter speed).
+        period: Plant seconds per base step; None takes the plant's control period.
+        margin: Real clock: plant seconds before a deadline at which the worker publishes;
+            None is 10% of the period.
+        miss_policy: What the plant does when no decision is ready at the end of an edge:
+            ``"hold"`` the previous action one more step, ``"noop"`` (action 0 or the middle
+            of the box), or a function of the previous action.
+        tolerance: Largest state difference that is not a correction (0: any difference).
+        standby: Keep a warmed-up spare worker so that a lost worker is replaced at once.
+        max_steps: Cut every episode after this many base steps.
+    """
+
+    clock: Literal["sim", "real"] = "real"
+    sims_per_step: int = 100
+    loop: Literal["uvloop", "asyncio"] = "uvloop"
+    scale: float = 1.0
+    period: float | None = None
+    margin: float | None = None
+    miss_policy: MissPolicy = "hold"
+    tolerance: float = 0.0
+    standby: bool = True
+    max_steps: int | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.clock not in ("sim", "real"):
+            raise ConfigError(f"clock is {self.clock!r}; allowed: sim, real")
+        if self.loop not in ("uvloop", "asyncio"):
+            raise ConfigError(f"loop is {self.loop!r}; allowed: uvloop, asyncio")
+        if self.sims_per_step < 1:
+            raise ConfigError(f"sims_per_step is {self.sims_per_step}; allowed: >= 1")
+        if not self.scale > 0:
+            raise ConfigError(f"scale is {self.scale}; allowed: > 0")
+        if self.period is not None and not self.period > 0:
+            raise ConfigError(f"period is {self.period}; allowed: > 0 seconds")
+        if not (callable(self.miss_policy) or self.miss_policy in ("hold", "noop")):
+            raise ConfigError(
+                f"miss_policy is {self.miss_policy!r}; allowed: hold, noop, a function"
+            )
+
+
+@dataclass
+class _WorkerProc:
+    id: int
+    process: Any
+    ready: Any  # set once the worker has built and compiled its planner
+    wake: Any  # the worker sleeps on it; the plant posts it after each message
+
+
+class Runtime:
+    """Runs episodes of ``plant`` planned by ``planner`` in a worker process.
+
+    Use as a context manager: leaving it stops the workers and releases the shared memory,
+    whatever happened.
+    """
+
+    def __init__(
+        self,
+        plant: Plant,
+        planner: PlannerSpec,
+        config: RuntimeConfig,
+        telemetry: IO[str] | None = None,
+    ) -> None:
+        self.plant = plant
+        self.planner = planner
+        self.config = config
+        self.telemetry = Telemetry(telemetry)
+        self.period = config.period or plant.control_period
+        self.margin = config.margin if config.margin is not None else 0.1 * self.period
+        self.clock = RealClock(config.scale)
+        start_state = plant.reset(0)
+        _kind, blob = encode_state(start_state)
+        self._state_cap = max(64, 2 * len(blob))
+        self._warm_state = start_state
+        self._ctx = multiprocessing.get_context("spawn")
+        self.channel = Channel.create(self._state_cap)
+        self.to_plant = self._ctx.Semaphore(0)
+        self._next_id = 1
+        self.active: _WorkerProc | None = None
+        self.spare: _WorkerProc | None = None
+        self.restarts = 0
+        self.episode_id = 0
+        self._closed = False
+        try:
+            self.active = self._spawn()
+            if config.standby:
+                self.spare = self._spawn()
+            self._await_ready(self.active)
+        except BaseException:
+            self.close()
+            raise
+
+    # -- workers ---------------------------------------------------------------------------
+
+    def _spawn(self) -> _WorkerProc:
+        wid = self._next_id
+        self._next_id += 1
+        cfg = WorkerConfig(
+            channel=self.channel.name,
+            state_cap=self._state_cap,
+            model=self.plant.model_spec,
+            planner=self.planner,
+            worker_id=wid,
+            scale=self.config.scale,
+            origin=self.clock.origin,
+            period=self.period,
+            margin=self.margin,
+            tolerance=self.config.tolerance,
+        )
+        ready, wake = self._ctx.Event(), self._ctx.Semaphore(0)
+        proc = self._ctx.Process(
+            target=worker_main,
+            args=(cfg, wake, self.to_plant, ready, self._warm_state),
+            name=f"anytime-mcts-worker-{wid}",
+            daemon=True,
+        )
+        proc.start()
+        return _WorkerProc(wid, proc, ready, wake)
+
+    def _await_ready(self, w: _WorkerProc) -> None:
+        """Wait while the worker builds its model and compiles its planner."""
+        while not w.ready.wait(0.05):
+            if not w.process.is_alive():
+                raise WorkerLost(
+                    f"worker {w.id} exited with code {w.process.exitcode} while starting"
+                )
+
+    def _replace_worker(self) -> _WorkerProc:
+        """The active worker is gone: promote the spare (or start one) and order another."""
+        dead = self.active
+        assert dead is not None
+        self.restarts += 1
+        self.telemetry.event("worker_lost", worker=dead.id, exitcode=dead.process.exitcode)
+        if self.spare is not None and self.spare.process.is_alive():
+            new, self.spare = self.spare, None
+        else:
+            new = self._spawn()
+        self._await_ready(new)
+        self.active = new
+        if self.config.standby:
+            self.spare = self._spawn()
+        self.telemetry.event("worker_started", worker=new.id)
+        return new
+
+    def _alive(self) -> bool:
+        return self.active is not None and self.active.process.is_alive()
+
+    # -- messages --------------------------------------------------------------------------
+
+    def _control(self, command: int, seed: int, step: int, worker: int | None = None) -> None:
+        assert self.active is not None
+        self.channel.send_control(
+            Control(
+                episode=self.episode_id,
+                seed=seed,
+                command=command,
+                worker=self.active.id if worker is None else worker,
+                real_clock=self.config.clock == "real",
+                t0=self.clock.now(),
+                sims_per_step=self.config.sims_per_step,
+                step=step,
+            )
+        )
+        self.active.wake.release()
+
+    def _publish(self, step: int, state: Any, action: float, reward: float, done: bool,
+                 edge_id: int, edge_end: int, time: float) -> None:  # fmt: skip
+        self.channel.send_observation(
+            Observation(self.episode_id, step, action, reward, done, edge_id, edge_end, time, state)
+        )
+        if self.config.clock == "sim" and self.active is not None:
+            self.active.wake.release()
+
+    def _reply_for(self, step: int) -> Reply | None:
+        _, r = self.channel.read_reply()
+        if (
+            r.episode == self.episode_id
+            and self.active is not None
+            and r.worker == self.active.id
+            and r.for_step == step
+        ):
+            return r
+        return None
+
+    def _wait_reply(self, step: int) -> Reply | None:
+        """Block until the active worker answers for ``step`` (None if it died)."""
+        got: list[Reply] = []
+
+        def ready() -> bool:
+            r = self._reply_for(step)
+            if r is not None:
+                got.append(r)
+            return bool(got)
+
+        if spin_then_wait(ready, self.to_plant, self._alive):
+            return got[0]
+        return None
+
+    def _newest_decision(self, after_id: int) -> Reply | None:
+        _, r = self.channel.read_reply()
+        ok = (
+            r.episode == self.episode_id
+            and r.kind == REPLY_DECISION
+            and r.decision_id > after_id
+            and self.active is not None
+            and r.worker == self.active.id
+        )
+        return r if ok else None
+
+    def _miss_action(self, previous: float) -> float:
+        policy = self.config.miss_policy
+        if policy == "hold":
+            return previous
+        if policy == "noop":
+            space = self.plant.action_space
+            return 0.0 if isinstance(space, Discrete) else 0.5 * (space.low + space.high)
+        assert callable(policy)
+        return float(policy(previous))
+
+    def _to_plant(self, action: float) -> Any:
+        return int(action) if isinstance(self.plant.action_space, Discrete) else float(action)
+
+    # -- one episode -----------------------------------------------------------------------
+
+    async def episode(self, seed: int) -> EpisodeResult:
+        """Run one episode; the plant keeps running through worker faults."""
+        real = self.config.clock == "real"
+        self.episode_id += 1
+        plant, clock = self.plant, self.clock
+        state = plant.reset(seed)
+        # Time of tick 0: the plant gives the first decision one period while it waits.
+        self._publish(0, state, math.nan, 0.0, False, 0, 0, clock.now() + self.period)
+        self._control(CMD_RESET, seed, 0)
+        first = await self._first_decision(0, seed)
+        taus: Counter[int] = Counter([first.tau])
+        action, edge_id, edge_end, edge_tau, sims = (
+            first.action,
+            first.decision_id,
+            first.tau,
+            first.tau,
+            first.sims,
+        )
+        decisions, misses, corrections, total = 1, 0, 0, 0.0
+        t_start = clock.now()
+        k = 0
+        while True:
+            lateness = 0.0
+            if real:
+                lateness = await clock.sleep_until(t_start + k * self.period)
+                if not self._alive():
+                    self._replace_worker()
+                    self._control(CMD_TAKEOVER, seed, k)
+                if k == edge_end:
+                    r = self._newest_decision(edge_id)
+                    if r is not None:
+                        action, edge_id, edge_tau, sims = r.action, r.decision_id, r.tau, r.sims
+                        edge_end = k + r.tau
+                        decisions += 1
+                        taus[r.tau] += 1
+                        corrections = r.corrections
+                    else:
+                        misses += 1
+                        action = self._miss_action(action)
+                        edge_end = k + 1
+            result = plant.step(self._to_plant(action))
+            k += 1
+            total += result.reward
+            done = result.terminated or result.truncated or k == self.config.max_steps
+            self._publish(k, plant.state(), action, result.reward, done, edge_id, edge_end,
+                          t_start + k * self.period)  # fmt: skip
+            self.telemetry.row(
+                StepRow(
+                    self.episode_id,
+                    t_start + k * self.period if real else float(k * self.period),
+                    k,
+                    float(action),
+                    edge_tau,
+                    sims,
+                    1000.0 * lateness,
+                    result.reward,
+                    misses,
+                    corrections,
+                    self.restarts,
+                )
+            )
+            if done:
+                return EpisodeResult(
+                    seed, total, k, decisions, dict(taus), corrections, misses,
+                    result.terminated, restarts=self.restarts,
+                )  # fmt: skip
+            if not real:
+                r = self._wait_reply(k)
+                if r is None:  # the worker died: a new one starts from this state
+                    self._replace_worker()
+                    self._control(CMD_TAKEOVER, seed, k)
+                    r = await self._first_decision(k, seed)
+                corrections = r.corrections
+                if r.kind == REPLY_HOLD:
+                    misses += 1
+                    edge_end = k + 1
+                elif r.kind == REPLY_DECISION:
+                    action, edge_id, edge_tau, sims = r.action, r.decision_id, r.tau, r.sims
+                    edge_end = k + r.tau
+                    decisions += 1
+                    taus[r.tau] += 1
+            elif k % 16 == 0:
+                await asyncio.sleep(0)  # let the loop run signal handlers in lockstep mode
+
+    async def _first_decision(self, step: int, seed: int) -> Reply:
+        """The plant waits for the decision that starts at ``step``."""
+        while True:
+            r = self._wait_reply(step)
+            if r is not None and r.kind == REPLY_DECISION:
+                return r
+            if r is None:
+                self._replace_worker()
+                self._control(CMD_TAKEOVER if step else CMD_RESET, seed, step)
+
+    # -- running ---------------------------------------------------------------------------
+
+    def run(self, episodes: int, seed: int) -> list[EpisodeResult]:
+        """Run ``episodes`` episodes on the configured event loop, seeds ``seed``, ``seed+1``...
+
+        SIGINT and SIGTERM stop the run within a second; the shared memory is released.
+        """
+
+        async def main() -> list[EpisodeResult]:
+            loop = asyncio.get_running_loop()
+            task = asyncio.current_task()
+            assert task is not None
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                loop.add_signal_handler(sig, task.cancel)
+            try:
+                return [await self.episode(seed + i) for i in range(episodes)]
+            finally:
+                for sig in (signal.SIGINT, signal.SIGTERM):
+                    loop.remove_signal_handler(sig)
+
+        if self.config.loop == "uvloop":
+            import uvloop
+
+            return uvloop.run(main())
+        return asyncio.run(main())
+
+    def close(self) -> None:
+        """Stop every worker and release the shared memory (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        procs = [w for w in (self.active, self.spare) if w is not None]
+        with contextlib.suppress(Exception):
+            self.channel.send_control(
+                Control(self.episode_id, 0, CMD_STOP, ALL_WORKERS, False, 0.0, 1, 0)
+            )
+            for w in procs:
+                w.wake.release()
+        for w in procs:
+            w.process.join(timeout=0.5)
+            if w.process.is_alive():
+                w.process.kill()
+                w.process.join(timeout=0.5)
+        self.telemetry.flush()
+        self.channel.close()
+
+    def __enter__(self) -> Runtime:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,269 @@
+"""Fixed-layout messages in one shared-memory segment, each slot behind a sequence word.
+
+Writer: bump the sequence to odd, write the fields, bump it to even. Reader: read the
+sequence, copy the fields, read the sequence again; a torn read (odd, or changed) is retried.
+This relies on x86-64 keeping stores in order (total store order), as CPython and NumPy
+write them one after the other. No pickling on the hot path: fields are packed with
+``struct`` and states are raw bytes.
+
+One owner (the plant side) creates and unlinks the segment; workers attach and never unlink.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass
+from multiprocessing import shared_memory
+from typing import Any
+
+import numpy as np
+
+from .._errors import ConfigError, ModelError
+
+# Control commands (plant to worker).
+CMD_NONE = 0
+CMD_RESET = 1  # start an episode: plan from the observation of step 0
+CMD_STOP = 2  # the worker exits
+CMD_TAKEOVER = 3  # a new worker continues the episode from the newest observation
+
+# Reply kinds (worker to plant).
+REPLY_DECISION = 1
+REPLY_CONTINUE = 2  # simulated clock: the edge goes on
+REPLY_HOLD = 3  # simulated clock: the decision is missed, hold one more step
+
+STATE_VECTOR = 1  # float64 vector
+STATE_BYTES = 2  # opaque bytes (an emulator state)
+
+# episode, seed, command, worker id, clock (0 sim, 1 real), t0 (plant s), sims_per_step, step
+CONTROL = struct.Struct("<qqqqqdqq")
+# episode, step, applied action, reward, done, edge id, edge end, time (plant s), state kind
+OBSERVATION = struct.Struct("<qqddqqqdq")
+# episode, worker id, for step, kind, decision id, start step, tau, action, value, sims,
+# publish time (plant s), corrections so far in the episode
+REPLY = struct.Struct("<qqqqqqqddqdq")
+
+
+@dataclass(frozen=True, slots=True)
+class Observation:
+    episode: int
+    step: int  # base steps since reset; the state is the one after them
+    applied_action: float  # action applied on the step that led here (nan at step 0)
+    reward: float
+    done: bool
+    edge_id: int  # decision in force for the next step
+    edge_end: int  # step at which the plant takes its next decision
+    time: float  # plant time of the observation (seconds)
+    state: Any
+
+
+@dataclass(frozen=True, slots=True)
+class Reply:
+    episode: int
+    worker: int
+    for_step: int
+    kind: int
+    decision_id: int
+    start_step: int
+    tau: int
+    action: float
+    value: float
+    sims: int
+    time: float
+    corrections: int
+
+
+@dataclass(frozen=True, slots=True)
+class Control:
+    episode: int
+    seed: int
+    command: int
+    worker: int
+    real_clock: bool
+    t0: float
+    sims_per_step: int
+    step: int  # the observation to start from (0 at reset, the newest at a takeover)
+
+
+class _Slot:
+    """One message behind a sequence word: [seq u64][blob length u64][fields][blob]."""
+
+    def __init__(self, buf: memoryview, offset: int, fields: struct.Struct, blob_cap: int):
+        self._buf = buf
+        self._seq = np.ndarray((2,), np.uint64, buffer=buf, offset=offset)
+        self._fields = fields
+        self._f_off = offset + 16
+        self._b_off = self._f_off + fields.size
+        self._cap = blob_cap
+        self.size = 16 + fields.size + blob_cap
+
+    @staticmethod
+    def footprint(fields: struct.Struct, blob_cap: int) -> int:
+        return (16 + fields.size + blob_cap + 63) // 64 * 64
+
+    @property
+    def seq(self) -> int:
+        return int(self._seq[0])
+
+    def write(self, values: tuple[Any, ...], blob: bytes = b"") -> None:
+        if len(blob) > self._cap:
+            raise ModelError(f"a state of {len(blob)} bytes exceeds the channel's {self._cap}")
+        s = self._seq[0]
+        self._seq[0] = s + np.uint64(1)
+        self._fields.pack_into(self._buf, self._f_off, *values)
+        self._buf[self._b_off : self._b_off + len(blob)] = blob
+        self._seq[1] = len(blob)
+        self._seq[0] = s + np.uint64(2)
+
+    def read(self) -> tuple[int, tuple[Any, ...], bytes]:
+        """(sequence, fields, blob), never torn."""
+        while True:
+            s1 = int(self._seq[0])
+            if s1 & 1:
+                continue
+            n = int(self._seq[1])
+            values = self._fields.unpack_from(self._buf, self._f_off)
+            blob = bytes(self._buf[self._b_off : self._b_off + min(n, self._cap)])
+            if int(self._seq[0]) == s1:
+                return s1, values, blob
+
+
+def encode_state(state: Any) -> tuple[int, bytes]:
+    if isinstance(state, np.ndarray):
+        return STATE_VECTOR, np.ascontiguousarray(state, dtype=np.float64).tobytes()
+    if isinstance(state, bytes):
+        return STATE_BYTES, state
+    raise ModelError(
+        f"the runtime carries float64 vectors and bytes as states, got {type(state).__name__}"
+    )
+
+
+def decode_state(kind: int, blob: bytes) -> Any:
+    if kind == STATE_VECTOR:
+        return np.frombuffer(blob, dtype=np.float64).copy()
+    return blob
+
+
+class Channel:
+    """The plant's and one worker's shared memory: control and replies in single slots,
+    observations in a ring so that a worker reads every step."""
+
+    RING = 64
+
+    def __init__(self, shm: shared_memory.SharedMemory, state_cap: int, owner: bool) -> None:
+        self.shm = shm
+        self.state_cap = state_cap
+        self.owner = owner
+        buf = shm.buf
+        assert buf is not None
+        off = 0
+        self.control = _Slot(buf, off, CONTROL, 0)
+        off += _Slot.footprint(CONTROL, 0)
+        self.reply = _Slot(buf, off, REPLY, 0)
+        off += _Slot.footprint(REPLY, 0)
+        self.ring = []
+        for _ in range(self.RING):
+            self.ring.append(_Slot(buf, off, OBSERVATION, state_cap))
+            off += _Slot.footprint(OBSERVATION, state_cap)
+
+    @staticmethod
+    def size(state_cap: int) -> int:
+        return (
+            _Slot.footprint(CONTROL, 0)
+            + _Slot.footprint(REPLY, 0)
+            + Channel.RING * _Slot.footprint(OBSERVATION, state_cap)
+        )
+
+    @classmethod
+    def create(cls, state_cap: int) -> Channel:
+        if state_cap < 8:
+            raise ConfigError(f"state capacity is {state_cap} bytes; allowed: >= 8")
+        shm = shared_memory.SharedMemory(create=True, size=cls.size(state_cap))
+        assert shm.buf is not None
+        shm.buf[:] = bytes(len(shm.buf))
+        return cls(shm, state_cap, owner=True)
+
+    @classmethod
+    def attach(cls, name: str, state_cap: int) -> Channel:
+        # Workers are spawned children and share the owner's resource tracker: attaching
+        # registers the same name again (a no-op there), and only the owner unlinks.
+        shm = shared_memory.SharedMemory(name=name)
+        return cls(shm, state_cap, owner=False)
+
+    @property
+    def name(self) -> str:
+        return self.shm.name
+
+    # -- typed messages --------------------------------------------------------------------
+
+    def send_control(self, c: Control) -> None:
+        self.control.write(
+            (
+                c.episode,
+                c.seed,
+                c.command,
+                c.worker,
+                int(c.real_clock),
+                c.t0,
+                c.sims_per_step,
+                c.step,
+            )
+        )
+
+    def read_control(self) -> tuple[int, Control]:
+        seq, v, _ = self.control.read()
+        return seq, Control(v[0], v[1], v[2], v[3], bool(v[4]), v[5], v[6], v[7])
+
+    def send_observation(self, o: Observation) -> None:
+        kind, blob = encode_state(o.state)
+        values = (
+            o.episode, o.step, o.applied_action, o.reward, int(o.done), o.edge_id, o.edge_end,
+            o.time, kind,
+        )  # fmt: skip
+        self.ring[o.step % self.RING].write(values, blob)
+
+    def read_observation(self, episode: int, step: int) -> Observation | None:
+        """The observation of ``step`` in ``episode`` if it is in the ring, else None."""
+        seq, v, blob = self.ring[step % self.RING].read()
+        if seq == 0 or v[0] != episode or v[1] != step:
+            return None
+        return Observation(
+            v[0], v[1], v[2], v[3], bool(v[4]), v[5], v[6], v[7], decode_state(v[8], blob)
+        )
+
+    def send_reply(self, r: Reply) -> None:
+        self.reply.write(
+            (
+                r.episode, r.worker, r.for_step, r.kind, r.decision_id, r.start_step, r.tau,
+                r.action, r.value, r.sims, r.time, r.corrections,
+            )
+        )  # fmt: skip
+
+    def read_reply(self) -> tuple[int, Reply]:
+        seq, v, _ = self.reply.read()
+        return seq, Reply(*v)
+
+    def close(self) -> None:
+        # Views into the buffer must go before the mapping can close.
+        self.control = self.reply = None  # type: ignore[assignment]
+        self.ring = []
+        self.shm.close()
+        if self.owner:
+            self.shm.unlink()
+
+
+def spin_then_wait(
+    ready: Callable[[], bool], sem: Any, alive: Callable[[], bool], spins: int = 2000
+) -> bool:
+    """Wait until ``ready()``: busy-poll first (microseconds), then sleep on ``sem``.
+
+    Returns False if ``alive()`` turns False while waiting.
+    """
+    for _ in range(spins):
+        if ready():
+            return True
+    while not ready():
+        if not alive():
+            return False
+        sem.acquire(timeout=0.05)
+    return True

@@ -1,0 +1,272 @@
+"""The worker process: plans on the predicted state while the plant executes.
+
+A module-level function with a command loop (started with ``spawn``). Simulated clock: a
+:class:`PlannerSession` in lockstep with the plant, so the run is the inline run. Real clock:
+search until each decision's deadline minus a margin, publish, advance, and re-root
+whenever an observation differs from the prediction or the plant re-timed an edge.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import sys
+import traceback
+from dataclasses import dataclass
+from typing import Any
+
+from clocks import RealClock
+
+from .._model import Model
+from ._channel import (
+    CMD_RESET,
+    CMD_STOP,
+    CMD_TAKEOVER,
+    REPLY_CONTINUE,
+    REPLY_DECISION,
+    REPLY_HOLD,
+    Channel,
+    Control,
+    Observation,
+    Reply,
+    spin_then_wait,
+)
+from ._plant import ModelSpec
+from ._protocol import AnytimePlanner, PlannerSpec
+from ._session import Hold, PlannerSession, predict, same_state
+
+ALL_WORKERS = -1
+
+
+@dataclass(frozen=True, slots=True)
+class WorkerConfig:
+    """Everything a worker needs, as plain data.
+
+    Attributes:
+        channel: Name of the shared-memory segment.
+        state_cap: Bytes reserved for a state in an observation slot.
+        model: Builds the planning model.
+        planner: Builds the planner.
+        worker_id: This worker's id; control messages name the worker they are for.
+        scale: Plant seconds per wall second (real clock).
+        origin: ``time.monotonic()`` of plant time 0 (real clock).
+        period: Plant seconds per base step.
+        margin: Plant seconds before a deadline at which the decision is published.
+        tolerance: Largest state difference that is not a correction (0: any difference).
+    """
+
+    channel: str
+    state_cap: int
+    model: ModelSpec
+    planner: PlannerSpec
+    worker_id: int
+    scale: float
+    origin: float
+    period: float
+    margin: float
+    tolerance: float
+
+
+class _Deadline:
+    """Budget: stop at a plant time."""
+
+    def __init__(self, clock: RealClock, deadline: float) -> None:
+        self.clock, self.deadline = clock, deadline
+
+    def exhausted(self, simulations: int) -> bool:
+        return self.clock.expired(self.deadline)
+
+
+class _Superseded(Exception):
+    """A new control message arrived: the episode in hand is over for this worker."""
+
+
+class Worker:
+    def __init__(self, cfg: WorkerConfig, to_worker: Any, to_plant: Any) -> None:
+        self.cfg = cfg
+        self.channel = Channel.attach(cfg.channel, cfg.state_cap)
+        self.to_worker, self.to_plant = to_worker, to_plant
+        self.model: Model = cfg.model.build()
+        self.clock = RealClock(cfg.scale, cfg.origin)
+        self.control_seq = 0
+        self.decision_id = cfg.worker_id << 32  # ids never repeat across workers
+        self.corrections = 0  # in the episode in hand
+        self._parent = os.getppid()
+
+    def alive(self) -> bool:
+        return os.getppid() == self._parent
+
+    def new_control(self) -> bool:
+        return self.channel.control.seq != self.control_seq
+
+    def run(self) -> None:
+        while True:
+            if not spin_then_wait(self.new_control, self.to_worker, self.alive):
+                return  # the plant's process is gone
+            self.control_seq, ctl = self.channel.read_control()
+            if ctl.worker not in (self.cfg.worker_id, ALL_WORKERS):
+                continue
+            if ctl.command == CMD_STOP:
+                return
+            if ctl.command in (CMD_RESET, CMD_TAKEOVER):
+                try:
+                    if ctl.real_clock:
+                        self._episode_real(ctl)
+                    else:
+                        self._episode_sim(ctl)
+                except _Superseded:
+                    continue
+
+    # -- messages --------------------------------------------------------------------------
+
+    def _observation(self, ctl: Control, step: int, wait: bool) -> Observation | None:
+        def ready() -> bool:
+            return self.channel.read_observation(ctl.episode, step) is not None
+
+        if wait and not spin_then_wait(
+            lambda: ready() or self.new_control(), self.to_worker, self.alive
+        ):
+            raise SystemExit(0)
+        if self.new_control():
+            raise _Superseded
+        return self.channel.read_observation(ctl.episode, step)
+
+    def _reply(
+        self, ctl: Control, for_step: int, kind: int, decision: Any = None, **kw: Any
+    ) -> None:
+        if decision is not None:
+            self.decision_id += 1
+        self.channel.send_reply(
+            Reply(
+                episode=ctl.episode,
+                worker=self.cfg.worker_id,
+                for_step=for_step,
+                kind=kind,
+                decision_id=self.decision_id if decision is not None else 0,
+                start_step=kw.get("start", for_step),
+                tau=int(decision.tau) if decision is not None else 0,
+                action=float(decision.action) if decision is not None else math.nan,
+                value=float(getattr(decision, "value", math.nan))
+                if decision is not None
+                else math.nan,
+                sims=kw.get("sims", 0),
+                time=self.clock.now(),
+                corrections=self.corrections,
+            )
+        )
+        self.to_plant.release()
+
+    def _planner(self, ctl: Control) -> AnytimePlanner:
+        return self.cfg.planner.build(self.model, ctl.seed)
+
+    # -- simulated clock: lockstep ---------------------------------------------------------
+
+    def _episode_sim(self, ctl: Control) -> None:
+        step = ctl.step
+        first = self._observation(ctl, step, wait=True)
+        assert first is not None
+        session = PlannerSession(
+            self._planner(ctl), self.model, ctl.sims_per_step, self.cfg.tolerance
+        )
+        d = session.start(first.state)
+        self._reply(ctl, step, REPLY_DECISION, d, sims=session.decision_sims)
+        while True:
+            session.think()
+            step += 1
+            obs = self._observation(ctl, step, wait=True)
+            assert obs is not None
+            if obs.done:
+                return
+            outcome = session.observe(obs.state)
+            self.corrections = session.corrections
+            if outcome is None:
+                self._reply(ctl, step, REPLY_CONTINUE)
+            elif isinstance(outcome, Hold):
+                self._reply(ctl, step, REPLY_HOLD)
+            else:
+                self._reply(ctl, step, REPLY_DECISION, outcome, sims=session.decision_sims)
+
+    # -- real clock: deadlines -------------------------------------------------------------
+
+    def _episode_real(self, ctl: Control) -> None:
+        cfg, model, clock = self.cfg, self.model, self.clock
+        last = self._observation(ctl, ctl.step, wait=True)
+        assert last is not None
+        planner = self._planner(ctl)
+        self.corrections = 0
+        exec_action, exec_end = last.applied_action, last.edge_end
+        pending: tuple[int, Any, int] | None = None  # (decision id, action, tau) not started
+        if ctl.command == CMD_RESET:
+            target = ctl.step  # the plant waits for the first decision
+            planner.reset(last.state)
+        else:
+            target = max(exec_end, last.step + 1)
+            planner.reset(predict(model, last.state, exec_action, target - last.step))
+        sims = 0
+
+        while True:
+            reroot = False
+            while True:  # every new observation, in order
+                obs = self._observation(ctl, last.step + 1, wait=False)
+                if obs is None:
+                    break
+                predicted, _, _ = model.step(last.state, obs.applied_action)
+                if not same_state(obs.state, predicted, cfg.tolerance):
+                    reroot = True
+                    self.corrections += 1
+                if pending is not None and obs.edge_id == pending[0]:
+                    if obs.edge_end != target:  # the plant started it late
+                        reroot = True
+                    pending = None
+                exec_action, exec_end = obs.applied_action, obs.edge_end
+                last = obs
+                if obs.done:
+                    return
+            if reroot:
+                root = predict(model, last.state, exec_action, exec_end - last.step)
+                target = exec_end
+                if pending is not None:
+                    root = predict(model, root, pending[1], pending[2])
+                    target = exec_end + pending[2]
+                planner.correct(root)
+                sims = 0
+            # Observation times are tick times, so ticks ahead are counted from the newest.
+            deadline = last.time + (target - last.step) * cfg.period - cfg.margin
+            if clock.expired(deadline) and planner.can_decide:
+                d = planner.decide()
+                self._reply(ctl, target, REPLY_DECISION, d, start=target, sims=sims)
+                pending = (self.decision_id, d.action, int(d.tau))
+                planner.advance(d)
+                target += int(d.tau)
+                sims = 0
+                continue
+            # Search in slices so that observations are read while the edge executes.
+            slice_end = min(deadline, clock.now() + 0.002 * cfg.scale)
+            sims += planner.improve(budget=_Deadline(clock, slice_end))
+            if not planner.can_decide:
+                sims += planner.improve(1)
+
+
+def worker_main(
+    cfg: WorkerConfig, to_worker: Any, to_plant: Any, ready: Any, warm_state: Any
+) -> None:
+    """Entry point of a worker process: build, warm up (compile) on ``warm_state``, signal
+    ``ready``, then serve control messages until told to stop."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the plant's process stops the workers
+    worker = None
+    try:
+        worker = Worker(cfg, to_worker, to_plant)
+        warm = cfg.planner.build(worker.model, 0)
+        warm.reset(warm_state)
+        warm.improve(1)
+        ready.set()
+        worker.run()
+    except (KeyboardInterrupt, SystemExit):
+        pass
+    except BaseException:
+        traceback.print_exc(file=sys.stderr)
+        raise SystemExit(1) from None
+    finally:
+        if worker is not None:
+            worker.channel.close()
