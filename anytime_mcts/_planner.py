@@ -177,6 +177,12 @@ class SSPPlanner:
         self._sims_since_root += done
         return done
 
+    def reserve(self, simulations: int) -> None:
+        """Allocate room for ``simulations`` more simulations now, so that a search against a
+        deadline does not stop to grow its arrays."""
+        tree = self._require_tree()
+        T.ensure_capacity(tree, simulations, simulations * self._cells_per_sim)
+
     def decide(self) -> Decision:
         """The root's most visited edge (ties: the larger mean return)."""
         tree = self._require_tree()
@@ -210,7 +216,7 @@ class SSPPlanner:
             if not _same_state(predicted, observed_state):
                 self.reset(observed_state)
                 return False
-        self._tree = T.compact(tree, child)
+        T.compact(tree, child)
         self._sims_since_root = 0
         return True
 

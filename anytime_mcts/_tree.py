@@ -216,18 +216,23 @@ def _compaction_maps(node_i, cell_i, num_nodes, num_cells, root):
     return node_map, cell_map
 
 
-def compact(tree: Tree, new_root: int) -> Tree:
-    """A new tree holding only ``new_root`` (as node 0) and its live subtree."""
+def compact(tree: Tree, new_root: int) -> None:
+    """Keep only ``new_root`` (renumbered 0) and its live subtree, in place.
+
+    Kept rows move to the front of the same arrays (new ids never exceed old ones), so the
+    cost is that of the subtree and the capacity stays for the next search.
+    """
     n, c = tree.num_nodes, tree.num_cells
     node_map, cell_map = _compaction_maps(tree.node_i, tree.cell_i, n, c, new_root)
     keep_n = np.flatnonzero(node_map >= 0)
     keep_c = np.flatnonzero(cell_map >= 0)
+    kn, kc = len(keep_n), len(keep_c)
 
     def remap(ids: np.ndarray, mapping: np.ndarray) -> np.ndarray:
         # Index -1 (no node, no cell) reads the appended -1.
         return np.append(mapping, -1)[ids]
 
-    node_i = tree.node_i[keep_n].copy()
+    node_i = tree.node_i[keep_n]
     node_i[:, N_PARENT] = remap(node_i[:, N_PARENT], node_map)
     node_i[:, N_HOO_ROOT] = remap(node_i[:, N_HOO_ROOT], cell_map)
     node_i[:, N_HOO_CELL] = remap(node_i[:, N_HOO_CELL], cell_map)
@@ -237,28 +242,19 @@ def compact(tree: Tree, new_root: int) -> Tree:
     kids = tree.kids[keep_n]
     live = np.arange(kids.shape[1])[None, :] < node_i[:, N_CHILDREN][:, None]
     kids = remap(np.where(live, kids, NO_NODE), node_map)
-    cell_i = tree.cell_i[keep_c].copy()
+    cell_i = tree.cell_i[keep_c]
     cell_i[:, C_FIRST_CHILD] = remap(cell_i[:, C_FIRST_CHILD], cell_map)
     cell_i[:, C_EDGE] = remap(cell_i[:, C_EDGE], node_map)
     cell_i[:, C_OWNER] = node_map[cell_i[:, C_OWNER]]
+    tree.node_i[:kn] = node_i
+    tree.node_f[:kn] = tree.node_f[keep_n]
+    tree.kids[:kn] = kids
+    tree.cell_i[:kc] = cell_i
+    tree.cell_f[:kc] = tree.cell_f[keep_c]
     if isinstance(tree.states, list):
-        states: Any = [tree.states[i] for i in keep_n]
+        kept = [tree.states[i] for i in keep_n]
+        tree.states[:kn] = kept
+        tree.states[kn:n] = [None] * (n - kn)  # let go of the dropped states
     else:
-        states = tree.states[keep_n].copy()
-    meta_i = tree.meta_i.copy()
-    meta_i[M_NODES], meta_i[M_CELLS], meta_i[M_ROOT] = len(keep_n), len(keep_c), 0
-    out = Tree(
-        node_i=node_i,
-        node_f=tree.node_f[keep_n].copy(),
-        kids=kids,
-        cell_i=cell_i,
-        cell_f=tree.cell_f[keep_c].copy(),
-        meta_i=meta_i,
-        meta_f=tree.meta_f.copy(),
-        scratch=np.zeros(max(len(keep_c), 1), np.int64),
-        path=tree.path,
-        states=states,
-    )
-    # Leave room to grow without an immediate reallocation.
-    ensure_capacity(out, max(len(keep_n), 64), max(len(keep_c), 256))
-    return out
+        tree.states[:kn] = tree.states[keep_n]
+    tree.meta_i[M_NODES], tree.meta_i[M_CELLS], tree.meta_i[M_ROOT] = kn, kc, 0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import statistics
 import sys
@@ -11,7 +12,16 @@ from typing import Any
 
 from ._config import PRESETS, SSPConfig, preset
 from ._errors import AnytimeMCTSError, ConfigError
-from .runtime import Plant, ci95, run_episode_inline, ssp_factory
+from .runtime import (
+    EpisodeResult,
+    Plant,
+    Runtime,
+    RuntimeConfig,
+    ci95,
+    run_episode_inline,
+    ssp_factory,
+    ssp_spec,
+)
 
 
 def planner_config(plant: Plant, name: str, args: argparse.Namespace | None = None) -> SSPConfig:
@@ -55,28 +65,47 @@ def _plant_options(items: list[str]) -> dict[str, Any]:
 def cmd_run(args: argparse.Namespace) -> int:
     plant = _make_plant(args.plant, args.plant_opt)
     cfg = planner_config(plant, args.planner, args)
-    model = plant.model_spec.build()
+    if args.mode == "inline" and args.clock != "sim":
+        raise ConfigError("--mode inline runs the simulated clock only; use --mode async")
 
-    episodes = []
-    for k in range(args.episodes):
-        seed = args.seed + k
-        ep = run_episode_inline(
-            plant,
-            model,
-            ssp_factory(cfg),
-            sims_per_step=args.sims_per_step,
-            seed=seed,
-            max_steps=args.max_steps,
-        )
-        episodes.append(ep)
+    def report(k: int, ep: EpisodeResult) -> None:
         if not args.json:
             print(
-                f"episode {k + 1}/{args.episodes} seed={seed} return={ep.ret:.2f} "
-                f"steps={ep.steps} decisions={ep.decisions}",
+                f"episode {k + 1}/{args.episodes} seed={ep.seed} return={ep.ret:.2f} "
+                f"steps={ep.steps} decisions={ep.decisions} misses={ep.misses} "
+                f"corrections={ep.corrections} restarts={ep.restarts}",
                 flush=True,
             )
+
+    episodes: list[EpisodeResult] = []
+    if args.mode == "inline":
+        model = plant.model_spec.build()
+        for k in range(args.episodes):
+            ep = run_episode_inline(
+                plant, model, ssp_factory(cfg), sims_per_step=args.sims_per_step,
+                seed=args.seed + k, max_steps=args.max_steps,
+            )  # fmt: skip
+            episodes.append(ep)
+            report(k, ep)
+    else:
+        rcfg = RuntimeConfig(
+            clock=args.clock,
+            sims_per_step=args.sims_per_step,
+            loop=args.loop,
+            scale=args.scale,
+            period=1.0 / args.hz if args.hz else None,
+            max_steps=args.max_steps,
+            tolerance=args.tolerance,
+        )
+        with contextlib.ExitStack() as stack:
+            stream = stack.enter_context(open(args.telemetry, "w")) if args.telemetry else None
+            runtime = stack.enter_context(Runtime(plant, ssp_spec(cfg), rcfg, stream))
+            for k in range(args.episodes):
+                (ep,) = runtime.run(1, args.seed + k)
+                episodes.append(ep)
+                report(k, ep)
+            runtime.telemetry.summary(**_summary(episodes))
     plant.close()
-    returns = [e.ret for e in episodes]
     out = {
         "plant": args.plant,
         "planner": args.planner,
@@ -85,14 +114,24 @@ def cmd_run(args: argparse.Namespace) -> int:
         "sims_per_step": args.sims_per_step,
         "config": _config_json(cfg),
         "episodes": [e.to_json() for e in episodes],
-        "mean_return": statistics.fmean(returns),
-        "ci95": ci95(returns),
+        **_summary(episodes),
     }
     if args.json:
         print(json.dumps(out))
     else:
         print(f"mean return {out['mean_return']:.2f} ± {out['ci95']:.2f} (95% CI)")
     return 0
+
+
+def _summary(episodes: list[EpisodeResult]) -> dict[str, Any]:
+    returns = [e.ret for e in episodes]
+    return {
+        "mean_return": statistics.fmean(returns),
+        "ci95": ci95(returns),
+        "misses": sum(e.misses for e in episodes),
+        "corrections": sum(e.corrections for e in episodes),
+        "restarts": max((e.restarts for e in episodes), default=0),
+    }
 
 
 def _config_json(cfg: SSPConfig) -> dict[str, Any]:
@@ -172,12 +211,26 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="run episodes of a plant planned by a planner")
     planner_options(run)
-    run.add_argument("--clock", default="sim", choices=["sim"], help="simulated clock")
+    run.add_argument(
+        "--clock", default="sim", choices=["sim", "real"], help="simulated or wall-clock time"
+    )
     run.add_argument("--sims-per-step", type=int, default=100, help="simulations per base step")
     run.add_argument("--episodes", type=int, default=1)
     run.add_argument("--seed", type=int, default=0, help="seed of the first episode")
     run.add_argument("--max-steps", type=int, help="stop an episode after this many base steps")
-    run.add_argument("--mode", default="inline", choices=["inline"], help="planner in-process")
+    run.add_argument(
+        "--mode",
+        default="async",
+        choices=["async", "inline"],
+        help="async: plant loop and planner worker process; inline: one process (sim clock)",
+    )
+    run.add_argument("--loop", default="uvloop", choices=["uvloop", "asyncio"])
+    run.add_argument("--telemetry", metavar="FILE", help="JSON lines, one per plant step")
+    run.add_argument("--scale", type=float, default=1.0, help="real clock: plant s per wall s")
+    run.add_argument("--hz", type=float, help="control rate (default: the plant's own)")
+    run.add_argument(
+        "--tolerance", type=float, default=0.0, help="state difference that is no correction"
+    )
     run.set_defaults(func=cmd_run)
 
     bench = sub.add_parser("bench", help="benchmarks")

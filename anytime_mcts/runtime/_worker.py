@@ -92,6 +92,7 @@ class Worker:
         self.control_seq = 0
         self.decision_id = cfg.worker_id << 32  # ids never repeat across workers
         self.corrections = 0  # in the episode in hand
+        self.rate = 0.0  # simulations per plant second, measured while searching
         self._parent = os.getppid()
 
     def alive(self) -> bool:
@@ -194,6 +195,7 @@ class Worker:
         last = self._observation(ctl, ctl.step, wait=True)
         assert last is not None
         planner = self._planner(ctl)
+        reserve = getattr(planner, "reserve", None)
         self.corrections = 0
         exec_action, exec_end = last.applied_action, last.edge_end
         pending: tuple[int, Any, int] | None = None  # (decision id, action, tau) not started
@@ -233,6 +235,9 @@ class Worker:
                 sims = 0
             # Observation times are tick times, so ticks ahead are counted from the newest.
             deadline = last.time + (target - last.step) * cfg.period - cfg.margin
+            if sims == 0 and reserve is not None:
+                # Room for this edge's search now, not by growing arrays near the deadline.
+                reserve(int(1.5 * self.rate * max(deadline - clock.now(), 0.0)) + 64)
             if clock.expired(deadline) and planner.can_decide:
                 d = planner.decide()
                 self._reply(ctl, target, REPLY_DECISION, d, start=target, sims=sims)
@@ -242,8 +247,12 @@ class Worker:
                 sims = 0
                 continue
             # Search in slices so that observations are read while the edge executes.
-            slice_end = min(deadline, clock.now() + 0.002 * cfg.scale)
-            sims += planner.improve(budget=_Deadline(clock, slice_end))
+            t0 = clock.now()
+            slice_end = min(deadline, t0 + 0.002 * cfg.scale)
+            n = planner.improve(budget=_Deadline(clock, slice_end))
+            sims += n
+            if n:
+                self.rate = max(self.rate, n / max(clock.now() - t0, 1e-9))
             if not planner.can_decide:
                 sims += planner.improve(1)
 
