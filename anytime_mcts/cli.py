@@ -14,6 +14,7 @@ from ._config import PRESETS, SSPConfig, preset
 from ._errors import AnytimeMCTSError, ConfigError
 from .runtime import (
     EpisodeResult,
+    Interrupted,
     Plant,
     Runtime,
     RuntimeConfig,
@@ -279,6 +280,9 @@ def main(argv: list[str] | None = None) -> int:
         warnings.showwarning = _show_warning
     try:
         code: int = args.func(args)
+    except Interrupted as err:
+        print(f"anytime-mcts: {err}", file=sys.stderr)
+        return 128 + err.signum
     except AnytimeMCTSError as err:
         print(f"anytime-mcts: error: {err}", file=sys.stderr)
         return 2

@@ -51,6 +51,14 @@ class WorkerLost(AnytimeMCTSError):
     """No worker could be started to continue the run."""
 
 
+class Interrupted(AnytimeMCTSError):
+    """SIGINT or SIGTERM stopped the run (the runtime released everything)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(f"stopped by {signal.Signals(signum).name}")
+        self.signum = signum
+
+
 @dataclass(frozen=True, slots=True)
 class RuntimeConfig:
     """How the runtime runs a plant and a planner.
@@ -191,7 +199,9 @@ class Runtime:
         dead = self.active
         assert dead is not None
         self.restarts += 1
-        self.telemetry.event("worker_lost", worker=dead.id, exitcode=dead.process.exitcode)
+        self.telemetry.event(
+            "worker_lost", worker=dead.id, exitcode=dead.process.exitcode, time=self.clock.now()
+        )
         if self.spare is not None and self.spare.process.is_alive():
             new, self.spare = self.spare, None
         else:
@@ -200,7 +210,7 @@ class Runtime:
         self.active = new
         if self.config.standby:
             self.spare = self._spawn()
-        self.telemetry.event("worker_started", worker=new.id)
+        self.telemetry.event("worker_started", worker=new.id, time=self.clock.now())
         return new
 
     def _alive(self) -> bool:
@@ -385,23 +395,36 @@ class Runtime:
         SIGINT and SIGTERM stop the run within a second; the shared memory is released.
         """
 
+        caught: list[int] = []
+
         async def main() -> list[EpisodeResult]:
             loop = asyncio.get_running_loop()
             task = asyncio.current_task()
             assert task is not None
+
+            def stop(signum: int) -> None:
+                caught.append(signum)
+                task.cancel()
+
             for sig in (signal.SIGINT, signal.SIGTERM):
-                loop.add_signal_handler(sig, task.cancel)
+                loop.add_signal_handler(sig, stop, sig)
             try:
                 return [await self.episode(seed + i) for i in range(episodes)]
             finally:
                 for sig in (signal.SIGINT, signal.SIGTERM):
                     loop.remove_signal_handler(sig)
 
-        if self.config.loop == "uvloop":
-            import uvloop
+        try:
+            if self.config.loop == "uvloop":
+                import uvloop
 
-            return uvloop.run(main())
-        return asyncio.run(main())
+                return uvloop.run(main())
+            return asyncio.run(main())
+        except asyncio.CancelledError:
+            if caught:
+                self.telemetry.event("stopped", signal=signal.Signals(caught[0]).name)
+                raise Interrupted(caught[0]) from None
+            raise
 
     def close(self) -> None:
         """Stop every worker and release the shared memory (idempotent)."""

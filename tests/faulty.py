@@ -1,0 +1,49 @@
+"""Planners and plants that fail on purpose, for the runtime's fault tests."""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+from anytime_mcts.runtime._protocol import ssp_planner
+
+
+class _Crashing:
+    """SSP-MCTS that raises after ``after`` improve calls, only in its first worker."""
+
+    def __init__(self, inner: Any, after: int, marker: str) -> None:
+        self.inner, self.after, self.marker = inner, after, marker
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.inner, name)
+
+    @property
+    def can_decide(self) -> bool:
+        return bool(self.inner.can_decide)
+
+    def improve(self, simulations: Any = None, budget: Any = None) -> int:
+        self.after -= 1
+        if self.after < 0 and not os.path.exists(self.marker):
+            open(self.marker, "w").close()
+            raise RuntimeError("planner crashed on purpose")
+        return int(self.inner.improve(simulations, budget))
+
+
+def crashing(model: Any, seed: int, after: int, marker: str, **config: Any) -> _Crashing:
+    return _Crashing(ssp_planner(model, seed, **config), after, marker)
+
+
+class FailingPlant:
+    """A plant that raises on its ``fail_at``-th step."""
+
+    def __init__(self, inner: Any, fail_at: int) -> None:
+        self.inner, self.fail_at, self.steps = inner, fail_at, 0
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.inner, name)
+
+    def step(self, action: Any) -> Any:
+        self.steps += 1
+        if self.steps == self.fail_at:
+            raise ValueError("the plant broke on purpose")
+        return self.inner.step(action)

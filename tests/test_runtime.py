@@ -1,0 +1,263 @@
+"""The asynchronous runtime with real processes and real shared memory."""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import signal
+import struct
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+import plants
+from anytime_mcts.cli import planner_config
+from anytime_mcts.runtime import (
+    PlannerSpec,
+    Runtime,
+    RuntimeConfig,
+    run_episode_inline,
+    ssp_factory,
+    ssp_spec,
+)
+from anytime_mcts.runtime._channel import Channel, _Slot
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts" / "examples"))  # random_shooting, for the workers too
+
+
+def _shm_names() -> set[str]:
+    return {
+        p.name for p in pathlib.Path("/dev/shm").iterdir() if p.name.startswith(("psm_", "sem.mp-"))
+    }
+
+
+@pytest.mark.parametrize("loop", ["uvloop", "asyncio"])
+@pytest.mark.parametrize("options", [{}, {"actuator_noise": 0.2}], ids=["exact", "noisy"])
+def test_simulated_clock_run_is_the_inline_run_bit_for_bit(loop, options):
+    plant = plants.make("Pendulum-v1", **options)
+    cfg = planner_config(plant, "ssp").replace(depth=30)
+    model = plant.model_spec.build()
+    inline = [
+        run_episode_inline(plant, model, ssp_factory(cfg), sims_per_step=30, seed=s, max_steps=80)
+        for s in (4, 5)
+    ]
+    rcfg = RuntimeConfig(clock="sim", sims_per_step=30, loop=loop, max_steps=80, standby=False)
+    with Runtime(plant, ssp_spec(cfg), rcfg) as rt:
+        name = rt.channel.name.lstrip("/")
+        assert name in _shm_names()
+        runs = [rt.run(2, seed=4), rt.run(2, seed=4)]
+    assert name not in _shm_names()
+    for run in runs:
+        for a, b in zip(run, inline, strict=True):
+            assert (a.ret, a.steps, a.decisions, a.tau_hist) == (
+                b.ret,
+                b.steps,
+                b.decisions,
+                b.tau_hist,
+            )
+            assert (a.corrections, a.misses) == (b.corrections, b.misses)
+    if options:
+        assert sum(r.corrections for r in inline) > 0
+
+
+def test_real_clock_meets_its_deadlines_and_writes_telemetry(tmp_path):
+    plant = plants.make("Pendulum-v1")
+    cfg = planner_config(plant, "ssp")
+    path = tmp_path / "telemetry.jsonl"
+    with open(path, "w") as stream:
+        rcfg = RuntimeConfig(clock="real", max_steps=40, standby=False)
+        with Runtime(plant, ssp_spec(cfg), rcfg, stream) as rt:
+            (ep,) = rt.run(1, seed=0)
+    assert ep.steps == 40 and ep.misses == 0
+    rows = [json.loads(line) for line in path.read_text().splitlines()]
+    steps = [r for r in rows if "step" in r]
+    assert [r["step"] for r in steps] == list(range(1, 41))
+    keys = {
+        "time",
+        "step",
+        "action",
+        "tau",
+        "sims",
+        "lateness_ms",
+        "misses",
+        "corrections",
+        "restarts",
+    }
+    assert keys <= set(steps[0])
+    assert all(r["sims"] > 100 for r in steps)  # each decision had a real search behind it
+    times = [r["time"] for r in steps]
+    assert np.allclose(np.diff(times), 0.05)  # 20 Hz ticks on absolute deadlines
+
+
+def test_a_non_mcts_planner_runs_through_the_protocol():
+    plant = plants.make("Pendulum-v1")
+    spec = PlannerSpec("random_shooting:make", {"horizon": 20, "tau_max": 4})
+    rcfg = RuntimeConfig(clock="sim", sims_per_step=5, max_steps=30, standby=False)
+    with Runtime(plant, spec, rcfg) as rt:
+        (ep,) = rt.run(1, seed=0)
+    assert ep.steps == 30
+    assert set(ep.tau_hist) <= {1, 2, 3, 4} and ep.decisions >= 30 // 4
+
+
+def test_a_worker_exception_is_survived(tmp_path):
+    plant = plants.make("Pendulum-v1")
+    cfg = planner_config(plant, "ssp")
+    fields = {k: getattr(cfg, k) for k in cfg.__dataclass_fields__}
+    spec = PlannerSpec(
+        "faulty:crashing", {"after": 40, "marker": str(tmp_path / "crashed"), **fields}
+    )
+    path = tmp_path / "telemetry.jsonl"
+    with open(path, "w") as stream:
+        rcfg = RuntimeConfig(clock="sim", sims_per_step=10, max_steps=60)
+        with Runtime(plant, spec, rcfg, stream) as rt:
+            (ep,) = rt.run(1, seed=0)
+    assert ep.steps == 60 and ep.restarts == 1
+    events = [json.loads(line) for line in path.read_text().splitlines() if '"event"' in line]
+    assert [e["event"] for e in events] == ["worker_lost", "worker_started"]
+    assert events[0]["exitcode"] == 1
+
+
+def test_a_plant_exception_stops_the_run_cleanly():
+    from faulty import FailingPlant
+
+    plant = FailingPlant(plants.make("Pendulum-v1"), fail_at=7)
+    cfg = planner_config(plant.inner, "ssp")
+    rcfg = RuntimeConfig(clock="sim", sims_per_step=10, standby=False)
+    with (
+        pytest.raises(ValueError, match="the plant broke on purpose"),
+        Runtime(plant, ssp_spec(cfg), rcfg) as rt,
+    ):
+        name = rt.channel.name.lstrip("/")
+        worker = rt.active.process
+        rt.run(1, seed=0)
+    assert name not in _shm_names()
+    assert not worker.is_alive()
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for task in pathlib.Path(f"/proc/{pid}/task").iterdir():
+        out += [int(c) for c in (task / "children").read_text().split()]
+    return out
+
+
+def _cli(*args: str, **kw) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "anytime_mcts.cli", *args],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw,
+    )  # fmt: skip
+
+
+def _wait_for_lines(path: pathlib.Path, n: int, timeout: float = 120.0) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if path.exists() and len(path.read_text().splitlines()) >= n:
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"{path} never reached {n} lines")
+
+
+def test_sigkill_of_the_worker_is_survived_within_a_second(tmp_path):
+    tel = tmp_path / "t.jsonl"
+    before = _shm_names()
+    proc = _cli("run", "--plant", "Pendulum-v1", "--clock", "real", "--max-steps", "120",
+                "--telemetry", str(tel), "--json")  # fmt: skip
+    _wait_for_lines(tel, 20)
+    workers = _children(proc.pid)
+
+    # The active worker is the one using a core.
+    def cpu(pid):
+        fields = pathlib.Path(f"/proc/{pid}/stat").read_text().split()
+        return int(fields[13]) + int(fields[14])
+
+    active = max((w for w in workers if pathlib.Path(f"/proc/{w}/stat").exists()), key=cpu)
+    os.kill(active, signal.SIGKILL)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    result = json.loads(out)
+    ep = result["episodes"][0]
+    assert ep["steps"] == 120 and ep["restarts"] == 1
+    rows = [json.loads(line) for line in tel.read_text().splitlines()]
+    lost = next(r for r in rows if r.get("event") == "worker_lost")
+    started = next(r for r in rows if r.get("event") == "worker_started")
+    assert started["time"] - lost["time"] < 1.0
+    assert _shm_names() <= before
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_stops_the_run_within_a_second_and_releases_everything(tmp_path, sig):
+    tel = tmp_path / "t.jsonl"
+    before = _shm_names()
+    proc = _cli("run", "--plant", "Pendulum-v1", "--clock", "real", "--episodes", "5",
+                "--telemetry", str(tel))  # fmt: skip
+    _wait_for_lines(tel, 10)
+    t0 = time.monotonic()
+    proc.send_signal(sig)
+    proc.communicate(timeout=30)
+    elapsed = time.monotonic() - t0
+    assert elapsed < 1.0, elapsed
+    assert proc.returncode == 128 + sig
+    assert _shm_names() <= before
+    lines = tel.read_text().splitlines()
+    assert json.loads(lines[-1]) == {"event": "stopped", "signal": signal.Signals(sig).name}
+
+
+def test_seqlock_readers_never_see_a_torn_message():
+    import multiprocessing
+
+    ch = Channel.create(64)
+    ctx = multiprocessing.get_context("spawn")
+    stop = ctx.Event()
+    writer = ctx.Process(target=_hammer, args=(ch.name, stop))
+    writer.start()
+    try:
+        seen = set()
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline:
+            _, r = ch.read_reply()
+            assert r.for_step == r.start_step == r.tau == r.sims, r
+            assert r.action == r.value == float(r.tau)
+            seen.add(r.tau)
+        assert len(seen) > 100  # the writer really raced the reader
+    finally:
+        stop.set()
+        writer.join(5)
+        ch.close()
+
+
+def _hammer(name: str, stop) -> None:
+    from anytime_mcts.runtime._channel import Reply
+
+    ch = Channel.attach(name, 64)
+    i = 0
+    while not stop.is_set():
+        i += 1
+        ch.send_reply(Reply(1, 1, i, 1, i, i, i, float(i), float(i), i, 0.0, i))
+    ch.close()
+
+
+def test_states_too_large_for_the_channel_are_refused():
+    ch = Channel.create(16)
+    try:
+        from anytime_mcts import ModelError
+        from anytime_mcts.runtime._channel import Observation
+
+        with pytest.raises(ModelError, match="a state of 24 bytes exceeds the channel's 16"):
+            ch.send_observation(Observation(1, 0, 0.0, 0.0, False, 0, 0, 0.0, np.zeros(3)))
+    finally:
+        ch.close()
+    assert _Slot.footprint(struct.Struct("<q"), 0) == 64  # slots are cache-line aligned
+
+
+def test_runtime_config_validation():
+    from anytime_mcts import ConfigError
+
+    with pytest.raises(ConfigError, match="clock is 'wall'; allowed: sim, real"):
+        RuntimeConfig(clock="wall")
+    with pytest.raises(ConfigError, match="miss_policy is 'skip'"):
+        RuntimeConfig(miss_policy="skip")
