@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import statistics
-from typing import Any
+from typing import Any, Literal, cast
 
 from clocks import RealClock
 
@@ -134,6 +134,109 @@ def bench_quality(
             )
         plant.close()
     return rows
+
+
+def bench_runtime(
+    plant: Plant,
+    config: SSPConfig,
+    *,
+    hz: float,
+    seconds: float,
+    sims_per_step: int = 100,
+    sim_steps: int = 400,
+    loop: str = "uvloop",
+) -> dict[str, Any]:
+    """Figures of the asynchronous runtime, all from one run.
+
+    Real clock at ``hz`` for ``seconds``: tick lateness against the absolute deadlines and
+    deadline misses, with the worker searching flat out. Simulated clock for ``sim_steps``
+    base steps at ``sims_per_step``: the decision handoff (worker publish to plant read) and
+    the runtime's throughput against the bare planner making the same calls in this process
+    (the inline run's time less its plant steps).
+    """
+    import io
+    import json
+
+    from .runtime import Runtime, RuntimeConfig, ssp_spec
+
+    spec = ssp_spec(config)
+    stream = io.StringIO()
+    steps = max(int(seconds * hz), 1)
+    loop_name = cast(Literal["uvloop", "asyncio"], loop)
+    real = RuntimeConfig(clock="real", loop=loop_name, period=1.0 / hz, standby=False)
+    with Runtime(plant, spec, real, stream) as rt:
+        done, misses, seed = 0, 0, 0
+        while done < steps:
+            (ep,) = rt.run(1, seed)
+            done, misses, seed = done + ep.steps, misses + ep.misses, seed + 1
+    rows = [json.loads(line) for line in stream.getvalue().splitlines()]
+    lateness = sorted(r["lateness_ms"] for r in rows if "lateness_ms" in r)
+
+    sim = RuntimeConfig(
+        clock="sim",
+        sims_per_step=sims_per_step,
+        loop=loop_name,
+        standby=False,
+        max_steps=sim_steps,
+    )
+    clock = RealClock()
+    with Runtime(plant, spec, sim) as rt:
+        rt.run(1, 0)  # warm the loop and the worker's caches
+        rt.handoffs.clear()
+        t0 = clock.now()
+        (ep,) = rt.run(1, 1)
+        runtime_s = clock.now() - t0
+        handoffs = sorted(rt.handoffs)
+    model = plant.model_spec.build()
+    timed = _TimedPlant(plant, clock)
+    run_episode_inline(
+        timed, model, ssp_factory(config), sims_per_step=sims_per_step, seed=0, max_steps=sim_steps
+    )  # compiles this process's kernels
+    timed.spent = 0.0
+    t0 = clock.now()
+    bare_ep = run_episode_inline(
+        timed, model, ssp_factory(config), sims_per_step=sims_per_step, seed=1, max_steps=sim_steps
+    )
+    bare_s = clock.now() - t0 - timed.spent
+    assert (bare_ep.ret, bare_ep.steps) == (ep.ret, ep.steps), "lockstep run differs from inline"
+    sims = (ep.steps + 1) * sims_per_step
+
+    def q(xs: list[float], p: float) -> float:
+        return xs[min(int(p * len(xs)), len(xs) - 1)] if xs else float("nan")
+
+    return {
+        "hz": hz,
+        "ticks": len(lateness),
+        "tick_lateness_p50_ms": q(lateness, 0.50),
+        "tick_lateness_p99_ms": q(lateness, 0.99),
+        "tick_lateness_max_ms": lateness[-1] if lateness else float("nan"),
+        "deadline_misses": misses,
+        "handoff_p50_us": 1e6 * q(handoffs, 0.50),
+        "handoff_p99_us": 1e6 * q(handoffs, 0.99),
+        "handoffs": len(handoffs),
+        "runtime_sims_per_s": sims / runtime_s,
+        "bare_sims_per_s": sims / bare_s,
+        "throughput_ratio": bare_s / runtime_s,
+        "sims_per_step": sims_per_step,
+        "sim_steps": ep.steps,
+        "loop": loop,
+    }
+
+
+class _TimedPlant:
+    """A plant whose steps are timed, so that their cost can be taken out of a measurement."""
+
+    def __init__(self, plant: Plant, clock: RealClock) -> None:
+        self.plant, self.clock, self.spent = plant, clock, 0.0
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.plant, name)
+
+    def step(self, action: Any) -> Any:
+        t0 = self.clock.now()
+        result = self.plant.step(action)
+        self.spent += self.clock.now() - t0
+        return result
 
 
 class _PythonOnly:

@@ -161,6 +161,21 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_runtime(args: argparse.Namespace) -> int:
+    from .bench import bench_runtime
+
+    plant = _make_plant(args.plant, args.plant_opt)
+    cfg = planner_config(plant, args.planner, args)
+    result = bench_runtime(
+        plant, cfg, hz=args.hz, seconds=args.seconds, sims_per_step=args.sims_per_step,
+        sim_steps=args.sim_steps, loop=args.loop,
+    )  # fmt: skip
+    result.update(plant=args.plant, planner=args.planner)
+    plant.close()
+    print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
+    return 0
+
+
 def cmd_bench_quality(args: argparse.Namespace) -> int:
     from .bench import bench_quality
 
@@ -252,6 +267,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bp.set_defaults(func=cmd_bench)
 
+    br = bench_sub.add_parser("runtime", help="tick lateness, handoff and throughput")
+    planner_options(br)
+    br.add_argument("--hz", type=float, default=60.0, help="real-clock control rate")
+    br.add_argument("--seconds", type=float, default=20.0, help="real-clock run (plant s)")
+    br.add_argument("--sims-per-step", type=int, default=100, help="simulated-clock budget")
+    br.add_argument("--sim-steps", type=int, default=400, help="simulated-clock base steps")
+    br.add_argument("--loop", default="uvloop", choices=["uvloop", "asyncio"])
+    br.set_defaults(func=cmd_bench_runtime)
+
     bq = bench_sub.add_parser("quality", help="returns of the planners, simulated clock")
     bq.add_argument("--plants", nargs="+", default=["Pendulum-v1", "MountainCarContinuous-v0"])
     bq.add_argument("--planners", nargs="+", default=["ssp", "pw_hoot", "pw"])
@@ -262,9 +286,9 @@ def build_parser() -> argparse.ArgumentParser:
     bq.add_argument("--json", action="store_true")
     bq.set_defaults(func=cmd_bench_quality)
 
-    demo = sub.add_parser("demo", help="one Pendulum-v1 episode planned by SSP-MCTS")
-    demo.add_argument("--sims-per-step", type=int, default=100)
+    demo = sub.add_parser("demo", help="Pendulum-v1 planned by SSP-MCTS in real time")
     demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--out", default="out/demo", help="folder for the GIF and telemetry")
     demo.set_defaults(func=cmd_demo)
     return parser
 

@@ -1,51 +1,104 @@
-"""``scripts/demo``: one Pendulum-v1 episode planned by SSP-MCTS with the simulated clock."""
+"""``scripts/demo``: Pendulum-v1 swung up by SSP-MCTS in real time, with a live view, a GIF
+of the episode and the telemetry file."""
 
 from __future__ import annotations
 
 import argparse
 import math
+import pathlib
 from typing import Any
 
 from rich.console import Console
+from rich.live import Live
+from rich.table import Table
+
+from .runtime import Runtime, RuntimeConfig, ssp_spec
+from .runtime._telemetry import StepRow
+
+
+def _view(row: StepRow, angle: float, total: float) -> Table:
+    table = Table(title="anytime-mcts: Pendulum-v1, SSP-MCTS, real time (20 Hz)")
+    for name in ("step", "angle (deg)", "torque", "tau", "sims/decision", "misses", "return"):
+        table.add_column(name, justify="right")
+    table.add_row(
+        str(row.step), f"{angle:+7.1f}", f"{row.action:+.2f}", str(row.tau), str(row.sims),
+        str(row.misses), f"{total:.1f}",
+    )  # fmt: skip
+    return table
+
+
+def draw_pendulum(theta: float, torque: float, size: int = 160) -> Any:
+    """One GIF frame: the pole from the pivot (up is theta = 0) and the torque as an arc."""
+    from PIL import Image, ImageDraw
+
+    img = Image.new("P", (size, size), 0)
+    img.putpalette([255, 255, 255, 40, 40, 40, 204, 77, 77, 60, 110, 200] + [0] * 756)
+    d = ImageDraw.Draw(img)
+    c, r = size / 2, size * 0.38
+    x, y = c + r * math.sin(theta), c - r * math.cos(theta)
+    d.line([(c, c), (x, y)], fill=2, width=max(size // 20, 2))
+    d.ellipse([c - 4, c - 4, c + 4, c + 4], fill=1)
+    if abs(torque) > 1e-3:
+        span = 90 * min(abs(torque) / 2.0, 1.0)
+        start = -90 - span if torque > 0 else -90
+        d.arc([c - r / 3, c - r / 3, c + r / 3, c + r / 3], start, start + span, fill=3, width=3)
+    return img
 
 
 def run_demo(args: argparse.Namespace) -> int:
     import plants
 
     from .cli import planner_config
-    from .runtime import run_episode_inline, ssp_factory
 
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
     console = Console(highlight=False)
     plant = plants.make("Pendulum-v1")
     cfg = planner_config(plant, "ssp")
-    model = plant.model_spec.build()
-    console.print(
-        f"[bold]anytime-mcts demo[/]: Pendulum-v1, SSP-MCTS (tau in [{cfg.tau_min}, "
-        f"{cfg.tau_max}] steps, depth {cfg.depth} steps), simulated clock, "
-        f"{args.sims_per_step} simulations per step, seed {args.seed}"
-    )
+    frames: list[Any] = []
     total = 0.0
+    live: Live | None = None
 
-    def on_step(step: int, action: Any, reward: float) -> None:
+    def on_step(row: StepRow, state: Any) -> None:
         nonlocal total
-        total += reward
-        if step % 20 == 0:
-            theta = math.remainder(float(plant.state()[0]), 2 * math.pi)
+        total += row.reward
+        theta = math.remainder(float(state[0]), 2 * math.pi)
+        frames.append((theta, row.action))
+        if live is not None:
+            live.update(_view(row, math.degrees(theta), total))
+        elif row.step % 20 == 0:
             console.print(
-                f"step {step:3d}  angle {math.degrees(theta):7.1f} deg  torque {action:+.2f}  "
-                f"return so far {total:9.2f}"
+                f"step {row.step:3d}  angle {math.degrees(theta):+7.1f} deg  torque "
+                f"{row.action:+.2f}  tau {row.tau:2d}  sims {row.sims:6d}  misses {row.misses}"
             )
 
-    result = run_episode_inline(
-        plant,
-        model,
-        ssp_factory(cfg),
-        sims_per_step=args.sims_per_step,
-        seed=args.seed,
-        on_step=on_step,
+    console.print(
+        f"[bold]anytime-mcts demo[/]: Pendulum-v1 at 20 Hz, SSP-MCTS (tau in [{cfg.tau_min}, "
+        f"{cfg.tau_max}] steps, depth {cfg.depth} steps) planning in a worker process, seed "
+        f"{args.seed}; starting the worker (it compiles its kernels once)..."
     )
+    telemetry = out / "telemetry.jsonl"
+    with open(telemetry, "w") as stream:
+        rcfg = RuntimeConfig(clock="real", standby=False)
+        with Runtime(plant, ssp_spec(cfg), rcfg, stream, on_step=on_step) as runtime:
+            if console.is_terminal:
+                live = Live(console=console, refresh_per_second=10, transient=False)
+                live.start()
+            try:
+                (result,) = runtime.run(1, args.seed)
+            finally:
+                if live is not None:
+                    live.stop()
+            runtime.telemetry.summary(
+                mean_return=result.ret, misses=result.misses, corrections=result.corrections,
+                restarts=result.restarts,
+            )  # fmt: skip
     plant.close()
+    gif = out / "pendulum.gif"
+    images = [draw_pendulum(t, a) for t, a in frames]
+    images[0].save(gif, save_all=True, append_images=images[1:], duration=50, loop=0)
     taus = ", ".join(f"{t}:{n}" for t, n in sorted(result.tau_hist.items()))
-    console.print(f"decisions {result.decisions}, chosen tau (steps:count) {taus}")
+    console.print(f"decisions {result.decisions} (tau steps:count {taus}), misses {result.misses}")
+    console.print(f"wrote {gif} (one frame per step, 50 ms each) and {telemetry}")
     console.print(f"[bold]return {result.ret:.2f}[/] over {result.steps} steps")
     return 0

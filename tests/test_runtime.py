@@ -261,3 +261,19 @@ def test_runtime_config_validation():
         RuntimeConfig(clock="wall")
     with pytest.raises(ConfigError, match="miss_policy is 'skip'"):
         RuntimeConfig(miss_policy="skip")
+
+
+def test_the_demo_runs_without_a_terminal(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "anytime_mcts.cli", "demo", "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert "return -" in proc.stdout.splitlines()[-1]
+    from PIL import Image
+
+    with Image.open(tmp_path / "pendulum.gif") as gif:
+        assert gif.n_frames > 10
+    lines = (tmp_path / "telemetry.jsonl").read_text().splitlines()
+    assert sum('"step"' in line for line in lines) == 200
+    assert json.loads(lines[-1])["summary"]["misses"] == 0

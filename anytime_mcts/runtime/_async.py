@@ -129,8 +129,10 @@ class Runtime:
         planner: PlannerSpec,
         config: RuntimeConfig,
         telemetry: IO[str] | None = None,
+        on_step: Callable[[StepRow, Any], None] | None = None,
     ) -> None:
         self.plant = plant
+        self.on_step = on_step
         self.planner = planner
         self.config = config
         self.telemetry = Telemetry(telemetry)
@@ -149,6 +151,7 @@ class Runtime:
         self.spare: _WorkerProc | None = None
         self.restarts = 0
         self.episode_id = 0
+        self.handoffs: list[float] = []  # simulated clock: worker publish to plant read (s)
         self._closed = False
         try:
             self.active = self._spawn()
@@ -234,8 +237,10 @@ class Runtime:
         )
         self.active.wake.release()
 
-    def _publish(self, step: int, state: Any, action: float, reward: float, done: bool,
-                 edge_id: int, edge_end: int, time: float) -> None:  # fmt: skip
+    def _publish(
+        self, step: int, state: Any, action: float, reward: float, done: bool, edge_id: int,
+        edge_end: int, time: float,
+    ) -> None:  # fmt: skip
         self.channel.send_observation(
             Observation(self.episode_id, step, action, reward, done, edge_id, edge_end, time, state)
         )
@@ -264,6 +269,7 @@ class Runtime:
             return bool(got)
 
         if spin_then_wait(ready, self.to_plant, self._alive):
+            self.handoffs.append(self.clock.now() - got[0].time)
             return got[0]
         return None
 
@@ -337,23 +343,25 @@ class Runtime:
             k += 1
             total += result.reward
             done = result.terminated or result.truncated or k == self.config.max_steps
-            self._publish(k, plant.state(), action, result.reward, done, edge_id, edge_end,
-                          t_start + k * self.period)  # fmt: skip
-            self.telemetry.row(
-                StepRow(
-                    self.episode_id,
-                    t_start + k * self.period if real else float(k * self.period),
-                    k,
-                    float(action),
-                    edge_tau,
-                    sims,
-                    1000.0 * lateness,
-                    result.reward,
-                    misses,
-                    corrections,
-                    self.restarts,
-                )
+            state_after = plant.state()
+            tick = t_start + k * self.period
+            self._publish(k, state_after, action, result.reward, done, edge_id, edge_end, tick)
+            row = StepRow(
+                self.episode_id,
+                tick if real else float(k * self.period),
+                k,
+                float(action),
+                edge_tau,
+                sims,
+                1000.0 * lateness,
+                result.reward,
+                misses,
+                corrections,
+                self.restarts,
             )
+            self.telemetry.row(row)
+            if self.on_step is not None:
+                self.on_step(row, state_after)
             if done:
                 return EpisodeResult(
                     seed, total, k, decisions, dict(taus), corrections, misses,

@@ -11,6 +11,7 @@ One owner (the plant side) creates and unlinks the segment; workers attach and n
 
 from __future__ import annotations
 
+import contextlib
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -249,7 +250,8 @@ class Channel:
         self.ring = []
         self.shm.close()
         if self.owner:
-            self.shm.unlink()
+            with contextlib.suppress(FileNotFoundError):  # someone removed it under us
+                self.shm.unlink()
 
 
 def spin_then_wait(
