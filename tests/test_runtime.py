@@ -189,12 +189,15 @@ def test_sigkill_of_the_worker_is_survived_within_a_second(tmp_path):
     assert _shm_names() <= before
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
-def test_a_signal_stops_the_run_within_a_second_and_releases_everything(tmp_path, sig):
+@pytest.mark.parametrize(
+    ("sig", "clock"),
+    [(signal.SIGTERM, "real"), (signal.SIGINT, "real"), (signal.SIGTERM, "sim")],
+)
+def test_a_signal_stops_the_run_within_a_second_and_releases_everything(tmp_path, sig, clock):
     tel = tmp_path / "t.jsonl"
     before = _shm_names()
-    proc = _cli("run", "--plant", "Pendulum-v1", "--clock", "real", "--episodes", "5",
-                "--telemetry", str(tel))  # fmt: skip
+    proc = _cli("run", "--plant", "Pendulum-v1", "--clock", clock, "--episodes", "50",
+                "--sims-per-step", "3000", "--telemetry", str(tel))  # fmt: skip
     _wait_for_lines(tel, 10)
     t0 = time.monotonic()
     proc.send_signal(sig)

@@ -21,7 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import IO, Any, Literal
 
-from clocks import RealClock
+from clocks import RealClock, SimulatedClock
 
 from .._errors import AnytimeMCTSError, ConfigError
 from .._spaces import Discrete
@@ -303,7 +303,11 @@ class Runtime:
         """Run one episode; the plant keeps running through worker faults."""
         real = self.config.clock == "real"
         self.episode_id += 1
-        plant, clock = self.plant, self.clock
+        plant = self.plant
+        # Ticks follow wall time, or the simulations: sims_per_step of them are one period.
+        clock: RealClock | SimulatedClock = (
+            self.clock if real else SimulatedClock(self.config.sims_per_step / self.period)
+        )
         state = plant.reset(seed)
         # Time of tick 0: the plant gives the first decision one period while it waits.
         self._publish(0, state, math.nan, 0.0, False, 0, 0, clock.now() + self.period)
@@ -321,9 +325,8 @@ class Runtime:
         t_start = clock.now()
         k = 0
         while True:
-            lateness = 0.0
+            lateness = await clock.sleep_until(t_start + k * self.period)
             if real:
-                lateness = await clock.sleep_until(t_start + k * self.period)
                 if not self._alive():
                     self._replace_worker()
                     self._control(CMD_TAKEOVER, seed, k)
@@ -348,7 +351,7 @@ class Runtime:
             self._publish(k, state_after, action, result.reward, done, edge_id, edge_end, tick)
             row = StepRow(
                 self.episode_id,
-                tick if real else float(k * self.period),
+                tick,
                 k,
                 float(action),
                 edge_tau,
@@ -367,12 +370,13 @@ class Runtime:
                     seed, total, k, decisions, dict(taus), corrections, misses,
                     result.terminated, restarts=self.restarts,
                 )  # fmt: skip
-            if not real:
+            if isinstance(clock, SimulatedClock):
                 r = self._wait_reply(k)
                 if r is None:  # the worker died: a new one starts from this state
                     self._replace_worker()
                     self._control(CMD_TAKEOVER, seed, k)
                     r = await self._first_decision(k, seed)
+                clock.charge(self.config.sims_per_step)
                 corrections = r.corrections
                 if r.kind == REPLY_HOLD:
                     misses += 1
@@ -382,8 +386,8 @@ class Runtime:
                     edge_end = k + r.tau
                     decisions += 1
                     taus[r.tau] += 1
-            elif k % 16 == 0:
-                await asyncio.sleep(0)  # let the loop run signal handlers in lockstep mode
+                if k % 16 == 0:
+                    await asyncio.sleep(0)  # lockstep never sleeps: let signal handlers run
 
     async def _first_decision(self, step: int, seed: int) -> Reply:
         """The plant waits for the decision that starts at ``step``."""
