@@ -199,6 +199,27 @@ def cmd_bench_quality(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_experiment(args: argparse.Namespace) -> int:
+    import pathlib
+
+    from .experiment import sweep
+
+    rows = sweep(
+        args.experiment,
+        args.preset,
+        pathlib.Path(args.out),
+        executor=args.executor,
+        workers=args.workers,
+        ray_address=args.ray_address,
+        show_progress=not args.quiet,
+    )
+    print(
+        f"{len(rows)} cells in {args.out}/{args.experiment}.csv; summary in "
+        f"{args.out}/{args.experiment}_summary.md"
+    )
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
@@ -285,6 +306,16 @@ def build_parser() -> argparse.ArgumentParser:
     bq.add_argument("--max-steps", type=int, help="cut episodes (smoke runs)")
     bq.add_argument("--json", action="store_true")
     bq.set_defaults(func=cmd_bench_quality)
+
+    exp = sub.add_parser("experiment", help="the paper's evaluation: sweeps, plots, tables")
+    exp.add_argument("experiment", choices=["continuous", "atari"])
+    exp.add_argument("--preset", default="smoke", choices=["smoke", "here", "paper"])
+    exp.add_argument("--out", required=True, help="folder for CSV, PNG and summary (resumable)")
+    exp.add_argument("--executor", default="local", choices=["local", "ray"])
+    exp.add_argument("--ray-address", help="an existing Ray cluster (default: start one)")
+    exp.add_argument("--workers", type=int, help="local pool size (default: all cores)")
+    exp.add_argument("--quiet", action="store_true", help="no progress bars")
+    exp.set_defaults(func=cmd_experiment)
 
     demo = sub.add_parser("demo", help="Pendulum-v1 planned by SSP-MCTS in real time")
     demo.add_argument("--seed", type=int, default=0)

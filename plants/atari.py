@@ -19,6 +19,7 @@ from anytime_mcts import ConfigError, Discrete, ModelError
 from anytime_mcts.runtime import ModelSpec, StepResult
 
 gym.register_envs(ale_py)
+ale_py.ALEInterface.setLoggerMode(ale_py.LoggerMode.Error)  # no banner on every emulator
 
 FRAME_RATE = 60.0  # Atari frames per second of game time
 DEFAULT_FRAME_SKIP = 5  # as in the UCT and IW(1) baselines
@@ -61,7 +62,6 @@ class AtariModel:
         difficulty: int | None = None,
     ) -> None:  # fmt: skip
         ale = ale_py.ALEInterface()
-        ale.setLoggerMode(ale_py.LoggerMode.Error)
         ale.setFloat("repeat_action_probability", 0.0)
         ale.setInt("random_seed", 0)
         rom = ale_py.roms.get_rom_path(game)

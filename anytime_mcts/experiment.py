@@ -1,0 +1,508 @@
+"""The paper's evaluation as a command: return curves, tau distributions and the Atari table.
+
+A sweep is a list of cells (environment, planner, budget, episode seed); each cell is one
+episode with the simulated clock, so results do not depend on the machine. Finished cells
+are appended to the CSV as they come in, so an interrupted sweep resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import pathlib
+import statistics
+from collections import defaultdict
+from collections.abc import Callable, Iterable
+from dataclasses import asdict, dataclass, field
+from importlib import resources
+from typing import Any
+
+from clocks import RealClock
+
+from ._errors import ConfigError
+from .runtime import ci95, run_episode_inline, ssp_factory
+
+COLUMNS = [
+    "experiment",
+    "env",
+    "planner",
+    "budget",
+    "seed",
+    "return",
+    "steps",
+    "decisions",
+    "terminated",
+    "corrections",
+    "misses",
+    "tau_hist",
+    "seconds",
+    "seconds_per_step",
+]
+TIMING = {"seconds", "seconds_per_step"}  # the only columns that differ between machines
+
+
+@dataclass(frozen=True, slots=True)
+class Cell:
+    """One episode of a sweep."""
+
+    experiment: str
+    env: str
+    planner: str
+    budget: int  # simulations per base step
+    seed: int
+    max_steps: int | None = None
+    plant_options: dict[str, Any] = field(default_factory=dict)
+    overrides: dict[str, Any] = field(default_factory=dict)  # SSPConfig fields
+
+    @property
+    def key(self) -> tuple[str, str, int, int]:
+        return (self.env, self.planner, self.budget, self.seed)
+
+
+@dataclass(frozen=True, slots=True)
+class Preset:
+    """A sweep's settings. ``seeds`` episodes per (environment, planner, budget)."""
+
+    envs: tuple[str, ...]
+    planners: tuple[str, ...]
+    budgets: tuple[int, ...]
+    seeds: int
+    max_steps: int | None = None
+    plant_options: dict[str, Any] = field(default_factory=dict)
+    overrides: dict[str, Any] = field(default_factory=dict)
+    description: str = ""
+
+    def cells(self, experiment: str) -> list[Cell]:
+        return [
+            Cell(
+                experiment,
+                env,
+                planner,
+                budget,
+                seed,
+                self.max_steps,
+                dict(self.plant_options),
+                dict(self.overrides),
+            )
+            for env in self.envs
+            for planner in self.planners
+            for budget in self.budgets
+            for seed in range(self.seeds)
+        ]
+
+
+CONTINUOUS_ENVS = ("Pendulum-v1", "MountainCarContinuous-v0")
+ATARI_GAMES = ("Asterix", "BeamRider", "Freeway", "Seaquest", "SpaceInvaders")
+ATARI_ENVS = tuple(f"ALE/{g}-v5" for g in ATARI_GAMES)
+
+PRESETS: dict[str, dict[str, Preset]] = {
+    "continuous": {
+        "smoke": Preset(
+            CONTINUOUS_ENVS,
+            ("pw", "pw_hoot", "ssp"),
+            (5, 20),
+            1,
+            max_steps=40,
+            description="2 budgets, 1 episode cut at 40 steps",
+        ),
+        "here": Preset(
+            CONTINUOUS_ENVS,
+            ("pw", "pw_hoot", "ssp"),
+            (5, 10, 20, 50, 100, 200, 500),
+            20,
+            description="7 budgets, 20 full episodes each",
+        ),
+        "paper": Preset(
+            CONTINUOUS_ENVS,
+            ("pw", "pw_hoot", "ssp"),
+            (5, 10, 20, 50, 100, 200, 500, 1000),
+            100,
+            description="8 budgets, 100 full episodes each",
+        ),
+    },
+    "atari": {
+        "smoke": Preset(
+            ATARI_ENVS,
+            ("ssp", "uct"),
+            (4,),
+            1,
+            max_steps=20,
+            plant_options={"max_frames": 100},
+            overrides={"depth": 10},
+            description="4 simulations per step, depth 50 frames, 100 frames",
+        ),
+        "here": Preset(
+            ATARI_ENVS,
+            ("ssp", "uct"),
+            (20,),
+            3,
+            plant_options={"max_frames": 3000},
+            overrides={"depth": 20},
+            description="20 simulations per step, depth 100 frames, episodes cut "
+            "at 3,000 frames, 3 episodes per game",
+        ),
+        "paper": Preset(
+            ATARI_ENVS,
+            ("ssp", "uct"),
+            (500,),
+            10,
+            plant_options={"max_frames": 18_000},
+            overrides={"depth": 60},
+            description="500 simulations per step, depth 300 frames, 18,000-frame "
+            "episodes, 10 episodes per game",
+        ),
+    },
+}
+
+
+def preset(experiment: str, name: str) -> Preset:
+    try:
+        return PRESETS[experiment][name]
+    except KeyError:
+        raise ConfigError(
+            f"unknown preset {experiment}/{name}; allowed: {', '.join(PRESETS.get(experiment, {}))}"
+        ) from None
+
+
+# -- one cell ------------------------------------------------------------------------------
+
+
+def run_cell(cell: Cell, progress: Any = None) -> dict[str, Any]:
+    """Run one cell in this process; ``progress.put((key, steps))`` reports as it goes."""
+    import plants
+
+    from .cli import planner_config
+
+    plant = plants.make(cell.env, **cell.plant_options)
+    model = plant.model_spec.build()
+    cfg = planner_config(plant, cell.planner)
+    if cell.overrides:
+        cfg = cfg.replace(**cell.overrides)
+
+    def on_step(step: int, action: Any, reward: float) -> None:
+        if progress is not None and step % 20 == 0:
+            progress.put((cell.key, step))
+
+    clock = RealClock()
+    t0 = clock.now()
+    ep = run_episode_inline(
+        plant,
+        model,
+        ssp_factory(cfg),
+        sims_per_step=cell.budget,
+        seed=cell.seed,
+        max_steps=cell.max_steps,
+        on_step=on_step,
+    )
+    seconds = clock.now() - t0
+    plant.close()
+    if progress is not None:
+        progress.put((cell.key, -1))
+    return {
+        "experiment": cell.experiment,
+        "env": cell.env,
+        "planner": cell.planner,
+        "budget": cell.budget,
+        "seed": cell.seed,
+        "return": ep.ret,
+        "steps": ep.steps,
+        "decisions": ep.decisions,
+        "terminated": int(ep.terminated),
+        "corrections": ep.corrections,
+        "misses": ep.misses,
+        "tau_hist": json.dumps({str(k): v for k, v in sorted(ep.tau_hist.items())}),
+        "seconds": round(seconds, 3),
+        "seconds_per_step": round(seconds / max(ep.steps, 1), 5),
+    }
+
+
+# -- results on disk -----------------------------------------------------------------------
+
+
+class ResultsFile:
+    """The sweep's CSV: read what is done, append each finished cell at once (fsync'd)."""
+
+    def __init__(self, path: pathlib.Path) -> None:
+        self.path = path
+
+    def done(self) -> list[dict[str, Any]]:
+        if not self.path.exists():
+            return []
+        text = self.path.read_text()
+        if text and not text.endswith("\n"):  # an interrupted write: drop the partial line
+            text = text[: text.rfind("\n") + 1]
+            self.path.write_text(text)
+        rows = list(csv.DictReader(text.splitlines()))
+        return [_typed(r) for r in rows]
+
+    def append(self, row: dict[str, Any]) -> None:
+        new = not self.path.exists() or self.path.stat().st_size == 0
+        with open(self.path, "a", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=COLUMNS, lineterminator="\n")
+            if new:
+                writer.writeheader()
+            writer.writerow(row)
+            f.flush()
+            os.fsync(f.fileno())
+
+
+def _typed(row: dict[str, str]) -> dict[str, Any]:
+    out: dict[str, Any] = dict(row)
+    for k in ("budget", "seed", "steps", "decisions", "terminated", "corrections", "misses"):
+        out[k] = int(row[k])
+    for k in ("return", "seconds", "seconds_per_step"):
+        out[k] = float(row[k])
+    return out
+
+
+# -- executors -----------------------------------------------------------------------------
+
+
+def run_local(
+    cells: list[Cell],
+    workers: int,
+    on_result: Callable[[dict[str, Any]], None],
+    on_progress: Callable[[tuple[Any, int]], None],
+) -> None:
+    """Cells on a pool of ``workers`` spawned processes."""
+    import multiprocessing
+    import queue
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Manager() as manager, ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+        progress = manager.Queue()
+        pending = {pool.submit(run_cell, c, progress) for c in cells}
+        while pending:
+            finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+            while True:
+                try:
+                    on_progress(progress.get_nowait())
+                except queue.Empty:
+                    break
+            for fut in finished:
+                on_result(fut.result())
+
+
+def run_ray(
+    cells: list[Cell],
+    address: str | None,
+    on_result: Callable[[dict[str, Any]], None],
+    on_progress: Callable[[tuple[Any, int]], None],
+) -> None:
+    """Cells as Ray tasks on a local instance started for the run, or on ``address``."""
+    try:
+        import ray
+        from ray.util.queue import Empty, Queue
+    except ImportError:
+        raise ConfigError("--executor ray needs Ray: pip install '.[ray]'") from None
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    try:
+        progress = Queue()
+        task = ray.remote(run_cell)
+        pending = [task.remote(c, progress) for c in cells]
+        while pending:
+            finished, pending = ray.wait(pending, num_returns=1, timeout=0.2)
+            while True:
+                try:
+                    on_progress(progress.get_nowait())
+                except Empty:
+                    break
+            for ref in finished:
+                on_result(ray.get(ref))
+    finally:
+        if started:
+            ray.shutdown()
+
+
+# -- the sweep -----------------------------------------------------------------------------
+
+
+def sweep(
+    experiment: str,
+    preset_name: str,
+    out: pathlib.Path,
+    *,
+    executor: str = "local",
+    workers: int | None = None,
+    ray_address: str | None = None,
+    show_progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Run (or finish) a sweep and write its CSV, plots and summary under ``out``."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    spec = preset(experiment, preset_name)
+    out.mkdir(parents=True, exist_ok=True)
+    results = ResultsFile(out / f"{experiment}.csv")
+    rows = results.done()
+    done_keys = {(r["env"], r["planner"], r["budget"], r["seed"]) for r in rows}
+    todo = [c for c in spec.cells(experiment) if c.key not in done_keys]
+    steps_hint = {c.key: c.max_steps or 1000 for c in todo}
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TimeRemainingColumn(),
+        disable=not show_progress,
+        transient=True,
+    ) as bar:
+        overall = bar.add_task(f"{experiment}/{preset_name}", total=len(todo))
+        per_cell: dict[Any, Any] = {}
+
+        def on_progress(msg: tuple[Any, int]) -> None:
+            key, step = msg
+            key = tuple(key)
+            if step < 0:
+                if key in per_cell:
+                    bar.remove_task(per_cell.pop(key))
+                return
+            if key not in per_cell:
+                per_cell[key] = bar.add_task(
+                    f"  {key[0]} {key[1]} b={key[2]} s={key[3]}", total=steps_hint.get(key, 1000)
+                )
+            bar.update(per_cell[key], completed=step)
+
+        def on_result(row: dict[str, Any]) -> None:
+            results.append(row)
+            rows.append(row)
+            bar.advance(overall)
+
+        if todo:
+            if executor == "ray":
+                run_ray(todo, ray_address, on_result, on_progress)
+            elif executor == "local":
+                run_local(todo, workers or os.cpu_count() or 1, on_result, on_progress)
+            else:
+                raise ConfigError(f"executor is {executor!r}; allowed: local, ray")
+    report(experiment, spec, preset_name, rows, out)
+    return rows
+
+
+# -- reports -------------------------------------------------------------------------------
+
+
+def _groups(rows: Iterable[dict[str, Any]]) -> dict[tuple[str, str, int], list[dict[str, Any]]]:
+    groups: dict[tuple[str, str, int], list[dict[str, Any]]] = defaultdict(list)
+    for r in rows:
+        groups[(r["env"], r["planner"], r["budget"])].append(r)
+    return groups
+
+
+def paper_table1() -> dict[str, dict[str, float]]:
+    """Published Table 1 (SSP-MCTS and UCT, depth 100 frames), keyed by game."""
+    text = resources.files("anytime_mcts").joinpath("data/ssp_mcts_paper_table1.csv").read_text()
+    out = {}
+    for r in csv.DictReader(text.splitlines()):
+        out[r["game"].lower()] = {k: float(v) for k, v in r.items() if k != "game"}
+    return out
+
+
+def report(
+    experiment: str, spec: Preset, preset_name: str, rows: list[dict[str, Any]], out: pathlib.Path
+) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = _groups(rows)
+    lines = [f"# {experiment} ({preset_name}: {spec.description})", ""]
+    if experiment == "continuous":
+        lines += [
+            "| env | planner | sims/step | episodes | mean return | 95% CI | goal rate |",
+            "| --- | --- | ---: | ---: | ---: | ---: | ---: |",
+        ]
+        fig, axes = plt.subplots(1, len(spec.envs), figsize=(6 * len(spec.envs), 4))
+        for ax, env in zip(axes, spec.envs, strict=True):
+            for planner in spec.planners:
+                pts = [
+                    (b, groups[(env, planner, b)])
+                    for b in spec.budgets
+                    if groups.get((env, planner, b))
+                ]
+                if not pts:
+                    continue
+                xs = [b for b, _ in pts]
+                means = [statistics.fmean(r["return"] for r in g) for _, g in pts]
+                cis = [ci95([r["return"] for r in g]) for _, g in pts]
+                ax.plot(xs, means, marker="o", label=planner)
+                ax.fill_between(
+                    xs,
+                    [m - c for m, c in zip(means, cis, strict=True)],
+                    [m + c for m, c in zip(means, cis, strict=True)],
+                    alpha=0.2,
+                )
+                for (b, g), m, c in zip(pts, means, cis, strict=True):
+                    goal = statistics.fmean(r["terminated"] for r in g)
+                    lines.append(
+                        f"| {env} | {planner} | {b} | {len(g)} | {m:.1f} | ±{c:.1f} | {goal:.0%} |"
+                    )
+            ax.set_xscale("log")
+            ax.set_xlabel("simulations per step")
+            ax.set_ylabel("mean return (95% CI)")
+            ax.set_title(env)
+            ax.legend()
+        fig.tight_layout()
+        fig.savefig(out / "continuous_returns.png", dpi=110)
+        plt.close(fig)
+        top = max(spec.budgets)
+        fig, axes = plt.subplots(1, len(spec.envs), figsize=(6 * len(spec.envs), 3.5))
+        for ax, env in zip(axes, spec.envs, strict=True):
+            hist: dict[int, int] = defaultdict(int)
+            for r in groups.get((env, "ssp", top), []):
+                for t, n in json.loads(r["tau_hist"]).items():
+                    hist[int(t)] += n
+            total = sum(hist.values()) or 1
+            ax.bar(list(hist), [n / total for n in hist.values()])
+            ax.set_xlabel("chosen tau (base steps)")
+            ax.set_ylabel("share of decisions")
+            ax.set_title(f"{env}, ssp, {top} sims/step")
+        fig.tight_layout()
+        fig.savefig(out / "continuous_tau.png", dpi=110)
+        plt.close(fig)
+    else:
+        paper = paper_table1()
+        lines += [
+            "| game | ssp score | uct score | ssp s/step | uct s/step | paper ssp | paper uct |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+        ]
+        budget = spec.budgets[0]
+        for env in spec.envs:
+            game = env.split("/")[1].split("-")[0]
+            cols = []
+            for planner in ("ssp", "uct"):
+                g = groups.get((env, planner, budget), [])
+                cols.append(
+                    (
+                        statistics.fmean(r["return"] for r in g) if g else math.nan,
+                        statistics.fmean(r["seconds_per_step"] for r in g) if g else math.nan,
+                    )
+                )
+            p = paper.get(game.lower(), {})
+            lines.append(
+                f"| {game} | {cols[0][0]:.0f} | {cols[1][0]:.0f} | {cols[0][1]:.3f} | "
+                f"{cols[1][1]:.3f} | {p.get('ssp_mcts_score', math.nan):.0f} | "
+                f"{p.get('uct_score', math.nan):.0f} |"
+            )
+        lines += [
+            "",
+            "Paper columns: Table 1 of the SSP-MCTS paper (500 simulations per step, "
+            "depth 100 frames, full episodes, their machine's seconds per step).",
+        ]
+    (out / f"{experiment}_summary.md").write_text("\n".join(lines) + "\n")
+
+
+def comparable(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Rows without the timing columns, sorted: what two executors must agree on."""
+    return sorted(
+        ({k: v for k, v in r.items() if k not in TIMING} for r in rows),
+        key=lambda r: (r["env"], r["planner"], r["budget"], r["seed"]),
+    )
+
+
+def cell_json(cell: Cell) -> str:
+    return json.dumps(asdict(cell))

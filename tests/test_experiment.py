@@ -1,0 +1,51 @@
+"""The evaluation sweeps: smoke presets end to end, resuming, and Ray against the pool."""
+
+from __future__ import annotations
+
+import csv
+
+from anytime_mcts.experiment import ResultsFile, comparable, preset, sweep
+
+
+def test_continuous_smoke_writes_csv_plots_and_summary(tmp_path):
+    rows = sweep("continuous", "smoke", tmp_path, workers=2, show_progress=False)
+    spec = preset("continuous", "smoke")
+    assert len(rows) == len(spec.cells("continuous")) == 12
+    with open(tmp_path / "continuous.csv") as f:
+        on_disk = list(csv.DictReader(f))
+    assert len(on_disk) == 12 and {r["planner"] for r in on_disk} == {"pw", "pw_hoot", "ssp"}
+    assert all(int(r["steps"]) == 40 for r in on_disk)
+    for name in ("continuous_returns.png", "continuous_tau.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    summary = (tmp_path / "continuous_summary.md").read_text()
+    assert summary.count("| Pendulum-v1 |") == 6
+
+
+def test_an_interrupted_sweep_resumes_without_recomputing(tmp_path):
+    full = sweep("continuous", "smoke", tmp_path, workers=2, show_progress=False)
+    path = tmp_path / "continuous.csv"
+    lines = path.read_text().splitlines(keepends=True)
+    # Keep 5 finished cells and half of a sixth line, as a kill in mid-write would leave.
+    path.write_text("".join(lines[:6]) + lines[6][: len(lines[6]) // 2])
+    assert len(ResultsFile(path).done()) == 5
+    rows = sweep("continuous", "smoke", tmp_path, workers=2, show_progress=False)
+    again = path.read_text().splitlines(keepends=True)
+    assert again[:6] == lines[:6]  # the finished cells were neither lost nor recomputed
+    assert len(again) == 13 and len(rows) == 12
+    assert comparable(rows) == comparable(full)  # the rest came out the same
+
+
+def test_atari_smoke_compares_with_the_paper(tmp_path):
+    rows = sweep("atari", "smoke", tmp_path, workers=2, show_progress=False)
+    assert len(rows) == 10
+    summary = (tmp_path / "atari_summary.md").read_text()
+    assert "| Freeway |" in summary and "| 3 | 0 |" in summary  # the paper's Table 1 row
+
+
+def test_ray_gives_the_results_of_the_local_pool(tmp_path):
+    import ray  # the ray extra, installed by scripts/test
+
+    del ray
+    local = sweep("continuous", "smoke", tmp_path / "local", workers=2, show_progress=False)
+    remote = sweep("continuous", "smoke", tmp_path / "ray", executor="ray", show_progress=False)
+    assert comparable(local) == comparable(remote)
