@@ -8,7 +8,7 @@ from typing import Any, Literal, cast
 from clocks import RealClock
 
 from ._config import SSPConfig
-from ._model import Model
+from ._model import CompiledModel, Model
 from ._planner import SSPPlanner
 from .runtime import Plant, ci95, run_episode_inline, ssp_factory
 
@@ -79,7 +79,7 @@ def bench_planner(
         "seconds": clock.now() - start,
         "warmup_s": warmup,
         "sims_per_decision": sims_per_decision,
-        "driver": driver,
+        "driver": "compiled" if isinstance(model, CompiledModel) else "python",
     }
     if raw_frames is not None:
         out["frames_per_s"] = statistics.median(step_rates) * frame_skip
