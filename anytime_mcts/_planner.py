@@ -129,7 +129,9 @@ class SSPPlanner:
         self._work = np.zeros(self._state_dim or 1)
         self._tree: T.Tree | None = None
         self._sims_since_root = 0
-        self._chunk = 64
+        # Simulations per kernel call: compiled ones are microseconds, Python ones may be
+        # milliseconds (an emulator), and a budget is checked between calls.
+        self._chunk = 64 if self._kernel is not None else 1
 
     # -- the anytime API -------------------------------------------------------------------
 

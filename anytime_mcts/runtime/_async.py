@@ -312,7 +312,7 @@ class Runtime:
         # Time of tick 0: the plant gives the first decision one period while it waits.
         self._publish(0, state, math.nan, 0.0, False, 0, 0, clock.now() + self.period)
         self._control(CMD_RESET, seed, 0)
-        first = await self._first_decision(0, seed)
+        first = self._first_decision(0, seed)
         taus: Counter[int] = Counter([first.tau])
         action, edge_id, edge_end, edge_tau, sims = (
             first.action,
@@ -375,7 +375,7 @@ class Runtime:
                 if r is None:  # the worker died: a new one starts from this state
                     self._replace_worker()
                     self._control(CMD_TAKEOVER, seed, k)
-                    r = await self._first_decision(k, seed)
+                    r = self._first_decision(k, seed)
                 clock.charge(self.config.sims_per_step)
                 corrections = r.corrections
                 if r.kind == REPLY_HOLD:
@@ -389,7 +389,7 @@ class Runtime:
                 if k % 16 == 0:
                     await asyncio.sleep(0)  # lockstep never sleeps: let signal handlers run
 
-    async def _first_decision(self, step: int, seed: int) -> Reply:
+    def _first_decision(self, step: int, seed: int) -> Reply:
         """The plant waits for the decision that starts at ``step``."""
         while True:
             r = self._wait_reply(step)
