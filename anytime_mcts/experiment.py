@@ -181,9 +181,11 @@ def run_cell(cell: Cell, progress: Any = None) -> dict[str, Any]:
     if cell.overrides:
         cfg = cfg.replace(**cell.overrides)
 
+    total = cell.max_steps or getattr(plant, "max_steps", None) or 1000
+
     def on_step(step: int, action: Any, reward: float) -> None:
         if progress is not None and step % 20 == 0:
-            progress.put((cell.key, step))
+            progress.put((cell.key, step, total))
 
     clock = RealClock()
     t0 = clock.now()
@@ -199,7 +201,7 @@ def run_cell(cell: Cell, progress: Any = None) -> dict[str, Any]:
     seconds = clock.now() - t0
     plant.close()
     if progress is not None:
-        progress.put((cell.key, -1))
+        progress.put((cell.key, -1, total))
     return {
         "experiment": cell.experiment,
         "env": cell.env,
@@ -264,7 +266,7 @@ def run_local(
     cells: list[Cell],
     workers: int,
     on_result: Callable[[dict[str, Any]], None],
-    on_progress: Callable[[tuple[Any, int]], None],
+    on_progress: Callable[[tuple[Any, int, int]], None],
 ) -> None:
     """Cells on a pool of ``workers`` spawned processes."""
     import multiprocessing
@@ -290,7 +292,7 @@ def run_ray(
     cells: list[Cell],
     address: str | None,
     on_result: Callable[[dict[str, Any]], None],
-    on_progress: Callable[[tuple[Any, int]], None],
+    on_progress: Callable[[tuple[Any, int, int]], None],
 ) -> None:
     """Cells as Ray tasks on a local instance started for the run, or on ``address``."""
     try:
@@ -341,7 +343,6 @@ def sweep(
     rows = results.done()
     done_keys = {(r["env"], r["planner"], r["budget"], r["seed"]) for r in rows}
     todo = [c for c in spec.cells(experiment) if c.key not in done_keys]
-    steps_hint = {c.key: c.max_steps or 1000 for c in todo}
     with Progress(
         TextColumn("{task.description}"),
         BarColumn(),
@@ -353,8 +354,8 @@ def sweep(
         overall = bar.add_task(f"{experiment}/{preset_name}", total=len(todo))
         per_cell: dict[Any, Any] = {}
 
-        def on_progress(msg: tuple[Any, int]) -> None:
-            key, step = msg
+        def on_progress(msg: tuple[Any, int, int]) -> None:
+            key, step, total = msg
             key = tuple(key)
             if step < 0:
                 if key in per_cell:
@@ -362,7 +363,7 @@ def sweep(
                 return
             if key not in per_cell:
                 per_cell[key] = bar.add_task(
-                    f"  {key[0]} {key[1]} b={key[2]} s={key[3]}", total=steps_hint.get(key, 1000)
+                    f"  {key[0]} {key[1]} b={key[2]} s={key[3]}", total=total
                 )
             bar.update(per_cell[key], completed=step)
 

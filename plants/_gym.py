@@ -99,6 +99,12 @@ class GymPlant:
                 )
             setattr(unwrapped, name, float(value))
 
+    @property
+    def max_steps(self) -> int | None:
+        """The episode's time limit in base steps, if it has one."""
+        spec = self.env.spec
+        return None if spec is None else spec.max_episode_steps
+
     def reset(self, seed: int) -> Any:
         self.env.reset(seed=seed)
         self._noise = np.random.default_rng([seed, 0x5EED])

@@ -187,6 +187,7 @@ class AtariPlant:
         self.env_id = env_id
         self.game = spec_kwargs["game"]
         self.frame_skip = frame_skip
+        self.max_frames = max_frames
         self.sticky = sticky
         self.exact = sticky == 0.0
         self.control_period = frame_skip / FRAME_RATE
@@ -200,6 +201,11 @@ class AtariPlant:
         self.python_model_spec = None
         self.action_space = Discrete(int(self.env.action_space.n))
         self._done = True
+
+    @property
+    def max_steps(self) -> int:
+        """The episode cap in base steps."""
+        return self.max_frames // self.frame_skip
 
     def reset(self, seed: int) -> bytes:
         self.env.reset(seed=seed)
