@@ -15,7 +15,7 @@ import pathlib
 import statistics
 from collections import defaultdict
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any
 
@@ -503,7 +503,3 @@ def comparable(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         ({k: v for k, v in r.items() if k not in TIMING} for r in rows),
         key=lambda r: (r["env"], r["planner"], r["budget"], r["seed"]),
     )
-
-
-def cell_json(cell: Cell) -> str:
-    return json.dumps(asdict(cell))

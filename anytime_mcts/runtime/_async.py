@@ -18,7 +18,7 @@ import multiprocessing
 import signal
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import IO, Any, Literal
 
 from clocks import RealClock, SimulatedClock
@@ -89,7 +89,6 @@ class RuntimeConfig:
     tolerance: float = 0.0
     standby: bool = True
     max_steps: int | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.clock not in ("sim", "real"):

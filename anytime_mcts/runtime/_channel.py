@@ -23,7 +23,6 @@ import numpy as np
 from .._errors import ConfigError, ModelError
 
 # Control commands (plant to worker).
-CMD_NONE = 0
 CMD_RESET = 1  # start an episode: plan from the observation of step 0
 CMD_STOP = 2  # the worker exits
 CMD_TAKEOVER = 3  # a new worker continues the episode from the newest observation
