@@ -37,6 +37,7 @@ from ._protocol import AnytimePlanner, PlannerSpec
 from ._session import Hold, PlannerSession, predict, same_state
 
 ALL_WORKERS = -1
+MAX_RESERVE = 1_000_000  # simulations' worth of tree reserved ahead of one search, at most
 
 
 @dataclass(frozen=True, slots=True)
@@ -237,7 +238,8 @@ class Worker:
             deadline = last.time + (target - last.step) * cfg.period - cfg.margin
             if sims == 0 and reserve is not None:
                 # Room for this edge's search now, not by growing arrays near the deadline.
-                reserve(int(1.5 * self.rate * max(deadline - clock.now(), 0.0)) + 64)
+                room = 1.5 * self.rate * max(deadline - clock.now(), 0.0)
+                reserve(int(min(room, MAX_RESERVE)) + 64)
             if clock.expired(deadline) and planner.can_decide:
                 d = planner.decide()
                 self._reply(ctl, target, REPLY_DECISION, d, start=target, sims=sims)
@@ -247,12 +249,16 @@ class Worker:
                 sims = 0
                 continue
             # Search in slices so that observations are read while the edge executes.
+            # No simulation starts that would end after the deadline (an emulator's can take
+            # a good part of a period).
             t0 = clock.now()
-            slice_end = min(deadline, t0 + 0.002 * cfg.scale)
+            lead = 1.0 / self.rate if self.rate > 0.0 else 0.0  # one simulation's time
+            slice_end = min(deadline - lead, t0 + 0.002 * cfg.scale)
             n = planner.improve(budget=_Deadline(clock, slice_end))
             sims += n
-            if n:
-                self.rate = max(self.rate, n / max(clock.now() - t0, 1e-9))
+            if n:  # a moving average: one fast slice (a terminal root) must not dominate
+                rate = n / max(clock.now() - t0, 1e-6)
+                self.rate = rate if self.rate == 0.0 else 0.9 * self.rate + 0.1 * rate
             if not planner.can_decide:
                 sims += planner.improve(1)
 
