@@ -280,3 +280,15 @@ def test_the_demo_runs_without_a_terminal(tmp_path):
     lines = (tmp_path / "telemetry.jsonl").read_text().splitlines()
     assert sum('"step"' in line for line in lines) == 200
     assert json.loads(lines[-1])["summary"]["misses"] == 0
+
+
+def test_real_clock_on_an_emulator_starts_no_simulation_it_cannot_finish():
+    # A 300-frame simulation takes a good part of Pong's 83 ms period: the worker must stop
+    # starting simulations one simulation's time before each deadline.
+    plant = plants.make("ALE/Pong-v5", sticky=0.0)
+    cfg = planner_config(plant, "ssp")
+    assert cfg.depth == 60
+    rcfg = RuntimeConfig(clock="real", max_steps=40, standby=False)
+    with Runtime(plant, ssp_spec(cfg), rcfg) as rt:
+        (ep,) = rt.run(1, seed=0)
+    assert ep.steps == 40 and ep.misses == 0 and ep.corrections == 0
