@@ -111,15 +111,15 @@ PRESETS: dict[str, dict[str, Preset]] = {
             CONTINUOUS_ENVS,
             ("pw", "pw_hoot", "ssp"),
             (5, 10, 20, 50, 100, 200, 500),
-            20,
-            description="7 budgets, 20 full episodes each",
+            100,
+            description="7 budgets, 100 full episodes each (about 20 minutes here)",
         ),
         "paper": Preset(
             CONTINUOUS_ENVS,
             ("pw", "pw_hoot", "ssp"),
             (5, 10, 20, 50, 100, 200, 500, 1000),
-            100,
-            description="8 budgets, 100 full episodes each",
+            500,
+            description="8 budgets, 500 full episodes each (the paper's Mountain Car count)",
         ),
     },
     "atari": {
@@ -137,11 +137,11 @@ PRESETS: dict[str, dict[str, Preset]] = {
             ATARI_ENVS,
             ("ssp", "uct"),
             (20,),
-            3,
+            5,
             plant_options={"max_frames": 3000},
             overrides={"depth": 20},
             description="20 simulations per step, depth 100 frames, episodes cut "
-            "at 3,000 frames, 3 episodes per game",
+            "at 3,000 frames, 5 episodes per game (about 40 minutes here)",
         ),
         "paper": Preset(
             ATARI_ENVS,
