@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Any, Protocol, runtime_checkable
 
+import numpy as np
+
 from ._spaces import ActionSpace
 
 
@@ -46,3 +48,15 @@ class CompiledModel(Model, Protocol):
 
     @property
     def step_kernel(self) -> Any: ...
+
+
+def same_state(a: Any, b: Any, tolerance: float = 0.0) -> bool:
+    """Equal model states; float vectors may differ by ``tolerance`` (max absolute)."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        a, b = np.asarray(a), np.asarray(b)
+        if a.shape != b.shape:
+            return False
+        if tolerance > 0.0:
+            return bool(np.max(np.abs(a - b), initial=0.0) <= tolerance)
+        return bool(np.array_equal(a, b))
+    return bool(a == b)

@@ -12,7 +12,7 @@ import numpy as np
 from . import _tree as T
 from ._config import SSPConfig
 from ._errors import ConfigError, ModelError, PlannerStateError
-from ._model import CompiledModel, Model
+from ._model import CompiledModel, Model, same_state
 from ._rng import new_rng
 from ._search import (
     backup,
@@ -215,7 +215,7 @@ class SSPPlanner:
         predicted = tree.states[child]
         if observed_state is not None:
             observed_state = self._check_state(observed_state)
-            if not _same_state(predicted, observed_state):
+            if not same_state(predicted, observed_state):
                 self.reset(observed_state)
                 return False
         T.compact(tree, child)
@@ -454,9 +454,3 @@ def _hold(
         if done:
             return state, total, t + 1, True
     return state, total, steps, False
-
-
-def _same_state(a: Any, b: Any) -> bool:
-    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
-        return bool(np.array_equal(a, b))
-    return bool(a == b)

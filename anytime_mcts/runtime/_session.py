@@ -9,9 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
-from .._model import Model
+from .._model import Model, same_state
 from ._protocol import AnytimePlanner, DecisionLike
 
 
@@ -21,18 +19,6 @@ class Hold:
 
 
 HOLD = Hold()
-
-
-def same_state(a: Any, b: Any, tolerance: float = 0.0) -> bool:
-    """Equal states; vectors may differ by ``tolerance`` (max absolute difference)."""
-    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
-        a, b = np.asarray(a), np.asarray(b)
-        if a.shape != b.shape:
-            return False
-        if tolerance > 0.0:
-            return bool(np.max(np.abs(a - b), initial=0.0) <= tolerance)
-        return bool(np.array_equal(a, b))
-    return bool(a == b)
 
 
 def predict(model: Model, state: Any, action: Any, steps: int) -> Any:

@@ -18,7 +18,7 @@ from typing import Any
 
 from clocks import RealClock
 
-from .._model import Model
+from .._model import Model, same_state
 from ._channel import (
     CMD_RESET,
     CMD_STOP,
@@ -34,7 +34,7 @@ from ._channel import (
 )
 from ._plant import ModelSpec
 from ._protocol import AnytimePlanner, PlannerSpec
-from ._session import Hold, PlannerSession, predict, same_state
+from ._session import Hold, PlannerSession, predict
 
 ALL_WORKERS = -1
 MAX_RESERVE = 1_000_000  # simulations' worth of tree reserved ahead of one search, at most
@@ -123,16 +123,25 @@ class Worker:
     # -- messages --------------------------------------------------------------------------
 
     def _observation(self, ctl: Control, step: int, wait: bool) -> Observation | None:
-        def ready() -> bool:
-            return self.channel.read_observation(ctl.episode, step) is not None
+        """The observation of ``step`` (waiting for it if ``wait``), or None if not there yet.
 
-        if wait and not spin_then_wait(
-            lambda: ready() or self.new_control(), self.to_worker, self.alive
-        ):
-            raise SystemExit(0)
+        Raises _Superseded when a new control message arrived meanwhile."""
+        got: list[Observation] = []
+
+        def ready() -> bool:
+            obs = self.channel.read_observation(ctl.episode, step)
+            if obs is not None:
+                got.append(obs)
+            return obs is not None or self.new_control()
+
+        if wait:
+            if not spin_then_wait(ready, self.to_worker, self.alive):
+                raise SystemExit(0)  # the plant's process is gone
+        else:
+            ready()
         if self.new_control():
             raise _Superseded
-        return self.channel.read_observation(ctl.episode, step)
+        return got[0] if got else None
 
     def _reply(
         self, ctl: Control, for_step: int, kind: int, decision: Any = None, **kw: Any
