@@ -7,6 +7,7 @@ from ._config import PRESETS, SSPConfig, preset
 from ._errors import AnytimeMCTSError, ConfigError, ModelError, PlannerStateError
 from ._model import CompiledModel, Model
 from ._planner import Budget, Cell, Decision, Edge, SSPPlanner
+from ._ps import PSConfig, PSDecision, PSPlanner
 from ._spaces import ActionSpace, Box, Discrete
 
 __all__ = [
@@ -23,6 +24,9 @@ __all__ = [
     "Edge",
     "Model",
     "ModelError",
+    "PSConfig",
+    "PSDecision",
+    "PSPlanner",
     "PlannerStateError",
     "SSPConfig",
     "SSPPlanner",

@@ -40,6 +40,13 @@ class SSPConfig:
         hoo_v1: HOO smoothness bias v1 > 0 (paper eq. 2), on normalized values.
         hoo_rho: HOO shrink factor 0 < rho < 1 (paper eq. 2).
         rollout_hold: A random rollout holds each uniformly drawn action for this many base steps.
+        rollout_explore: Probability that a rollout draws uniform random actions instead of
+            following the incumbent plan (the per-step actions of the best simulation so
+            far, from the root). 1.0 gives the paper's uniform rollouts.
+        open_loop: Re-simulate every simulation's path from the root state instead of
+            storing one state per node. Costs up to twice the model steps, but a correction
+            (the plant is not where the model said) keeps the tree and its statistics
+            instead of rebuilding it, and a stochastic model is sampled anew each time.
 
     Values are normalized for UCB1 and HOO: a return G is mapped to
     (G - min) / (max - min) over every return backed up in the current tree, so ``ucb_c``,
@@ -59,6 +66,8 @@ class SSPConfig:
     hoo_v1: float = 1.0
     hoo_rho: float = 0.5
     rollout_hold: int = 1
+    rollout_explore: float = 0.5
+    open_loop: bool = False
 
     def __post_init__(self) -> None:
         def need(ok: bool, what: str, allowed: str) -> None:
@@ -91,6 +100,7 @@ class SSPConfig:
             "rollout_hold",
             "an integer >= 1",
         )
+        need(0.0 <= self.rollout_explore <= 1.0, "rollout_explore", "0 <= p <= 1")
 
     def replace(self, **changes: Any) -> SSPConfig:
         """A copy with some fields changed (validated again)."""

@@ -17,11 +17,14 @@ from ._rng import new_rng
 from ._search import (
     backup,
     descend,
+    hold_steps,
     mean_return,
-    random_actions,
+    offer_plan,
     record_transition,
+    rollout_actions,
     rollout_steps,
     simulate_compiled,
+    stored_rewards,
 )
 from ._spaces import Box, Discrete
 
@@ -150,8 +153,15 @@ class SSPPlanner:
         self._sims_since_root = 0
 
     def correct(self, state: Any) -> None:
-        """The plant is not where the tree predicted: search from ``state`` (a rebuild)."""
-        self.reset(state)
+        """The plant is not where the tree predicted: search from ``state`` (a rebuild that
+        keeps the incumbent plan of the rollouts, since the root is the same moment)."""
+        tree = self._require_tree()
+        state = self._check_state(state)
+        if self.config.open_loop:  # the statistics stay; states are re-simulated anyway
+            tree.states[tree.root] = state
+            return
+        T.set_root(tree, state, keep_plan=True)
+        self._sims_since_root = 0
 
     def improve(self, simulations: int | None = None, budget: Budget | None = None) -> int:
         """Run up to ``simulations`` simulations, stopping early when ``budget`` is exhausted.
@@ -216,8 +226,10 @@ class SSPPlanner:
         if observed_state is not None:
             observed_state = self._check_state(observed_state)
             if not same_state(predicted, observed_state):
-                self.reset(observed_state)
-                return False
+                if not self.config.open_loop:
+                    self.reset(observed_state)
+                    return False
+                tree.states[child] = observed_state
         T.compact(tree, child)
         self._sims_since_root = 0
         return True
@@ -360,6 +372,10 @@ class SSPPlanner:
             tree.path,
             tree.states,
             self._work,
+            tree.plan,
+            tree.trace,
+            tree.path_r,
+            tree.path_n,
         )
 
     def _simulate_python(self, tree: T.Tree, n: int) -> None:
@@ -381,41 +397,82 @@ class SSPPlanner:
                 tree.scratch,
                 tree.path,
             )
+            if self.config.open_loop:
+                length, state, done = self._resimulate(tree, length, expanded, hold)
+            else:
+                leaf = int(tree.path[length - 1])
+                if expanded:
+                    state = tree.states[int(tree.path[length - 2])]
+                    a = self._action_out(tree.node_f[leaf, T.N_ACTION])
+                    k = int(hold_steps(leaf, tree.node_i, tree.meta_i, pi))
+                    state, r, ran, terminal = hold(state, a, k, gamma)
+                    tree.states[leaf] = state
+                    record_transition(leaf, r, ran, terminal, tree.node_i, tree.node_f)
+                    tree.meta_i[T.M_STEPS] += ran
+                stored_rewards(
+                    tree.path, length, tree.node_i, tree.node_f, tree.path_r, tree.path_n
+                )
+                state, done = tree.states[leaf], bool(tree.node_i[leaf, T.N_TERMINAL])
             leaf = int(tree.path[length - 1])
-            if expanded:
-                state = tree.states[int(tree.path[length - 2])]
-                a = self._action_out(tree.node_f[leaf, T.N_ACTION])
-                state, r, ran, done = hold(state, a, int(tree.node_i[leaf, T.N_TAU]), gamma)
-                tree.states[leaf] = state
-                record_transition(leaf, r, ran, done, tree.node_i, tree.node_f)
-                tree.meta_i[T.M_STEPS] += ran
-            left = int(rollout_steps(leaf, tree.node_i, tree.meta_i, pi))
-            value = 0.0
+            t0 = int(tree.node_i[leaf, T.N_TIME] - tree.node_i[tree.root, T.N_TIME])
+            left = 0 if done else int(rollout_steps(leaf, tree.node_i, tree.meta_i, pi))
+            value, ran = 0.0, 0
             if left > 0:
-                value, ran = self._rollout_python(tree.states[leaf], left)
+                rollout_actions(rng, pf, pi, tree.meta_i, tree.plan, t0, left, tree.trace)
+                value, ran = self._rollout_python(state, tree.trace[t0 : t0 + left])
                 tree.meta_i[T.M_STEPS] += ran
-            backup(tree.path, length, value, tree.node_i, tree.node_f, tree.meta_f, pf)
+            g = backup(
+                tree.path, length, value, tree.path_r, tree.path_n, tree.node_i, tree.node_f,
+                tree.meta_f, pf,
+            )  # fmt: skip
+            offer_plan(
+                tree.path, length, g, t0 + ran, tree.node_i, tree.node_f, tree.meta_i,
+                tree.meta_f, tree.plan, tree.trace,
+            )  # fmt: skip
 
-    def _rollout_python(self, state: Any, steps: int) -> tuple[float, int]:
-        """Random rollout with the model's Python step; (discounted return, steps run)."""
-        step, gamma, hold = self.model.step, self.config.gamma, self.config.rollout_hold
-        actions = random_actions(self._rng, self._params_f, self._params_i, -(-steps // hold))
+    def _resimulate(
+        self, tree: T.Tree, length: int, expanded: bool, hold: Any
+    ) -> tuple[int, Any, bool]:
+        """Open loop: run the path's edges from the root state, the new edge included,
+        keeping each node's newest state. Returns (length simulated, state, terminated)."""
+        ni, nf, path = tree.node_i, tree.node_f, tree.path
+        state = tree.states[tree.root]
+        for k in range(1, length):
+            node = int(path[k])
+            new = expanded and k == length - 1
+            steps = int(
+                hold_steps(node, ni, tree.meta_i, self._params_i) if new else ni[node, T.N_STEPPED]
+            )
+            action = self._action_out(nf[node, T.N_ACTION])
+            state, r, ran, done = hold(state, action, steps, self.config.gamma)
+            if new:
+                record_transition(node, r, ran, done, ni, nf)
+            tree.path_r[k], tree.path_n[k] = r, ran
+            tree.states[node] = state
+            tree.meta_i[T.M_STEPS] += ran
+            if done:
+                return k + 1, state, True
+        return length, state, False
+
+    def _rollout_python(self, state: Any, actions: np.ndarray) -> tuple[float, int]:
+        """Apply ``actions`` (one per base step) with the model's Python step; (discounted
+        return, steps run)."""
+        gamma = self.config.gamma
         if isinstance(self._space, Discrete):
             actions = actions.astype(np.int64)
         rollout = getattr(self.model, "rollout", None)
         if rollout is not None:
-            result: tuple[float, int] = rollout(state, actions, hold, steps, gamma)
+            result: tuple[float, int] = rollout(state, actions, 1, len(actions), gamma)
             return result
-        total, disc, ran = 0.0, 1.0, 0
-        for a in actions.tolist():
-            for _ in range(min(hold, steps - ran)):
-                state, r, done = step(state, a)
-                total += disc * r
-                disc *= gamma
-                ran += 1
-                if done:
-                    return total, ran
-        return total, ran
+        step = self.model.step
+        total, disc = 0.0, 1.0
+        for t, a in enumerate(actions.tolist()):
+            state, r, done = step(state, a)
+            total += disc * r
+            disc *= gamma
+            if done:
+                return total, t + 1
+        return total, len(actions)
 
 
 def pack_params(
@@ -432,6 +489,7 @@ def pack_params(
     pf[T.P_GAMMA] = config.gamma
     pf[T.P_A_LO] = a_lo
     pf[T.P_A_HI] = a_hi
+    pf[T.P_EXPLORE] = config.rollout_explore
     pi = np.zeros(T.PARAM_INT_FIELDS, np.int64)
     pi[T.Q_TAU_MIN] = config.tau_min
     pi[T.Q_TAU_MAX] = config.tau_max
@@ -440,6 +498,7 @@ def pack_params(
     pi[T.Q_PROPOSAL] = _PROPOSALS[config.proposal]
     pi[T.Q_N_ACTIONS] = n_actions
     pi[T.Q_HOLD] = config.rollout_hold
+    pi[T.Q_OPEN_LOOP] = int(config.open_loop)
     return pf, pi
 
 

@@ -1,5 +1,11 @@
 """One simulation of SSP-MCTS: selection (UCB1), progressive widening with pruning, HOO
-proposal, transition, random rollout and backup; each a small kernel named as in the paper.
+proposal, transition, rollout and backup; each a small kernel named as in the paper.
+
+Rollouts follow the *incumbent plan*: the per-base-step actions of the best simulation so
+far, indexed by time from the root (with probability ``explore`` a rollout draws uniform
+actions instead, as the paper's rollouts do). Every leaf is then valued by the same
+continuation, whatever the hold of the edges above it, so a long hold is not favoured for
+leaving less of a random rollout below it.
 
 The same kernels serve two drivers: :func:`simulate_compiled` runs whole simulations in
 compiled code for models that provide a numba step kernel, and the planner's Python driver
@@ -17,8 +23,10 @@ from ._tree import (
     C_EDGE,
     C_X_RAW,
     M_NODES,
+    M_PLAN_LEN,
     M_ROOT,
     M_STEPS,
+    MF_PLAN_VALUE,
     MF_Q_MAX,
     MF_Q_MIN,
     N_ACTION,
@@ -38,6 +46,7 @@ from ._tree import (
     NO_NODE,
     P_A_HI,
     P_A_LO,
+    P_EXPLORE,
     P_GAMMA,
     P_UCB_C,
     P_WIDEN_ALPHA,
@@ -48,6 +57,7 @@ from ._tree import (
     Q_HOLD,
     Q_MAX_CHILDREN,
     Q_N_ACTIONS,
+    Q_OPEN_LOOP,
     Q_PROPOSAL,
     Q_TAU_MAX,
     Q_TAU_MIN,
@@ -208,6 +218,8 @@ def record_transition(child, reward, steps, terminal, node_i, node_f):
     """Store what the model said about a new edge: discounted reward and steps really run."""
     node_f[child, N_REWARD] = reward
     node_i[child, N_STEPPED] = steps
+    if not terminal and steps < node_i[child, N_TAU]:
+        node_i[child, N_TAU] = steps  # cut at the horizon: the edge is what was simulated
     node_i[child, N_TIME] = node_i[node_i[child, N_PARENT], N_TIME] + steps
     node_i[child, N_TERMINAL] = 1 if terminal else 0
 
@@ -222,13 +234,34 @@ def rollout_steps(node, node_i, meta_i, params_i):
 
 
 @numba.njit(cache=True, nogil=True)
-def backup(path, length, value, node_i, node_f, meta_f, params_f):
-    """Propagate the leaf value up: G <- r_edge + gamma**tau * G at every edge of the path."""
+def hold_steps(node, node_i, meta_i, params_i):
+    """Base steps to run for the new edge into ``node``: its tau, cut at the horizon."""
+    root = meta_i[M_ROOT]
+    horizon = node_i[root, N_TIME] + params_i[Q_DEPTH]
+    return min(node_i[node, N_TAU], horizon - node_i[node_i[node, N_PARENT], N_TIME])
+
+
+@numba.njit(cache=True, nogil=True)
+def stored_rewards(path, length, node_i, node_f, path_r, path_n):
+    """This simulation's edge rewards and steps are the ones stored in the tree (a
+    deterministic model from an unchanged root)."""
+    for k in range(1, length):
+        path_r[k] = node_f[path[k], N_REWARD]
+        path_n[k] = node_i[path[k], N_STEPPED]
+
+
+@numba.njit(cache=True, nogil=True)
+def backup(path, length, value, path_r, path_n, node_i, node_f, meta_f, params_f):
+    """Propagate the leaf value up: G <- r_edge + gamma**steps * G at every edge of the path,
+    with this simulation's edge rewards ``path_r`` and steps ``path_n``.
+
+    Returns the simulation's return from the root state.
+    """
     gamma = params_f[P_GAMMA]
     g = value
     for k in range(length - 1, 0, -1):
         node = path[k]
-        g = node_f[node, N_REWARD] + gamma ** node_i[node, N_STEPPED] * g
+        g = path_r[k] + gamma ** path_n[k] * g
         node_f[node, N_VALUE_SUM] += g
         node_i[node, N_VISITS] += 1
         if g < meta_f[MF_Q_MIN]:
@@ -236,6 +269,45 @@ def backup(path, length, value, node_i, node_f, meta_f, params_f):
         if g > meta_f[MF_Q_MAX]:
             meta_f[MF_Q_MAX] = g
     node_i[path[0], N_VISITS] += 1
+    return g
+
+
+@numba.njit(cache=True, nogil=True)
+def rollout_actions(rng, params_f, params_i, meta_i, plan, t0, steps, trace):
+    """The rollout's action for each base step ``t0 .. t0 + steps - 1`` from the root, into
+    ``trace``: the incumbent plan's where it has one (unless this rollout explores), else
+    uniform actions held ``rollout_hold`` steps."""
+    plan_len = meta_i[M_PLAN_LEN]
+    follow = plan_len > t0 and uniform(rng) >= params_f[P_EXPLORE]
+    hold = params_i[Q_HOLD]
+    a = 0.0
+    for j in range(steps):
+        t = t0 + j
+        if follow and t < plan_len:
+            a = plan[t]
+        elif j % hold == 0 or (follow and t == plan_len):
+            a = random_action(rng, params_f, params_i)
+        trace[t] = a
+
+
+@numba.njit(cache=True, nogil=True)
+def offer_plan(path, length, g, end, node_i, node_f, meta_i, meta_f, plan, trace):
+    """Make this simulation the incumbent plan if its return ``g`` beats the incumbent's.
+
+    ``trace[t]`` already holds the rollout's actions; the tree edges of ``path`` fill the
+    steps before it. ``end`` is the base step (from the root) where the simulation stopped.
+    """
+    if not g > meta_f[MF_PLAN_VALUE]:
+        return
+    root_time = node_i[path[0], N_TIME]
+    for k in range(1, length):
+        node = path[k]
+        t = node_i[node_i[node, N_PARENT], N_TIME] - root_time
+        for j in range(node_i[node, N_STEPPED]):
+            trace[t + j] = node_f[node, N_ACTION]
+    plan[:end] = trace[:end]
+    meta_i[M_PLAN_LEN] = end
+    meta_f[MF_PLAN_VALUE] = g
 
 
 @numba.njit(cache=True, nogil=True)
@@ -247,17 +319,6 @@ def random_action(rng, params_f, params_i):
     return lo + uniform(rng) * (params_f[P_A_HI] - lo)
 
 
-@numba.njit(cache=True, nogil=True)
-def random_actions(rng, params_f, params_i, k):
-    """``k`` rollout actions at once (for the Python driver)."""
-    out = np.empty(k)
-    for j in range(k):
-        out[j] = random_action(rng, params_f, params_i)
-    return out
-
-
-# The kernels below take the model's step kernel as an argument; numba keys such a
-# specialization on the dispatcher object, so they are compiled once per process (warmup_s).
 @numba.njit(nogil=True)
 def _hold(step, state, action, steps, gamma):
     """Apply ``action`` for ``steps`` base steps in place; (discounted reward, steps, terminal)."""
@@ -273,25 +334,41 @@ def _hold(step, state, action, steps, gamma):
 
 
 @numba.njit(nogil=True)
-def _rollout(step, state, steps, rng, params_f, params_i):
-    """Random rollout of ``steps`` base steps, actions uniform and held ``rollout_hold`` steps.
-
-    Returns (discounted return, steps run).
-    """
-    gamma = params_f[P_GAMMA]
-    hold = params_i[Q_HOLD]
+def run_actions(step, state, actions, gamma):
+    """Apply ``actions`` one base step each, in place; (discounted return, steps run)."""
     total = 0.0
     disc = 1.0
-    left = steps
-    while left > 0:
-        k = min(hold, left)
-        r, ran, done = _hold(step, state, random_action(rng, params_f, params_i), k, gamma)
+    for t in range(actions.shape[0]):
+        r, done = step(state, actions[t], state)
         total += disc * r
-        disc *= gamma**ran
-        left -= ran
+        disc *= gamma
         if done:
-            break
-    return total, steps - left
+            return total, t + 1
+    return total, actions.shape[0]
+
+
+@numba.njit(nogil=True)
+def _resimulate(
+    step, path, length, expanded, node_i, node_f, meta_i, params_i, states, work, path_r,
+    path_n, gamma,
+):  # fmt: skip
+    """Open loop: run the path's edges from the root state into ``work``, the new edge
+    included, keeping each node's newest state. Returns (length simulated, terminated)."""
+    work[:] = states[path[0], :]
+    for k in range(1, length):
+        node = path[k]
+        new = expanded and k == length - 1
+        steps = hold_steps(node, node_i, meta_i, params_i) if new else node_i[node, N_STEPPED]
+        r, ran, done = _hold(step, work, node_f[node, N_ACTION], steps, gamma)
+        if new:
+            record_transition(node, r, ran, done, node_i, node_f)
+        path_r[k] = r
+        path_n[k] = ran
+        states[node, :] = work
+        meta_i[M_STEPS] += ran
+        if done:
+            return k + 1, True
+    return length, False
 
 
 @numba.njit(nogil=True)
@@ -312,6 +389,10 @@ def simulate_compiled(
     path,
     states,
     work,
+    plan,
+    trace,
+    path_r,
+    path_n,
 ):
     """Run ``n`` simulations with a compiled model step ``step(state, action, out)``."""
     gamma = params_f[P_GAMMA]
@@ -330,19 +411,31 @@ def simulate_compiled(
             scratch,
             path,
         )
-        leaf = path[length - 1]
-        if expanded:
-            parent = path[length - 2]
-            states[leaf, :] = states[parent, :]
-            r, ran, done = _hold(
-                step, states[leaf], node_f[leaf, N_ACTION], node_i[leaf, N_TAU], gamma
-            )
-            record_transition(leaf, r, ran, done, node_i, node_f)
-            meta_i[M_STEPS] += ran
-        value = 0.0
-        left = rollout_steps(leaf, node_i, meta_i, params_i)
-        if left > 0:
+        if params_i[Q_OPEN_LOOP] == 1:
+            length, done = _resimulate(
+                step, path, length, expanded, node_i, node_f, meta_i, params_i, states, work,
+                path_r, path_n, gamma,
+            )  # fmt: skip
+        else:
+            leaf = path[length - 1]
+            if expanded:
+                parent = path[length - 2]
+                states[leaf, :] = states[parent, :]
+                k = hold_steps(leaf, node_i, meta_i, params_i)
+                r, ran, done = _hold(step, states[leaf], node_f[leaf, N_ACTION], k, gamma)
+                record_transition(leaf, r, ran, done, node_i, node_f)
+                meta_i[M_STEPS] += ran
+            stored_rewards(path, length, node_i, node_f, path_r, path_n)
             work[:] = states[leaf, :]
-            value, ran = _rollout(step, work, left, rng, params_f, params_i)
+            done = node_i[leaf, N_TERMINAL] == 1
+        leaf = path[length - 1]
+        value = 0.0
+        t0 = node_i[leaf, N_TIME] - node_i[path[0], N_TIME]
+        left = 0 if done else rollout_steps(leaf, node_i, meta_i, params_i)
+        ran = 0
+        if left > 0:
+            rollout_actions(rng, params_f, params_i, meta_i, plan, t0, left, trace)
+            value, ran = run_actions(step, work, trace[t0 : t0 + left], gamma)
             meta_i[M_STEPS] += ran
-        backup(path, length, value, node_i, node_f, meta_f, params_f)
+        g = backup(path, length, value, path_r, path_n, node_i, node_f, meta_f, params_f)
+        offer_plan(path, length, g, t0 + ran, node_i, node_f, meta_i, meta_f, plan, trace)

@@ -62,10 +62,12 @@ M_NODES = 0  # nodes allocated
 M_CELLS = 1  # cells allocated
 M_ROOT = 2  # root node id
 M_STEPS = 3  # model steps taken by simulations (count, never reset)
-META_INT_FIELDS = 4
+M_PLAN_LEN = 4  # base steps of ``plan`` that hold actions (0: no incumbent plan yet)
+META_INT_FIELDS = 5
 MF_Q_MIN = 0  # smallest return backed up (reward units)
 MF_Q_MAX = 1  # largest return backed up (reward units)
-META_FLOAT_FIELDS = 2
+MF_PLAN_VALUE = 2  # return of the incumbent plan from the root (-inf: not yet measured)
+META_FLOAT_FIELDS = 3
 
 # Configuration packed for the kernels: floats in params_f, integers in params_i.
 P_UCB_C = 0
@@ -77,7 +79,8 @@ P_HOO_RHO = 5
 P_GAMMA = 6
 P_A_LO = 7
 P_A_HI = 8
-PARAM_FLOAT_FIELDS = 9
+P_EXPLORE = 9  # probability that a rollout draws uniform actions instead of following the plan
+PARAM_FLOAT_FIELDS = 10
 Q_TAU_MIN = 0
 Q_TAU_MAX = 1
 Q_DEPTH = 2
@@ -85,7 +88,8 @@ Q_MAX_CHILDREN = 3
 Q_PROPOSAL = 4
 Q_N_ACTIONS = 5  # 0 for a box action
 Q_HOLD = 6
-PARAM_INT_FIELDS = 7
+Q_OPEN_LOOP = 7  # 1: states are re-simulated from the root in every simulation
+PARAM_INT_FIELDS = 8
 
 PROPOSAL_HOO = 0
 PROPOSAL_UNIFORM = 1
@@ -106,6 +110,10 @@ class Tree:
     meta_f: np.ndarray  # (META_FLOAT_FIELDS,) float64
     scratch: np.ndarray  # (cell capacity,) int64 work space of the HOO refresh
     path: np.ndarray  # (depth + 2,) int64 node ids of the current simulation
+    plan: np.ndarray  # (depth,) float64 incumbent action per base step from the root
+    trace: np.ndarray  # (depth,) float64 actions of the current simulation per base step
+    path_r: np.ndarray  # (depth + 2,) float64 this simulation's reward on each path edge
+    path_n: np.ndarray  # (depth + 2,) int64 this simulation's base steps on each path edge
     states: Any
 
     @property
@@ -135,20 +143,30 @@ def new_tree(
         cell_i=np.zeros((cell_cap, CELL_INT_FIELDS), np.int64),
         cell_f=np.zeros((cell_cap, CELL_FLOAT_FIELDS), np.float64),
         meta_i=np.zeros(META_INT_FIELDS, np.int64),
-        meta_f=np.array([np.inf, -np.inf]),
+        meta_f=np.array([np.inf, -np.inf, -np.inf]),
         scratch=np.zeros(cell_cap, np.int64),
         path=np.zeros(depth + 2, np.int64),
+        plan=np.zeros(depth),
+        trace=np.zeros(depth),
+        path_r=np.zeros(depth + 2),
+        path_n=np.zeros(depth + 2, np.int64),
         states=states,
     )
     return tree
 
 
-def set_root(tree: Tree, state: Any) -> None:
-    """Empty the tree and make ``state`` its only node."""
+def set_root(tree: Tree, state: Any, keep_plan: bool = False) -> None:
+    """Empty the tree and make ``state`` its only node.
+
+    ``keep_plan`` keeps the incumbent plan for the rollouts (its return is measured anew),
+    for a root that is the same moment of the episode seen from a corrected state.
+    """
     tree.meta_i[M_NODES] = 0
     tree.meta_i[M_CELLS] = 0
     tree.meta_i[M_ROOT] = 0
-    tree.meta_f[:] = (np.inf, -np.inf)
+    tree.meta_f[:] = (np.inf, -np.inf, -np.inf)
+    if not keep_plan:
+        tree.meta_i[M_PLAN_LEN] = 0
     init_node(tree.node_i, tree.node_f, 0, NO_NODE, 0.0, 0, 0)
     tree.meta_i[M_NODES] = 1
     tree.states[0] = state
@@ -223,6 +241,12 @@ def compact(tree: Tree, new_root: int) -> None:
     cost is that of the subtree and the capacity stays for the next search.
     """
     n, c = tree.num_nodes, tree.num_cells
+    # The incumbent plan starts at the new root's time; its return is measured anew.
+    shift = int(tree.node_i[new_root, N_TIME] - tree.node_i[tree.root, N_TIME])
+    left = max(int(tree.meta_i[M_PLAN_LEN]) - shift, 0)
+    tree.plan[:left] = tree.plan[shift : shift + left]
+    tree.meta_i[M_PLAN_LEN] = left
+    tree.meta_f[MF_PLAN_VALUE] = -np.inf
     node_map, cell_map = _compaction_maps(tree.node_i, tree.cell_i, n, c, new_root)
     keep_n = np.flatnonzero(node_map >= 0)
     keep_c = np.flatnonzero(cell_map >= 0)

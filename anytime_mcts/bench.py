@@ -10,7 +10,7 @@ from clocks import RealClock
 from ._config import SSPConfig
 from ._model import CompiledModel, Model
 from ._planner import SSPPlanner
-from .runtime import Plant, ci95, run_episode_inline, ssp_factory
+from .runtime import Plant, ci95, planner_spec, run_episode_inline
 
 
 def bench_planner(
@@ -112,7 +112,7 @@ def bench_quality(
                 run_episode_inline(
                     plant,
                     model,
-                    ssp_factory(cfg),
+                    planner_spec(cfg).build,
                     sims_per_step=sims_per_step,
                     seed=seed + k,
                     max_steps=max_steps,
@@ -157,9 +157,9 @@ def bench_runtime(
     import io
     import json
 
-    from .runtime import Runtime, RuntimeConfig, ssp_spec
+    from .runtime import Runtime, RuntimeConfig, planner_spec
 
-    spec = ssp_spec(config)
+    spec = planner_spec(config)
     stream = io.StringIO()
     steps = max(int(seconds * hz), 1)
     loop_name = cast(Literal["uvloop", "asyncio"], loop)
@@ -190,12 +190,22 @@ def bench_runtime(
     model = plant.model_spec.build()
     timed = _TimedPlant(plant, clock)
     run_episode_inline(
-        timed, model, ssp_factory(config), sims_per_step=sims_per_step, seed=0, max_steps=sim_steps
+        timed,
+        model,
+        planner_spec(config).build,
+        sims_per_step=sims_per_step,
+        seed=0,
+        max_steps=sim_steps,
     )  # compiles this process's kernels
     timed.spent = 0.0
     t0 = clock.now()
     bare_ep = run_episode_inline(
-        timed, model, ssp_factory(config), sims_per_step=sims_per_step, seed=1, max_steps=sim_steps
+        timed,
+        model,
+        planner_spec(config).build,
+        sims_per_step=sims_per_step,
+        seed=1,
+        max_steps=sim_steps,
     )
     bare_s = clock.now() - t0 - timed.spent
     assert (bare_ep.ret, bare_ep.steps) == (ep.ret, ep.steps), "lockstep run differs from inline"

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
+import math
 import statistics
 import sys
 import warnings
@@ -12,6 +14,7 @@ from typing import Any
 
 from ._config import PRESETS, SSPConfig, preset
 from ._errors import AnytimeMCTSError, ConfigError
+from ._ps import PSConfig
 from .runtime import (
     EpisodeResult,
     Interrupted,
@@ -19,24 +22,42 @@ from .runtime import (
     Runtime,
     RuntimeConfig,
     ci95,
+    drift_of,
+    planner_spec,
     run_episode_inline,
-    ssp_factory,
-    ssp_spec,
 )
 
+PLANNERS = (*sorted(PRESETS), "ps")
 
-def planner_config(plant: Plant, name: str, args: argparse.Namespace | None = None) -> SSPConfig:
-    """The preset ``name`` fitted to ``plant``: its planning defaults, its tau range for the
-    variants that choose tau, then any command-line overrides."""
-    base = preset(name)
-    fields: dict[str, Any] = dict(plant.planning)
-    if base.tau_max > 1:
-        fields["tau_min"], fields["tau_max"] = plant.tau_range
+
+def planner_config(
+    plant: Plant, name: str, args: argparse.Namespace | None = None
+) -> SSPConfig | PSConfig:
+    """The planner ``name`` fitted to ``plant``: an SSP-MCTS preset with the plant's planning
+    defaults and its tau range for the variants that choose tau, or Predictive Sampling
+    (``ps``) over the plant's horizon; then any command-line overrides."""
+    overrides: dict[str, Any] = {}
     if args is not None:
         for key in ("depth", "tau_min", "tau_max", "gamma", "ucb_c"):
             value = getattr(args, key, None)
             if value is not None:
-                fields[key] = value
+                overrides[key] = value
+    if name == "ps":
+        ps: dict[str, Any] = {k: v for k, v in plant.planning.items() if k in ("depth", "gamma")}
+        for key in ("depth", "gamma"):
+            if key in overrides:
+                ps[key] = overrides.pop(key)
+        if "tau_max" in overrides:
+            ps["tau"] = overrides.pop("tau_max")
+        overrides.pop("tau_min", None)
+        if overrides:
+            raise ConfigError(f"ps takes --depth, --gamma, --tau-max; not {sorted(overrides)}")
+        return PSConfig(**ps)
+    base = preset(name)
+    fields = dict(plant.planning)
+    if base.tau_max > 1:
+        fields["tau_min"], fields["tau_max"] = plant.tau_range
+    fields.update(overrides)
     if base.tau_max == 1:
         fields.pop("tau_min", None)
         fields.pop("tau_max", None)
@@ -63,9 +84,30 @@ def _plant_options(items: list[str]) -> dict[str, Any]:
     return out
 
 
+def preempt_threshold(plant: Plant, text: str) -> float | None:
+    """``--preempt``: ``auto`` (the plant's default), ``off``, or a threshold > 0."""
+    if text == "auto":
+        return plant.preempt
+    if text == "off":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0.0):
+        raise ConfigError(f"--preempt is {text!r}; allowed: auto, off, or a number > 0")
+    if plant.drift_scale is None:
+        raise ConfigError(
+            f"--preempt {text}: {plant.env_id} has no drift scale (its states have no "
+            "distance); allowed: auto, off"
+        )
+    return value
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     plant = _make_plant(args.plant, args.plant_opt)
     cfg = planner_config(plant, args.planner, args)
+    preempt = preempt_threshold(plant, args.preempt)
     if args.mode == "inline" and args.clock != "sim":
         raise ConfigError("--mode inline runs the simulated clock only; use --mode async")
 
@@ -74,7 +116,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             print(
                 f"episode {k + 1}/{args.episodes} seed={ep.seed} return={ep.ret:.2f} "
                 f"steps={ep.steps} decisions={ep.decisions} misses={ep.misses} "
-                f"corrections={ep.corrections} restarts={ep.restarts}",
+                f"corrections={ep.corrections} preemptions={ep.preemptions} "
+                f"restarts={ep.restarts}",
                 flush=True,
             )
 
@@ -83,8 +126,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         model = plant.model_spec.build()
         for k in range(args.episodes):
             ep = run_episode_inline(
-                plant, model, ssp_factory(cfg), sims_per_step=args.sims_per_step,
-                seed=args.seed + k, max_steps=args.max_steps,
+                plant, model, planner_spec(cfg).build, sims_per_step=args.sims_per_step,
+                seed=args.seed + k, max_steps=args.max_steps, tolerance=args.tolerance,
+                drift=drift_of(plant, preempt),
             )  # fmt: skip
             episodes.append(ep)
             report(k, ep)
@@ -97,10 +141,11 @@ def cmd_run(args: argparse.Namespace) -> int:
             period=1.0 / args.hz if args.hz else None,
             max_steps=args.max_steps,
             tolerance=args.tolerance,
+            preempt=preempt,
         )
         with contextlib.ExitStack() as stack:
             stream = stack.enter_context(open(args.telemetry, "w")) if args.telemetry else None
-            runtime = stack.enter_context(Runtime(plant, ssp_spec(cfg), rcfg, stream))
+            runtime = stack.enter_context(Runtime(plant, planner_spec(cfg), rcfg, stream))
             for k in range(args.episodes):
                 (ep,) = runtime.run(1, args.seed + k)
                 episodes.append(ep)
@@ -131,19 +176,28 @@ def _summary(episodes: list[EpisodeResult]) -> dict[str, Any]:
         "ci95": ci95(returns),
         "misses": sum(e.misses for e in episodes),
         "corrections": sum(e.corrections for e in episodes),
+        "preemptions": sum(e.preemptions for e in episodes),
         "restarts": max((e.restarts for e in episodes), default=0),
     }
 
 
-def _config_json(cfg: SSPConfig) -> dict[str, Any]:
-    return {k: getattr(cfg, k) for k in cfg.__dataclass_fields__}
+def _config_json(cfg: SSPConfig | PSConfig) -> dict[str, Any]:
+    return dataclasses.asdict(cfg)
+
+
+def ssp_config(plant: Plant, name: str, args: argparse.Namespace | None = None) -> SSPConfig:
+    """:func:`planner_config` for the commands that measure SSP-MCTS itself."""
+    cfg = planner_config(plant, name, args)
+    if not isinstance(cfg, SSPConfig):
+        raise ConfigError(f"planner {name!r} is not SSP-MCTS; allowed: {', '.join(PRESETS)}")
+    return cfg
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
     from .bench import bench_planner
 
     plant = _make_plant(args.plant, args.plant_opt)
-    cfg = planner_config(plant, args.planner, args)
+    cfg = ssp_config(plant, args.planner, args)
     result = bench_planner(
         plant,
         cfg,
@@ -165,7 +219,7 @@ def cmd_bench_runtime(args: argparse.Namespace) -> int:
     from .bench import bench_runtime
 
     plant = _make_plant(args.plant, args.plant_opt)
-    cfg = planner_config(plant, args.planner, args)
+    cfg = ssp_config(plant, args.planner, args)
     result = bench_runtime(
         plant, cfg, hz=args.hz, seconds=args.seconds, sims_per_step=args.sims_per_step,
         sim_steps=args.sim_steps, loop=args.loop,
@@ -196,6 +250,30 @@ def cmd_bench_quality(args: argparse.Namespace) -> int:
                 f"return {r['mean_return']:8.2f} ± {r['ci95']:6.2f}  "
                 f"terminated {100 * r['terminated_rate']:5.1f}%  ({r['episodes']} episodes)"
             )
+    return 0
+
+
+def cmd_bench_robustness(args: argparse.Namespace) -> int:
+    import pathlib
+    import tempfile
+
+    from .experiment import robustness_table, sweep
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = pathlib.Path(args.out or tmp)
+        rows = sweep("robustness", args.preset, out, workers=args.workers, show_progress=False)
+    table = robustness_table(rows)
+    if args.json:
+        print(json.dumps({"preset": args.preset, "rows": table}))
+        return 0
+    for t in table:
+        ok = "" if "ok" not in t else ("  ssp ok" if t["ok"] else "  ssp NOT ok")
+        print(
+            f"{t['clock']:4s} {t['plant']:36s} {t['planner']:12s} "
+            f"return {t['mean_return']:8.1f} ± {t['ci95']:6.1f}  decisions "
+            f"{t['decisions']:6.1f}  misses {t['misses']:5.1f}  pre-emptions "
+            f"{t['preemptions']:5.1f}  ({t['episodes']} episodes){ok}"
+        )
     return 0
 
 
@@ -232,7 +310,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     def planner_options(p: argparse.ArgumentParser) -> None:
         p.add_argument("--plant", default="Pendulum-v1", help="gymnasium id of the plant")
-        p.add_argument("--planner", default="ssp", choices=sorted(PRESETS))
+        p.add_argument("--planner", default="ssp", choices=PLANNERS)
         p.add_argument("--depth", type=int, help="search horizon (base steps)")
         p.add_argument("--tau-min", type=int, help="shortest hold (base steps)")
         p.add_argument("--tau-max", type=int, help="longest hold (base steps)")
@@ -267,6 +345,13 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--hz", type=float, help="control rate (default: the plant's own)")
     run.add_argument(
         "--tolerance", type=float, default=0.0, help="state difference that is no correction"
+    )
+    run.add_argument(
+        "--preempt",
+        default="auto",
+        metavar="auto|off|X",
+        help="cut the edge in force when the plant drifts from the plan by more than X "
+        "(scaled state distance); auto: the plant's default, off: never",
     )
     run.set_defaults(func=cmd_run)
 
@@ -307,8 +392,17 @@ def build_parser() -> argparse.ArgumentParser:
     bq.add_argument("--json", action="store_true")
     bq.set_defaults(func=cmd_bench_quality)
 
+    brob = bench_sub.add_parser(
+        "robustness", help="returns against model error: the robustness panel, both clocks"
+    )
+    brob.add_argument("--preset", default="smoke", choices=["smoke", "here"])
+    brob.add_argument("--out", help="keep the CSV, plot and summary in this folder")
+    brob.add_argument("--workers", type=int, help="local pool size (default: all cores)")
+    brob.add_argument("--json", action="store_true")
+    brob.set_defaults(func=cmd_bench_robustness)
+
     exp = sub.add_parser("experiment", help="the paper's evaluation: sweeps, plots, tables")
-    exp.add_argument("experiment", choices=["continuous", "atari"])
+    exp.add_argument("experiment", choices=["continuous", "atari", "robustness"])
     exp.add_argument("--preset", default="smoke", choices=["smoke", "here", "paper"])
     exp.add_argument("--out", required=True, help="folder for CSV, PNG and summary (resumable)")
     exp.add_argument("--executor", default="local", choices=["local", "ray"])

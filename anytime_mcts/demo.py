@@ -12,7 +12,7 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
-from .runtime import Runtime, RuntimeConfig, ssp_spec
+from .runtime import Runtime, RuntimeConfig, planner_spec
 from .runtime._telemetry import StepRow
 
 
@@ -48,13 +48,13 @@ def draw_pendulum(theta: float, torque: float, size: int = 160) -> Any:
 def run_demo(args: argparse.Namespace) -> int:
     import plants
 
-    from .cli import planner_config
+    from .cli import ssp_config
 
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     console = Console(highlight=False)
     plant = plants.make("Pendulum-v1")
-    cfg = planner_config(plant, "ssp")
+    cfg = ssp_config(plant, "ssp")
     frames: list[Any] = []
     total = 0.0
     live: Live | None = None
@@ -80,7 +80,7 @@ def run_demo(args: argparse.Namespace) -> int:
     telemetry = out / "telemetry.jsonl"
     with open(telemetry, "w") as stream:
         rcfg = RuntimeConfig(clock="real", standby=False)
-        with Runtime(plant, ssp_spec(cfg), rcfg, stream, on_step=on_step) as runtime:
+        with Runtime(plant, planner_spec(cfg), rcfg, stream, on_step=on_step) as runtime:
             if console.is_terminal:
                 live = Live(console=console, refresh_per_second=10, transient=False)
                 live.start()

@@ -8,6 +8,7 @@ are appended to the CSV as they come in, so an interrupted sweep resumes where i
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -22,7 +23,7 @@ from typing import Any
 from clocks import RealClock
 
 from ._errors import ConfigError
-from .runtime import ci95, run_episode_inline, ssp_factory
+from .runtime import ci95, planner_spec, run_episode_inline
 
 COLUMNS = [
     "experiment",
@@ -45,20 +46,33 @@ TIMING = {"seconds", "seconds_per_step"}  # the only columns that differ between
 
 @dataclass(frozen=True, slots=True)
 class Cell:
-    """One episode of a sweep."""
+    """One episode of a sweep.
+
+    ``env`` is the gymnasium id; ``label`` names the plant variant in the results (default:
+    the id). ``planner`` names the planner in the results; ``preset`` is the planner it
+    runs (default: ``planner``), with ``overrides`` (config fields; ``"tau"`` fixes the hold,
+    an integer or ``"max"`` for the plant's longest).
+    """
 
     experiment: str
     env: str
     planner: str
-    budget: int  # simulations per base step
+    budget: int  # simulations per base step (0 with the real clock)
     seed: int
     max_steps: int | None = None
     plant_options: dict[str, Any] = field(default_factory=dict)
-    overrides: dict[str, Any] = field(default_factory=dict)  # SSPConfig fields
+    overrides: dict[str, Any] = field(default_factory=dict)
+    label: str = ""
+    preset: str = ""
+    clock: str = "sim"
 
     @property
-    def key(self) -> tuple[str, str, int, int]:
-        return (self.env, self.planner, self.budget, self.seed)
+    def key(self) -> tuple[str, str, int, int, str]:
+        return (self.label or self.env, self.planner, self.budget, self.seed, self.clock)
+
+
+def row_key(row: dict[str, Any]) -> tuple[str, str, int, int, str]:
+    return (row["env"], row["planner"], row["budget"], row["seed"], row.get("clock") or "sim")
 
 
 @dataclass(frozen=True, slots=True)
@@ -157,7 +171,71 @@ PRESETS: dict[str, dict[str, Preset]] = {
 }
 
 
+# Model error panel: (label, gymnasium id, plant options, sims per step, config overrides).
+ROBUST_PLANTS: tuple[tuple[str, str, dict[str, Any], int, dict[str, Any]], ...] = (
+    ("Pendulum-v1", "Pendulum-v1", {}, 100, {}),
+    ("Pendulum-v1 noise 0.2", "Pendulum-v1", {"actuator_noise": 0.2}, 100, {}),
+    ("Pendulum-v1 noise 0.5", "Pendulum-v1", {"actuator_noise": 0.5}, 100, {}),
+    ("Pendulum-v1 m=1.3", "Pendulum-v1", {"params": {"m": 1.3}}, 100, {}),
+    ("MountainCarContinuous-v0", "MountainCarContinuous-v0", {}, 100, {}),
+    ("MountainCarContinuous-v0 noise 0.3", "MountainCarContinuous-v0", {"actuator_noise": 0.3},
+     100, {}),
+    # The emulator is the model: 20 simulations per step of depth 100 frames, as the Atari
+    # here preset, so that a row takes minutes rather than hours here.
+    ("ALE/Pong-v5 sticky 0.25", "ALE/Pong-v5", {"max_frames": 1000}, 20, {"depth": 20}),
+)  # fmt: skip
+# (label, planner, overrides)
+ROBUST_PLANNERS: tuple[tuple[str, str, dict[str, Any]], ...] = (
+    ("ssp", "ssp", {}),
+    ("ssp tau=1", "ssp", {"tau": 1}),
+    ("ssp tau=3", "ssp", {"tau": 3}),
+    ("ssp tau=max", "ssp", {"tau": "max"}),
+    ("pw_hoot", "pw_hoot", {}),
+    ("ps", "ps", {}),
+)
+# preset: (sim episodes, real episodes, Atari sim episodes, Atari real episodes, max steps,
+# plants run with the real clock: the first n of ROBUST_PLANTS)
+ROBUST_PRESETS: dict[str, tuple[int, int, int, int, int | None, int]] = {
+    "smoke": (1, 1, 1, 1, 12, 1),
+    "here": (20, 5, 5, 2, None, len(ROBUST_PLANTS)),
+}
+
+
+def robustness_cells(name: str) -> list[Cell]:
+    """The model-error panel: every plant variant x planner x clock."""
+    if name not in ROBUST_PRESETS:
+        raise ConfigError(f"unknown preset robustness/{name}; allowed: smoke, here")
+    sim_n, real_n, atari_sim_n, atari_real_n, max_steps, real_plants = ROBUST_PRESETS[name]
+    cells = []
+    for clock in ("sim", "real"):
+        panel = ROBUST_PLANTS if clock == "sim" else ROBUST_PLANTS[:real_plants]
+        for label, env, options, budget, base in panel:
+            atari = env.startswith("ALE/")
+            n = (atari_sim_n if atari else sim_n) if clock == "sim" else (
+                atari_real_n if atari else real_n
+            )  # fmt: skip
+            for planner, preset_name, over in ROBUST_PLANNERS:
+                overrides = {**base, **over} if preset_name != "ps" else dict(over)
+                cells += [
+                    Cell("robustness", env, planner, budget if clock == "sim" else 0, seed,
+                         max_steps, dict(options), overrides, label, preset_name, clock)
+                    for seed in range(n)
+                ]  # fmt: skip
+    return cells
+
+
 def preset(experiment: str, name: str) -> Preset:
+    if experiment == "robustness":
+        robustness_cells(name)  # validates the name
+        envs = tuple(dict.fromkeys(label for label, *_ in ROBUST_PLANTS))
+        return Preset(
+            envs,
+            tuple(p for p, *_ in ROBUST_PLANNERS),
+            (0,),
+            0,
+            description=f"model-error panel, {ROBUST_PRESETS[name][0]} simulated and "
+            f"{ROBUST_PRESETS[name][1]} real-clock episodes per row",
+        )
     try:
         return PRESETS[experiment][name]
     except KeyError:
@@ -169,18 +247,27 @@ def preset(experiment: str, name: str) -> Preset:
 # -- one cell ------------------------------------------------------------------------------
 
 
+def cell_config(plant: Any, cell: Cell) -> Any:
+    """The planner configuration of ``cell`` on ``plant``."""
+    from .cli import planner_config
+
+    cfg = planner_config(plant, cell.preset or cell.planner)
+    overrides = dict(cell.overrides)
+    tau = overrides.pop("tau", None)
+    if tau is not None and cell.preset != "ps":
+        tau = plant.tau_range[1] if tau == "max" else int(tau)
+        overrides.update(tau_min=tau, tau_max=tau)
+    return dataclasses.replace(cfg, **overrides) if overrides else cfg
+
+
 def run_cell(cell: Cell, progress: Any = None) -> dict[str, Any]:
     """Run one cell in this process; ``progress.put((key, steps))`` reports as it goes."""
     import plants
 
-    from .cli import planner_config
+    from .runtime import drift_of
 
     plant = plants.make(cell.env, **cell.plant_options)
-    model = plant.model_spec.build()
-    cfg = planner_config(plant, cell.planner)
-    if cell.overrides:
-        cfg = cfg.replace(**cell.overrides)
-
+    cfg = cell_config(plant, cell)
     total = cell.max_steps or getattr(plant, "max_steps", None) or 1000
 
     def on_step(step: int, action: Any, reward: float) -> None:
@@ -189,22 +276,32 @@ def run_cell(cell: Cell, progress: Any = None) -> dict[str, Any]:
 
     clock = RealClock()
     t0 = clock.now()
-    ep = run_episode_inline(
-        plant,
-        model,
-        ssp_factory(cfg),
-        sims_per_step=cell.budget,
-        seed=cell.seed,
-        max_steps=cell.max_steps,
-        on_step=on_step,
-    )
+    if cell.clock == "real":
+        from .runtime import Runtime, RuntimeConfig
+
+        rcfg = RuntimeConfig(
+            clock="real", max_steps=cell.max_steps, preempt=plant.preempt, standby=False
+        )
+        with Runtime(plant, planner_spec(cfg), rcfg) as runtime:
+            (ep,) = runtime.run(1, cell.seed)
+    else:
+        ep = run_episode_inline(
+            plant,
+            plant.model_spec.build(),
+            planner_spec(cfg).build,
+            sims_per_step=cell.budget,
+            seed=cell.seed,
+            max_steps=cell.max_steps,
+            on_step=on_step,
+            drift=drift_of(plant, plant.preempt),
+        )
     seconds = clock.now() - t0
     plant.close()
     if progress is not None:
         progress.put((cell.key, -1, total))
-    return {
+    row = {
         "experiment": cell.experiment,
-        "env": cell.env,
+        "env": cell.label or cell.env,
         "planner": cell.planner,
         "budget": cell.budget,
         "seed": cell.seed,
@@ -218,16 +315,23 @@ def run_cell(cell: Cell, progress: Any = None) -> dict[str, Any]:
         "seconds": round(seconds, 3),
         "seconds_per_step": round(seconds / max(ep.steps, 1), 5),
     }
+    if cell.experiment == "robustness":
+        row.update(clock=cell.clock, preemptions=ep.preemptions)
+    return row
 
 
 # -- results on disk -----------------------------------------------------------------------
 
 
+ROBUST_COLUMNS = [*COLUMNS, "clock", "preemptions"]
+
+
 class ResultsFile:
     """The sweep's CSV: read what is done, append each finished cell at once (fsync'd)."""
 
-    def __init__(self, path: pathlib.Path) -> None:
+    def __init__(self, path: pathlib.Path, columns: list[str] | None = None) -> None:
         self.path = path
+        self.columns = columns or COLUMNS
 
     def done(self) -> list[dict[str, Any]]:
         if not self.path.exists():
@@ -242,7 +346,7 @@ class ResultsFile:
     def append(self, row: dict[str, Any]) -> None:
         new = not self.path.exists() or self.path.stat().st_size == 0
         with open(self.path, "a", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=COLUMNS, lineterminator="\n")
+            writer = csv.DictWriter(f, fieldnames=self.columns, lineterminator="\n")
             if new:
                 writer.writeheader()
             writer.writerow(row)
@@ -254,6 +358,8 @@ def _typed(row: dict[str, str]) -> dict[str, Any]:
     out: dict[str, Any] = dict(row)
     for k in ("budget", "seed", "steps", "decisions", "terminated", "corrections", "misses"):
         out[k] = int(row[k])
+    if "preemptions" in row:
+        out["preemptions"] = int(row["preemptions"])
     for k in ("return", "seconds", "seconds_per_step"):
         out[k] = float(row[k])
     return out
@@ -338,11 +444,16 @@ def sweep(
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
     spec = preset(experiment, preset_name)
+    robust = experiment == "robustness"
     out.mkdir(parents=True, exist_ok=True)
-    results = ResultsFile(out / f"{experiment}.csv")
+    results = ResultsFile(out / f"{experiment}.csv", ROBUST_COLUMNS if robust else None)
     rows = results.done()
-    done_keys = {(r["env"], r["planner"], r["budget"], r["seed"]) for r in rows}
-    todo = [c for c in spec.cells(experiment) if c.key not in done_keys]
+    done_keys = {row_key(r) for r in rows}
+    cells = robustness_cells(preset_name) if robust else spec.cells(experiment)
+    todo = [c for c in cells if c.key not in done_keys]
+    # Real-clock episodes want the machine to themselves: one at a time, in this process.
+    real = [c for c in todo if c.clock == "real"]
+    todo = [c for c in todo if c.clock != "real"]
     with Progress(
         TextColumn("{task.description}"),
         BarColumn(),
@@ -351,7 +462,7 @@ def sweep(
         disable=not show_progress,
         transient=True,
     ) as bar:
-        overall = bar.add_task(f"{experiment}/{preset_name}", total=len(todo))
+        overall = bar.add_task(f"{experiment}/{preset_name}", total=len(todo) + len(real))
         per_cell: dict[Any, Any] = {}
 
         def on_progress(msg: tuple[Any, int, int]) -> None:
@@ -379,6 +490,8 @@ def sweep(
                 run_local(todo, workers or os.cpu_count() or 1, on_result, on_progress)
             else:
                 raise ConfigError(f"executor is {executor!r}; allowed: local, ray")
+        for c in real:
+            on_result(run_cell(c))
     report(experiment, spec, preset_name, rows, out)
     return rows
 
@@ -412,7 +525,9 @@ def report(
 
     groups = _groups(rows)
     lines = [f"# {experiment} ({preset_name}: {spec.description})", ""]
-    if experiment == "continuous":
+    if experiment == "robustness":
+        lines += robustness_report(spec, rows, out, plt)
+    elif experiment == "continuous":
         lines += [
             "| env | planner | sims/step | episodes | mean return | 95% CI | goal rate |",
             "| --- | --- | ---: | ---: | ---: | ---: | ---: |",
@@ -497,9 +612,98 @@ def report(
     (out / f"{experiment}_summary.md").write_text("\n".join(lines) + "\n")
 
 
+def robustness_table(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One entry per (clock, plant variant, planner): mean return, CI, decisions, misses,
+    pre-emptions, goal rate; ``ok`` says whether the default ssp is within the 95% CI of,
+    or above, the best of the fixed-tau variants and ps on that plant and clock."""
+    groups: dict[tuple[str, str, str], list[dict[str, Any]]] = defaultdict(list)
+    for r in rows:
+        groups[(r.get("clock") or "sim", r["env"], r["planner"])].append(r)
+    table: list[dict[str, Any]] = []
+    for (clock, env, planner), g in groups.items():
+        returns = [r["return"] for r in g]
+        table.append(
+            {
+                "clock": clock,
+                "plant": env,
+                "planner": planner,
+                "episodes": len(g),
+                "mean_return": statistics.fmean(returns),
+                "ci95": ci95(returns),
+                "decisions": statistics.fmean(r["decisions"] for r in g),
+                "misses": statistics.fmean(r["misses"] for r in g),
+                "preemptions": statistics.fmean(r.get("preemptions", 0) for r in g),
+                "goal_rate": statistics.fmean(r["terminated"] for r in g),
+            }
+        )
+    order = {p: i for i, (p, *_) in enumerate(ROBUST_PLANNERS)}
+    plants_order = {label: i for i, (label, *_) in enumerate(ROBUST_PLANTS)}
+    table.sort(
+        key=lambda t: (t["clock"], plants_order.get(t["plant"], 99), order.get(t["planner"], 99))
+    )
+    for t in table:
+        if t["planner"] != "ssp":
+            continue
+        rivals = [
+            u for u in table
+            if u["clock"] == t["clock"] and u["plant"] == t["plant"]
+            and (u["planner"].startswith("ssp tau=") or u["planner"] == "ps")
+        ]  # fmt: skip
+        if rivals:
+            best = max(rivals, key=lambda u: u["mean_return"])
+            t["ok"] = t["mean_return"] + t["ci95"] >= best["mean_return"] - best["ci95"]
+    return table
+
+
+def robustness_report(
+    spec: Preset, rows: list[dict[str, Any]], out: pathlib.Path, plt: Any
+) -> list[str]:
+    table = robustness_table(rows)
+    lines = [
+        "| clock | plant | planner | episodes | mean return | 95% CI | decisions | misses "
+        "| pre-emptions | goal rate | ssp ok |",
+        "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
+    ]
+    for t in table:
+        ok = "" if "ok" not in t else ("yes" if t["ok"] else "no")
+        lines.append(
+            f"| {t['clock']} | {t['plant']} | {t['planner']} | {t['episodes']} | "
+            f"{t['mean_return']:.1f} | ±{t['ci95']:.1f} | {t['decisions']:.1f} | "
+            f"{t['misses']:.1f} | {t['preemptions']:.1f} | {t['goal_rate']:.0%} | {ok} |"
+        )
+    families = list(dict.fromkeys(label.split(" ")[0] for label, *_ in ROBUST_PLANTS))
+    clocks = ["sim", "real"]
+    fig, axes = plt.subplots(
+        len(clocks), len(families), figsize=(5 * len(families), 3.6 * len(clocks)), squeeze=False
+    )
+    for i, clock in enumerate(clocks):
+        for j, fam in enumerate(families):
+            ax = axes[i][j]
+            variants = [label for label, *_ in ROBUST_PLANTS if label.split(" ")[0] == fam]
+            for planner, *_ in ROBUST_PLANNERS:
+                pts = [
+                    (k, t) for k, v in enumerate(variants) for t in table
+                    if t["clock"] == clock and t["plant"] == v and t["planner"] == planner
+                ]  # fmt: skip
+                if pts:
+                    ax.errorbar(
+                        [k for k, _ in pts], [t["mean_return"] for _, t in pts],
+                        yerr=[t["ci95"] for _, t in pts], marker="o", capsize=3, label=planner,
+                    )  # fmt: skip
+            ax.set_xticks(range(len(variants)))
+            ax.set_xticklabels([v[len(fam) :].strip() or "exact" for v in variants], fontsize=8)
+            ax.set_title(f"{fam}, {clock} clock", fontsize=9)
+            ax.set_ylabel("mean return (95% CI)")
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "robustness_returns.png", dpi=110)
+    plt.close(fig)
+    return lines
+
+
 def comparable(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Rows without the timing columns, sorted: what two executors must agree on."""
     return sorted(
         ({k: v for k, v in r.items() if k not in TIMING} for r in rows),
-        key=lambda r: (r["env"], r["planner"], r["budget"], r["seed"]),
+        key=row_key,
     )

@@ -39,6 +39,9 @@ class GymPlant:
         params: Attributes of ``env.unwrapped`` to set after construction, to make the plant
             differ from the nominal model (for example ``{"m": 1.3}`` for Pendulum-v1).
         python_model_spec: A plain-Python version of the model, where one exists.
+        drift_scale: Per state dimension, the difference that counts as 1 in the runtime's
+            drift measure (model state units); None: edges are never cut for drift.
+        preempt: Default drift threshold at which the runtime cuts an edge (scaled units).
         make_kwargs: Extra keyword arguments of ``gymnasium.make``.
     """
 
@@ -54,6 +57,8 @@ class GymPlant:
         actuator_noise: float = 0.0,
         params: dict[str, float] | None = None,
         python_model_spec: ModelSpec | None = None,
+        drift_scale: tuple[float, ...] | None = None,
+        preempt: float | None = None,
         make_kwargs: dict[str, Any] | None = None,
     ) -> None:
         kwargs: dict[str, Any] = dict(make_kwargs or {})
@@ -65,6 +70,8 @@ class GymPlant:
         self.env_id = env_id
         self.model_spec = model_spec
         self.python_model_spec = python_model_spec
+        self.drift_scale = drift_scale
+        self.preempt = preempt
         self._get_state = get_state
         self.tau_range = tau_range
         self.planning = planning

@@ -31,6 +31,10 @@ class Registration:
         tau_range: Default (tau_min, tau_max), base steps.
         planning: SSPConfig fields suited to the environment.
         python_model: An optional plain-Python twin of ``model``.
+        drift_scale: Per state dimension, the difference that counts as 1 when the runtime
+            measures how far the plant left a decision's trajectory (model state units);
+            None: edges are never cut for drift.
+        preempt: The default drift threshold at which an edge is cut (scaled units).
     """
 
     model: ModelSpec
@@ -38,6 +42,8 @@ class Registration:
     tau_range: tuple[int, int] = (1, 10)
     planning: dict[str, Any] = field(default_factory=dict)
     python_model: ModelSpec | None = None
+    drift_scale: tuple[float, ...] | None = None
+    preempt: float | None = None
 
 
 _REGISTRY: dict[str, Registration] = {}
@@ -68,11 +74,15 @@ _REGISTRY["Pendulum-v1"] = Registration(
     tau_range=(1, 10),
     planning={"depth": 50, "gamma": 0.99},
     python_model=ModelSpec("plants.classic:pendulum_model_python"),
+    drift_scale=(2 * 3.141592653589793, 16.0),  # theta over a turn, theta_dot's range
+    preempt=0.05,
 )
 _REGISTRY["MountainCarContinuous-v0"] = Registration(
     ModelSpec("plants.classic:mountain_car_model"),
     tau_range=(1, 20),
     planning={"depth": 200, "gamma": 1.0, "rollout_hold": 20},
+    drift_scale=(1.8, 0.14),  # the ranges of position and velocity
+    preempt=0.05,
 )
 
 
@@ -104,6 +114,8 @@ def make(env_id: str, **options: Any) -> Plant:
             tau_range=reg.tau_range,
             planning=dict(reg.planning),
             python_model_spec=reg.python_model,
+            drift_scale=reg.drift_scale,
+            preempt=reg.preempt,
             **options,
         )
     except TypeError as err:

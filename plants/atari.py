@@ -192,6 +192,9 @@ class AtariPlant:
         self.exact = sticky == 0.0
         self.control_period = frame_skip / FRAME_RATE
         self.tau_range = (1, 8)
+        # Emulator states are bytes: no distance to measure drift by.
+        self.drift_scale: tuple[float, ...] | None = None
+        self.preempt: float | None = None
         self.planning: dict[str, Any] = {"depth": 300 // frame_skip, "gamma": 0.99}
         mode, difficulty = spec_kwargs.get("mode"), spec_kwargs.get("difficulty")
         self.model_spec = ModelSpec(

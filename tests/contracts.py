@@ -134,3 +134,70 @@ class ModelContract:
         for bad in self.bad_states():
             with pytest.raises(ModelError):
                 model.step(bad, action)
+
+
+class PlannerContract:
+    """Rules every anytime planner of the project obeys (the AnytimePlanner calls).
+
+    A planner's test subclasses this and defines ``make(model, seed)``. The model is
+    ``PeakModel`` (conftest): reward -(a - 0.3)**2 every step, so a = 0.3 is best.
+    """
+
+    def make(self, model: Any, seed: int) -> Any:
+        raise NotImplementedError
+
+    def _planner(self, seed: int = 0) -> Any:
+        from conftest import PeakModel
+
+        return self.make(PeakModel(), seed)
+
+    def test_calls_before_reset_are_errors(self):
+        from anytime_mcts import PlannerStateError
+
+        planner = self._planner()
+        with pytest.raises(PlannerStateError, match="reset"):
+            planner.improve(10)
+
+    def test_simulation_counts_are_checked_and_honoured(self):
+        from anytime_mcts import ConfigError
+
+        planner = self._planner()
+        planner.reset(np.zeros(1))
+        assert planner.improve(0) == 0
+        assert not planner.can_decide
+        assert planner.improve(7) == 7
+        assert planner.can_decide
+        with pytest.raises(ConfigError, match="simulations is -1"):
+            planner.improve(-1)
+
+    def test_decision_is_in_the_space_and_near_the_peak(self):
+        planner = self._planner()
+        planner.reset(np.zeros(1))
+        planner.improve(600)
+        d = planner.decide()
+        assert -1.0 <= d.action <= 1.0 and int(d.tau) >= 1
+        assert abs(d.action - 0.3) < 0.15, d
+
+    def test_same_seed_same_decisions(self):
+        def run(seed: int) -> list[tuple[float, int]]:
+            planner = self._planner(seed)
+            planner.reset(np.zeros(1))
+            out = []
+            for _ in range(3):
+                planner.improve(50)
+                d = planner.decide()
+                out.append((d.action, int(d.tau)))
+                planner.advance(d)
+            return out
+
+        assert run(3) == run(3)
+
+    def test_advance_and_correct_keep_it_planning(self):
+        planner = self._planner()
+        planner.reset(np.zeros(1))
+        planner.improve(50)
+        planner.advance(planner.decide())
+        planner.correct(np.array([5.0]))
+        planner.improve(50)
+        assert planner.can_decide
+        assert abs(planner.decide().action - 0.3) < 0.3

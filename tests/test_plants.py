@@ -10,7 +10,7 @@ from contracts import ModelContract, PlantContract
 
 import plants
 from anytime_mcts import ConfigError, ModelError, preset
-from anytime_mcts.runtime import run_episode_inline, ssp_factory
+from anytime_mcts.runtime import planner_spec, run_episode_inline
 
 pytestmark = pytest.mark.filterwarnings("ignore::plants.SlowModelWarning")
 
@@ -77,7 +77,7 @@ def test_sticky_plant_drifts_from_its_model_and_corrections_follow():
         plant = plants.make("ALE/Freeway-v5", sticky=sticky, max_frames=2000)
         model = plant.model_spec.build()
         r = run_episode_inline(
-            plant, model, ssp_factory(cfg), sims_per_step=3, seed=0, max_steps=60
+            plant, model, planner_spec(cfg).build, sims_per_step=3, seed=0, max_steps=60
         )
         results[sticky] = r.corrections
         plant.close()
@@ -106,7 +106,7 @@ def test_actuator_noise_and_parameter_mismatch_make_the_plant_differ():
     r = run_episode_inline(
         noisy,
         model,
-        ssp_factory(preset("ssp", depth=20)),
+        planner_spec(preset("ssp", depth=20)).build,
         sims_per_step=5,
         seed=0,
         max_steps=30,

@@ -20,9 +20,8 @@ from anytime_mcts.runtime import (
     PlannerSpec,
     Runtime,
     RuntimeConfig,
+    planner_spec,
     run_episode_inline,
-    ssp_factory,
-    ssp_spec,
 )
 from anytime_mcts.runtime._channel import Channel, _Slot
 
@@ -43,11 +42,13 @@ def test_simulated_clock_run_is_the_inline_run_bit_for_bit(loop, options):
     cfg = planner_config(plant, "ssp").replace(depth=30)
     model = plant.model_spec.build()
     inline = [
-        run_episode_inline(plant, model, ssp_factory(cfg), sims_per_step=30, seed=s, max_steps=80)
+        run_episode_inline(
+            plant, model, planner_spec(cfg).build, sims_per_step=30, seed=s, max_steps=80
+        )
         for s in (4, 5)
     ]
     rcfg = RuntimeConfig(clock="sim", sims_per_step=30, loop=loop, max_steps=80, standby=False)
-    with Runtime(plant, ssp_spec(cfg), rcfg) as rt:
+    with Runtime(plant, planner_spec(cfg), rcfg) as rt:
         name = rt.channel.name.lstrip("/")
         assert name in _shm_names()
         runs = [rt.run(2, seed=4), rt.run(2, seed=4)]
@@ -71,7 +72,7 @@ def test_real_clock_meets_its_deadlines_and_writes_telemetry(tmp_path):
     path = tmp_path / "telemetry.jsonl"
     with open(path, "w") as stream:
         rcfg = RuntimeConfig(clock="real", max_steps=40, standby=False)
-        with Runtime(plant, ssp_spec(cfg), rcfg, stream) as rt:
+        with Runtime(plant, planner_spec(cfg), rcfg, stream) as rt:
             (ep,) = rt.run(1, seed=0)
     assert ep.steps == 40 and ep.misses == 0
     rows = [json.loads(line) for line in path.read_text().splitlines()]
@@ -130,7 +131,7 @@ def test_a_plant_exception_stops_the_run_cleanly():
     rcfg = RuntimeConfig(clock="sim", sims_per_step=10, standby=False)
     with (
         pytest.raises(ValueError, match="the plant broke on purpose"),
-        Runtime(plant, ssp_spec(cfg), rcfg) as rt,
+        Runtime(plant, planner_spec(cfg), rcfg) as rt,
     ):
         name = rt.channel.name.lstrip("/")
         worker = rt.active.process
@@ -224,7 +225,7 @@ def test_seqlock_readers_never_see_a_torn_message():
         while time.monotonic() < deadline:
             _, r = ch.read_reply()
             assert r.for_step == r.start_step == r.tau == r.sims, r
-            assert r.action == r.value == float(r.tau)
+            assert r.action == float(r.tau) and r.corrections == r.preemptions == r.tau
             seen.add(r.tau)
         assert len(seen) > 100  # the writer really raced the reader
     finally:
@@ -240,7 +241,7 @@ def _hammer(name: str, stop) -> None:
     i = 0
     while not stop.is_set():
         i += 1
-        ch.send_reply(Reply(1, 1, i, 1, i, i, i, float(i), float(i), i, 0.0, i))
+        ch.send_reply(Reply(1, 1, i, 1, i, i, i, float(i), i, 0.0, i, i))
     ch.close()
 
 
@@ -289,6 +290,6 @@ def test_real_clock_on_an_emulator_starts_no_simulation_it_cannot_finish():
     cfg = planner_config(plant, "ssp")
     assert cfg.depth == 60
     rcfg = RuntimeConfig(clock="real", max_steps=40, standby=False)
-    with Runtime(plant, ssp_spec(cfg), rcfg) as rt:
+    with Runtime(plant, planner_spec(cfg), rcfg) as rt:
         (ep,) = rt.run(1, seed=0)
     assert ep.steps == 40 and ep.misses == 0 and ep.corrections == 0

@@ -2,14 +2,16 @@
 with a planner worker process over shared memory."""
 
 from ._async import Interrupted, Runtime, RuntimeConfig, WorkerLost
-from ._inline import EpisodeResult, PlannerFactory, ci95, run_episode_inline, ssp_factory
+from ._inline import EpisodeResult, PlannerFactory, ci95, run_episode_inline
 from ._plant import ModelSpec, Plant, StepResult
-from ._protocol import AnytimePlanner, DecisionLike, PlannerSpec, ssp_spec
-from ._session import PlannerSession
+from ._protocol import AnytimePlanner, DecisionLike, PlannerSpec, planner_spec
+from ._session import Drift, EdgeWatch, PlannerSession, drift_of
 
 __all__ = [
     "AnytimePlanner",
     "DecisionLike",
+    "Drift",
+    "EdgeWatch",
     "EpisodeResult",
     "Interrupted",
     "ModelSpec",
@@ -22,7 +24,7 @@ __all__ = [
     "StepResult",
     "WorkerLost",
     "ci95",
+    "drift_of",
+    "planner_spec",
     "run_episode_inline",
-    "ssp_factory",
-    "ssp_spec",
 ]

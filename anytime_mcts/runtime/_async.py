@@ -41,6 +41,7 @@ from ._channel import (
 from ._inline import EpisodeResult
 from ._plant import Plant
 from ._protocol import PlannerSpec
+from ._session import drift_of
 from ._telemetry import StepRow, Telemetry
 from ._worker import ALL_WORKERS, WorkerConfig, worker_main
 
@@ -75,6 +76,10 @@ class RuntimeConfig:
             ``"hold"`` the previous action one more step, ``"noop"`` (action 0 or the middle
             of the box), or a function of the previous action.
         tolerance: Largest state difference that is not a correction (0: any difference).
+        preempt: Cut the edge in force when the plant's state leaves the trajectory the
+            decision was planned on by more than this scaled distance (see
+            :class:`~anytime_mcts.runtime.Drift`; the scale is the plant's
+            ``drift_scale``); None never cuts an edge.
         standby: Keep a warmed-up spare worker so that a lost worker is replaced at once.
         max_steps: Cut every episode after this many base steps.
     """
@@ -87,6 +92,7 @@ class RuntimeConfig:
     margin: float | None = None
     miss_policy: MissPolicy = "hold"
     tolerance: float = 0.0
+    preempt: float | None = None
     standby: bool = True
     max_steps: int | None = None
 
@@ -101,6 +107,8 @@ class RuntimeConfig:
             raise ConfigError(f"scale is {self.scale}; allowed: > 0")
         if self.period is not None and not self.period > 0:
             raise ConfigError(f"period is {self.period}; allowed: > 0 seconds")
+        if self.preempt is not None and not (math.isfinite(self.preempt) and self.preempt > 0):
+            raise ConfigError(f"preempt is {self.preempt!r}; allowed: a number > 0, or None")
         if not (callable(self.miss_policy) or self.miss_policy in ("hold", "noop")):
             raise ConfigError(
                 f"miss_policy is {self.miss_policy!r}; allowed: hold, noop, a function"
@@ -177,6 +185,7 @@ class Runtime:
             period=self.period,
             margin=self.margin,
             tolerance=self.config.tolerance,
+            drift=drift_of(self.plant, self.config.preempt),
         )
         ready, wake = self._ctx.Event(), self._ctx.Semaphore(0)
         proc = self._ctx.Process(
@@ -320,7 +329,7 @@ class Runtime:
             first.tau,
             first.sims,
         )
-        decisions, misses, corrections, total = 1, 0, 0, 0.0
+        decisions, misses, corrections, preemptions, total = 1, 0, 0, 0, 0.0
         t_start = clock.now()
         k = 0
         while True:
@@ -329,18 +338,20 @@ class Runtime:
                 if not self._alive():
                     self._replace_worker()
                     self._control(CMD_TAKEOVER, seed, k)
-                if k == edge_end:
-                    r = self._newest_decision(edge_id)
-                    if r is not None:
-                        action, edge_id, edge_tau, sims = r.action, r.decision_id, r.tau, r.sims
-                        edge_end = k + r.tau
-                        decisions += 1
-                        taus[r.tau] += 1
-                        corrections = r.corrections
-                    else:
-                        misses += 1
-                        action = self._miss_action(action)
-                        edge_end = k + 1
+                r = self._newest_decision(edge_id)
+                # A decision starts at the end of the edge in force, or earlier when the
+                # worker cut the edge for it (it names the tick it is meant to start at).
+                if r is not None and (k == edge_end or r.start_step == k):
+                    preemptions += k < edge_end
+                    action, edge_id, edge_tau, sims = r.action, r.decision_id, r.tau, r.sims
+                    edge_end = k + r.tau
+                    decisions += 1
+                    taus[r.tau] += 1
+                    corrections = r.corrections
+                elif k == edge_end:
+                    misses += 1
+                    action = self._miss_action(action)
+                    edge_end = k + 1
             result = plant.step(self._to_plant(action))
             k += 1
             total += result.reward
@@ -360,6 +371,7 @@ class Runtime:
                 misses,
                 corrections,
                 self.restarts,
+                preemptions,
             )
             self.telemetry.row(row)
             if self.on_step is not None:
@@ -367,7 +379,7 @@ class Runtime:
             if done:
                 return EpisodeResult(
                     seed, total, k, decisions, dict(taus), corrections, misses,
-                    result.terminated, restarts=self.restarts,
+                    result.terminated, restarts=self.restarts, preemptions=preemptions,
                 )  # fmt: skip
             if isinstance(clock, SimulatedClock):
                 r = self._wait_reply(k)
@@ -376,7 +388,7 @@ class Runtime:
                     self._control(CMD_TAKEOVER, seed, k)
                     r = self._first_decision(k, seed)
                 clock.charge(self.config.sims_per_step)
-                corrections = r.corrections
+                corrections, preemptions = r.corrections, r.preemptions
                 if r.kind == REPLY_HOLD:
                     misses += 1
                     edge_end = k + 1

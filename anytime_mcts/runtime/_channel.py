@@ -39,9 +39,9 @@ STATE_BYTES = 2  # opaque bytes (an emulator state)
 CONTROL = struct.Struct("<qqqqqdqq")
 # episode, step, applied action, reward, done, edge id, edge end, time (plant s), state kind
 OBSERVATION = struct.Struct("<qqddqqqdq")
-# episode, worker id, for step, kind, decision id, start step, tau, action, value, sims,
-# publish time (plant s), corrections so far in the episode
-REPLY = struct.Struct("<qqqqqqqddqdq")
+# episode, worker id, for step, kind, decision id, start step, tau, action, sims,
+# publish time (plant s), corrections and pre-emptions so far in the episode
+REPLY = struct.Struct("<qqqqqqqdqdqq")
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,13 +64,13 @@ class Reply:
     for_step: int
     kind: int
     decision_id: int
-    start_step: int
+    start_step: int  # the step at which the decision is meant to start
     tau: int
     action: float
-    value: float
     sims: int
     time: float
     corrections: int
+    preemptions: int
 
 
 @dataclass(frozen=True, slots=True)
@@ -235,7 +235,7 @@ class Channel:
         self.reply.write(
             (
                 r.episode, r.worker, r.for_step, r.kind, r.decision_id, r.start_step, r.tau,
-                r.action, r.value, r.sims, r.time, r.corrections,
+                r.action, r.sims, r.time, r.corrections, r.preemptions,
             )
         )  # fmt: skip
 

@@ -9,13 +9,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from .._config import SSPConfig
 from .._errors import ConfigError
 from .._model import Model
-from .._planner import SSPPlanner
 from ._plant import Plant
 from ._protocol import AnytimePlanner
-from ._session import Hold, PlannerSession
+from ._session import Drift, Hold, PlannerSession
 
 
 @dataclass(frozen=True, slots=True)
@@ -31,6 +29,7 @@ class EpisodeResult:
     misses: int  # decisions not ready in time (the plant held the action one more step)
     terminated: bool  # the plant reported termination (MountainCar: the goal)
     restarts: int = 0  # worker restarts during the run, up to the end of this episode
+    preemptions: int = 0  # edges cut because the plant drifted from the plan
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -41,21 +40,13 @@ class EpisodeResult:
             "tau_hist": {str(k): v for k, v in sorted(self.tau_hist.items())},
             "corrections": self.corrections,
             "misses": self.misses,
+            "preemptions": self.preemptions,
             "restarts": self.restarts,
             "terminated": self.terminated,
         }
 
 
 PlannerFactory = Callable[[Model, int], AnytimePlanner]
-
-
-def ssp_factory(config: SSPConfig) -> PlannerFactory:
-    """Planners of ``config`` for a model, seeded per episode."""
-
-    def make(model: Model, seed: int) -> SSPPlanner:
-        return SSPPlanner(model, config, seed=seed)
-
-    return make
 
 
 def run_episode_inline(
@@ -67,18 +58,19 @@ def run_episode_inline(
     seed: int,
     max_steps: int | None = None,
     on_step: Callable[[int, Any, float], None] | None = None,
+    tolerance: float = 0.0,
+    drift: Drift | None = None,
 ) -> EpisodeResult:
     """Run one episode with the simulated clock, planner and plant in lockstep in this
-    process (the budget and correction rules are :class:`PlannerSession`'s)."""
+    process (the budget, correction and pre-emption rules are :class:`PlannerSession`'s)."""
     if sims_per_step < 1:
         raise ConfigError(f"sims_per_step is {sims_per_step}; allowed: an integer >= 1")
     state = plant.reset(seed)
-    session = PlannerSession(make_planner(model, seed), model, sims_per_step)
+    session = PlannerSession(make_planner(model, seed), model, sims_per_step, tolerance, drift)
     decision = session.start(state)
     taus: Counter[int] = Counter([decision.tau])
     total, steps = 0.0, 0
     while True:
-        session.think()
         result = plant.step(session.action)
         total += result.reward
         steps += 1
@@ -87,7 +79,7 @@ def run_episode_inline(
         if result.terminated or result.truncated or steps == max_steps:
             return EpisodeResult(
                 seed, total, steps, session.decisions, dict(taus), session.corrections,
-                session.misses, result.terminated,
+                session.misses, result.terminated, preemptions=session.preemptions,
             )  # fmt: skip
         outcome = session.observe(plant.state())
         if outcome is not None and not isinstance(outcome, Hold):

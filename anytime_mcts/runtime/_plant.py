@@ -69,6 +69,17 @@ class Plant(Protocol):
         ...
 
     @property
+    def drift_scale(self) -> tuple[float, ...] | None:
+        """Per state dimension, the difference that counts as 1 when the runtime measures
+        drift from a decision's trajectory; None for states without a distance."""
+        ...
+
+    @property
+    def preempt(self) -> float | None:
+        """The default drift threshold at which the runtime cuts an edge (None: never)."""
+        ...
+
+    @property
     def exact(self) -> bool:
         """True when the plant is deterministic and its model reproduces it bit for bit."""
         ...

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
@@ -73,7 +74,15 @@ def ssp_planner(model: Model, seed: int, **config: Any) -> AnytimePlanner:
     return SSPPlanner(model, SSPConfig(**config), seed=seed)
 
 
-def ssp_spec(config: Any) -> PlannerSpec:
-    """The PlannerSpec of SSP-MCTS with ``config`` (an SSPConfig)."""
-    fields = {k: getattr(config, k) for k in config.__dataclass_fields__}
-    return PlannerSpec("anytime_mcts.runtime._protocol:ssp_planner", fields)
+def planner_spec(config: Any) -> PlannerSpec:
+    """The PlannerSpec of the project's planner configured by ``config``: an SSPConfig
+    (SSP-MCTS and its variants) or a PSConfig (Predictive Sampling)."""
+    from .._config import SSPConfig
+    from .._ps import PSConfig
+
+    fields = dataclasses.asdict(config)
+    if isinstance(config, SSPConfig):
+        return PlannerSpec("anytime_mcts.runtime._protocol:ssp_planner", fields)
+    if isinstance(config, PSConfig):
+        return PlannerSpec("anytime_mcts._ps:ps_planner", fields)
+    raise ConfigError(f"no planner for a {type(config).__name__}; allowed: SSPConfig, PSConfig")

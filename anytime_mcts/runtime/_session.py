@@ -1,14 +1,25 @@
 """The planner's side of an episode under the simulated clock, one base step at a time.
 
+The simulated clock is a deterministic model of the real one. The plant computes a step at
+once, so the observation of the state at tick k + 1 reaches the planner at tick k, a whole
+period before it is due; the worker then searches ``sims_per_step`` simulations (one period
+at that rate) from a root that already includes the observation, and decides at tick
+k + 1 if an edge ends there. A real-clock worker does the same with wall time: it reads the
+observation, re-roots, and searches until the deadline.
+
 The inline runner and the worker process run this same code, so an asynchronous run with the
 simulated clock makes exactly the planner calls of an inline run.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
+from .._errors import ConfigError
 from .._model import Model, same_state
 from ._protocol import AnytimePlanner, DecisionLike
 
@@ -28,55 +39,134 @@ def predict(model: Model, state: Any, action: Any, steps: int) -> Any:
     return state
 
 
+@dataclass(frozen=True, slots=True)
+class Drift:
+    """When the plant has left the trajectory a decision was planned on far enough that the
+    edge in force is cut and the planner decides again from the observed state.
+
+    Attributes:
+        threshold: Largest scaled distance that keeps the edge (dimensionless).
+        scale: Per state dimension, the difference that counts as 1 (model state units,
+            e.g. each dimension's range).
+
+    The distance is ``max_i |observed_i - nominal_i| / scale_i``, where ``nominal`` is the
+    model's state after the steps of the edge so far, stepped from the state the decision
+    was planned from.
+    """
+
+    threshold: float
+    scale: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.threshold) and self.threshold > 0.0):
+            raise ConfigError(f"preempt threshold is {self.threshold!r}; allowed: a number > 0")
+        if not self.scale or not all(math.isfinite(s) and s > 0.0 for s in self.scale):
+            raise ConfigError(f"drift scale is {self.scale!r}; allowed: numbers > 0")
+
+    def distance(self, observed: Any, nominal: Any) -> float:
+        diff = np.abs(np.asarray(observed, np.float64) - np.asarray(nominal, np.float64))
+        return float(np.max(diff / np.asarray(self.scale)))
+
+    def exceeded(self, observed: Any, nominal: Any) -> bool:
+        return self.distance(observed, nominal) > self.threshold
+
+
+def drift_of(plant: Any, threshold: float | None) -> Drift | None:
+    """The plant's drift rule at ``threshold`` (None when off or the plant has no scale)."""
+    scale = plant.drift_scale
+    if threshold is None or scale is None:
+        return None
+    return Drift(float(threshold), tuple(float(s) for s in scale))
+
+
+class EdgeWatch:
+    """The edge in force as the planner sees it: the state predicted for the next step (for
+    corrections) and the nominal trajectory the decision was planned on (for drift)."""
+
+    def __init__(self, model: Model, tolerance: float, drift: Drift | None) -> None:
+        self.model, self.tolerance, self.drift = model, tolerance, drift
+        self.action: Any = None
+        self.predicted: Any = None
+        self.nominal: Any = None
+
+    def start(self, state: Any, action: Any) -> None:
+        """An edge holding ``action`` begins at ``state``."""
+        self.action, self.predicted, self.nominal = action, state, state
+
+    def step(self, observed: Any, action: Any = None) -> tuple[bool, bool]:
+        """One more plant step of the edge, which applied ``action`` (default: the edge's):
+        (corrected, drifted). ``drifted`` is only ever true together with ``corrected``."""
+        action = self.action if action is None else action
+        if self.predicted is None or action is None:  # no edge seen yet (a takeover)
+            self.predicted = observed
+            return False, False
+        predicted, _, _ = self.model.step(self.predicted, action)
+        if self.nominal is not None:
+            self.nominal, _, _ = self.model.step(self.nominal, action)
+        self.predicted = observed
+        if same_state(observed, predicted, self.tolerance):
+            return False, False
+        drifted = (
+            self.drift is not None
+            and self.nominal is not None
+            and self.drift.exceeded(observed, self.nominal)
+        )
+        return True, drifted
+
+
 class PlannerSession:
     """Budget rule: the first decision gets ``sims_per_step`` simulations while the plant
-    waits; while an edge executes, the next decision is searched from the state predicted at
-    its end, ``sims_per_step`` simulations during each base step (:meth:`think`).
+    waits; then every observation is followed by ``sims_per_step`` simulations (one period),
+    and a decision is taken at the tick where the edge ends.
 
-    Corrections (:meth:`observe`): after every plant step the observed state is compared with
-    the model's prediction; on a mismatch the root is re-predicted from the observation. A
-    rebuild on the last step of an edge leaves no simulation for the decision: it is missed,
-    and the plant holds the action one more base step while the planner searches from the
-    state after it.
+    Corrections (:meth:`observe`): the observed state is compared with the model's
+    prediction; on a mismatch the root is re-predicted from the observation to the end of
+    the edge, and the search goes on for that deadline. With ``drift``, a plant that has
+    left the decision's trajectory too far cuts the edge (a pre-emption): the planner
+    re-roots at the observed state and decides at the next tick. When the planner has
+    nothing to decide at the end of an edge, the decision is missed and the plant holds the
+    action one more base step.
     """
 
     def __init__(
-        self, planner: AnytimePlanner, model: Model, sims_per_step: int, tolerance: float = 0.0
+        self,
+        planner: AnytimePlanner,
+        model: Model,
+        sims_per_step: int,
+        tolerance: float = 0.0,
+        drift: Drift | None = None,
     ) -> None:
         self.planner = planner
         self.model = model
         self.sims_per_step = sims_per_step
-        self.tolerance = tolerance
         self.corrections = 0
+        self.preemptions = 0
         self.misses = 0
         self.decisions = 0
         self.simulations = 0  # since the current decision began
         self.decision_sims = 0  # simulations behind the newest decision
         self.action: Any = None
         self._left = 0
-        self._predicted: Any = None
+        self._watch = EdgeWatch(model, tolerance, drift)
 
     def start(self, state: Any) -> DecisionLike:
         self.planner.reset(state)
         self.simulations = self.planner.improve(self.sims_per_step)
         return self._decide(state)
 
-    def think(self) -> int:
-        """One base step's worth of search."""
-        n = self.planner.improve(self.sims_per_step)
-        self.simulations += n
-        return n
-
     def observe(self, state: Any) -> DecisionLike | Hold | None:
-        """The plant's state after one more step: None while the edge goes on, else what the
+        """The plant's state after one more step, one period before it is due: re-root if
+        needed, search for one period, then None while the edge goes on, else what the
         plant does next."""
         self._left -= 1
-        predicted, _, _ = self.model.step(self._predicted, self.action)
-        if not same_state(state, predicted, self.tolerance):
+        corrected, drifted = self._watch.step(state)
+        if corrected:
             self.corrections += 1
+            if drifted and self._left > 0:
+                self.preemptions += 1
+                self._left = 0
             self.planner.correct(predict(self.model, state, self.action, self._left))
-            predicted = state
-        self._predicted = predicted
+        self.simulations += self.planner.improve(self.sims_per_step)
         if self._left > 0:
             return None
         if not self.planner.can_decide:
@@ -91,7 +181,7 @@ class PlannerSession:
         self.decisions += 1
         self.action = decision.action
         self._left = int(decision.tau)
-        self._predicted = state
+        self._watch.start(state, decision.action)
         self.planner.advance(decision)
         self.decision_sims = self.simulations
         self.simulations = 0

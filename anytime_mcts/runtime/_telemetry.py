@@ -23,6 +23,7 @@ class StepRow:
     misses: int  # decisions missed so far in the episode
     corrections: int  # worker tree rebuilds so far in the episode
     restarts: int  # worker restarts so far in the run
+    preemptions: int = 0  # edges cut for drift so far in the episode
 
 
 class Telemetry:

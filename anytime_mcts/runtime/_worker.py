@@ -3,7 +3,10 @@
 A module-level function with a command loop (started with ``spawn``). Simulated clock: a
 :class:`PlannerSession` in lockstep with the plant, so the run is the inline run. Real clock:
 search until each decision's deadline minus a margin, publish, advance, and re-root
-whenever an observation differs from the prediction or the plant re-timed an edge.
+whenever an observation differs from the prediction or the plant re-timed an edge. Both
+clocks watch the edge in force with the same :class:`EdgeWatch`: a correction re-predicts
+the end of the edge, a drift past the threshold cuts it (the next decision starts at the
+next tick, searched from the observed state).
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from typing import Any
 
 from clocks import RealClock
 
-from .._model import Model, same_state
+from .._model import Model
 from ._channel import (
     CMD_RESET,
     CMD_STOP,
@@ -34,10 +37,10 @@ from ._channel import (
 )
 from ._plant import ModelSpec
 from ._protocol import AnytimePlanner, PlannerSpec
-from ._session import Hold, PlannerSession, predict
+from ._session import Drift, EdgeWatch, Hold, PlannerSession, predict
 
 ALL_WORKERS = -1
-MAX_RESERVE = 1_000_000  # simulations' worth of tree reserved ahead of one search, at most
+MAX_RESERVE = 200_000  # simulations reserved ahead of one search, at most (growing is a copy)
 
 
 @dataclass(frozen=True, slots=True)
@@ -55,6 +58,7 @@ class WorkerConfig:
         period: Plant seconds per base step.
         margin: Plant seconds before a deadline at which the decision is published.
         tolerance: Largest state difference that is not a correction (0: any difference).
+        drift: When to cut the edge in force (None: never).
     """
 
     channel: str
@@ -67,6 +71,7 @@ class WorkerConfig:
     period: float
     margin: float
     tolerance: float
+    drift: Drift | None = None
 
 
 class _Deadline:
@@ -93,6 +98,7 @@ class Worker:
         self.control_seq = 0
         self.decision_id = cfg.worker_id << 32  # ids never repeat across workers
         self.corrections = 0  # in the episode in hand
+        self.preemptions = 0  # in the episode in hand
         self.rate = 0.0  # simulations per plant second, measured while searching
         self._parent = os.getppid()
 
@@ -158,12 +164,10 @@ class Worker:
                 start_step=kw.get("start", for_step),
                 tau=int(decision.tau) if decision is not None else 0,
                 action=float(decision.action) if decision is not None else math.nan,
-                value=float(getattr(decision, "value", math.nan))
-                if decision is not None
-                else math.nan,
                 sims=kw.get("sims", 0),
                 time=self.clock.now(),
                 corrections=self.corrections,
+                preemptions=self.preemptions,
             )
         )
         self.to_plant.release()
@@ -178,19 +182,18 @@ class Worker:
         first = self._observation(ctl, step, wait=True)
         assert first is not None
         session = PlannerSession(
-            self._planner(ctl), self.model, ctl.sims_per_step, self.cfg.tolerance
+            self._planner(ctl), self.model, ctl.sims_per_step, self.cfg.tolerance, self.cfg.drift
         )
         d = session.start(first.state)
         self._reply(ctl, step, REPLY_DECISION, d, sims=session.decision_sims)
         while True:
-            session.think()
             step += 1
             obs = self._observation(ctl, step, wait=True)
             assert obs is not None
             if obs.done:
                 return
             outcome = session.observe(obs.state)
-            self.corrections = session.corrections
+            self.corrections, self.preemptions = session.corrections, session.preemptions
             if outcome is None:
                 self._reply(ctl, step, REPLY_CONTINUE)
             elif isinstance(outcome, Hold):
@@ -206,7 +209,9 @@ class Worker:
         assert last is not None
         planner = self._planner(ctl)
         reserve = getattr(planner, "reserve", None)
-        self.corrections = 0
+        self.corrections = self.preemptions = 0
+        watch, watched = EdgeWatch(model, cfg.tolerance, cfg.drift), last.edge_id
+        watch.predicted = last.state  # the edge in force (if any) is watched from here
         exec_action, exec_end = last.applied_action, last.edge_end
         pending: tuple[int, Any, int] | None = None  # (decision id, action, tau) not started
         if ctl.command == CMD_RESET:
@@ -218,15 +223,21 @@ class Worker:
         sims = 0
 
         while True:
-            reroot = False
+            reroot = preempt = False
             while True:  # every new observation, in order
                 obs = self._observation(ctl, last.step + 1, wait=False)
                 if obs is None:
                     break
-                predicted, _, _ = model.step(last.state, obs.applied_action)
-                if not same_state(obs.state, predicted, cfg.tolerance):
+                if obs.edge_id != watched:  # an edge began with the step that led here
+                    watch.start(last.state, obs.applied_action)
+                    watched = obs.edge_id
+                # A miss policy may have applied another action than the edge's.
+                corrected, drifted = watch.step(obs.state, obs.applied_action)
+                if corrected:
                     reroot = True
                     self.corrections += 1
+                    # Cut the edge only if it has steps left after this observation.
+                    preempt = drifted and obs.step < obs.edge_end
                 if pending is not None and obs.edge_id == pending[0]:
                     if obs.edge_end != target:  # the plant started it late
                         reroot = True
@@ -235,7 +246,12 @@ class Worker:
                 last = obs
                 if obs.done:
                     return
-            if reroot:
+            if preempt:  # the next decision starts at the next tick, from the observed state
+                self.preemptions += 1
+                pending, target = None, last.step
+                planner.correct(last.state)
+                sims = 0
+            elif reroot:
                 root = predict(model, last.state, exec_action, exec_end - last.step)
                 target = exec_end
                 if pending is not None:

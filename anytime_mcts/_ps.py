@@ -1,0 +1,206 @@
+"""Predictive Sampling (MuJoCo MPC's simple baseline) as an anytime planner.
+
+A nominal plan of held actions (one knot every ``knot_steps`` base steps over the horizon)
+is improved by iterations: ``samples`` candidates are drawn around the nominal (Gaussian
+noise on every knot; the nominal itself is one of them), each is rolled out on the model,
+and the best becomes the nominal. Deciding takes the nominal's first action for ``tau``
+steps; advancing shifts the nominal by the steps executed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ._errors import ConfigError, ModelError, PlannerStateError
+from ._model import CompiledModel, Model
+from ._search import run_actions
+from ._spaces import Box, Discrete
+
+
+@dataclass(frozen=True, slots=True)
+class PSConfig:
+    """Parameters of Predictive Sampling.
+
+    Attributes:
+        depth: Horizon of a rollout (base steps).
+        gamma: Discount per base step.
+        tau: Hold of every decision (base steps).
+        knot_steps: Base steps between the plan's knots (each knot's action is held).
+        samples: Candidates per iteration, the nominal included (>= 2).
+        sigma: Standard deviation of the knot noise, as a fraction of the action range
+            (box actions); for discrete actions, the probability that a knot is redrawn.
+    """
+
+    depth: int = 50
+    gamma: float = 0.99
+    tau: int = 1
+    knot_steps: int = 2
+    samples: int = 10
+    sigma: float = 0.2
+
+    def __post_init__(self) -> None:
+        def need(ok: bool, what: str, allowed: str) -> None:
+            if not ok:
+                raise ConfigError(f"{what} is {getattr(self, what)!r}; allowed: {allowed}")
+
+        need(isinstance(self.depth, int) and self.depth >= 1, "depth", "an integer >= 1")
+        need(0.0 < self.gamma <= 1.0, "gamma", "0 < gamma <= 1")
+        need(
+            isinstance(self.tau, int) and 1 <= self.tau <= self.depth,
+            "tau",
+            f"an integer in [1, depth ({self.depth})]",
+        )
+        need(
+            isinstance(self.knot_steps, int) and 1 <= self.knot_steps <= self.depth,
+            "knot_steps",
+            f"an integer in [1, depth ({self.depth})]",
+        )
+        need(isinstance(self.samples, int) and self.samples >= 2, "samples", "an integer >= 2")
+        need(math.isfinite(self.sigma) and self.sigma > 0.0, "sigma", "a finite number > 0")
+
+
+@dataclass(frozen=True, slots=True)
+class PSDecision:
+    """Hold ``action`` for ``tau`` base steps; ``value`` is the nominal plan's return."""
+
+    action: float | int
+    tau: int
+    value: float
+    simulations: int
+
+
+class PSPlanner:
+    """Predictive Sampling over a model (the :class:`~anytime_mcts.runtime.AnytimePlanner`
+    calls); one simulation is one candidate rollout."""
+
+    def __init__(self, model: Model, config: PSConfig | None = None, seed: int = 0) -> None:
+        self.model = model
+        self.config = cfg = config if config is not None else PSConfig()
+        space = model.action_space
+        if not isinstance(space, Box | Discrete):
+            raise ConfigError(f"action_space must be a Box or Discrete, got {space!r}")
+        self._space = space
+        self._kernel = model.step_kernel if isinstance(model, CompiledModel) else None
+        self._rng = np.random.default_rng(seed)
+        self._knots = -(-cfg.depth // cfg.knot_steps)
+        self._nominal = self._random_plan()
+        self._value = -math.inf  # return of the nominal from the root (-inf: not measured)
+        self._root: Any = None
+        self._sims = 0
+
+    # -- the anytime API -------------------------------------------------------------------
+
+    def reset(self, state: Any) -> None:
+        self._root = self._check(state)
+        self._nominal = self._random_plan()
+        self._value = -math.inf
+        self._sims = 0
+
+    def correct(self, state: Any) -> None:
+        """Search from ``state``, keeping the nominal plan (measured again)."""
+        self._root = self._check(self._require_root() if state is None else state)
+        self._value = -math.inf
+        self._sims = 0
+
+    def improve(self, simulations: int | None = None, budget: Any = None) -> int:
+        self._require_root()
+        if simulations is None and budget is None:
+            raise ConfigError("improve needs a number of simulations, a budget, or both")
+        if simulations is not None and simulations < 0:
+            raise ConfigError(f"simulations is {simulations}; allowed: an integer >= 0")
+        limit = math.inf if simulations is None else simulations
+        done = 0
+        while done < limit:
+            if budget is not None and budget.exhausted(done):
+                break
+            # The nominal first (when not measured), then noisy candidates around it.
+            plan = self._nominal if self._value == -math.inf else self._perturb(self._nominal)
+            value = self._evaluate(plan)
+            if value > self._value or plan is self._nominal:
+                self._nominal, self._value = plan, value
+            done += 1
+        self._sims += done
+        return done
+
+    @property
+    def can_decide(self) -> bool:
+        return self._root is not None and self._value > -math.inf
+
+    def decide(self) -> PSDecision:
+        if not self.can_decide:
+            raise PlannerStateError("no plan measured yet: run improve() with a simulation")
+        a = self._nominal[0]
+        action: float | int = int(a) if isinstance(self._space, Discrete) else float(a)
+        return PSDecision(action, self.config.tau, float(self._value), self._sims)
+
+    def advance(self, decision: Any, observed_state: Any = None) -> bool:
+        """Shift the nominal by ``decision.tau`` steps; the root moves to the model's state
+        after the hold (or ``observed_state``). Returns True (a plan is always kept)."""
+        root = self._require_root()
+        tau = int(decision.tau)
+        if observed_state is None:
+            for _ in range(tau):
+                root, _, _ = self.model.step(root, decision.action)
+        self._root = self._check(root if observed_state is None else observed_state)
+        steps = np.repeat(self._nominal, self.config.knot_steps)[tau:]
+        tail = np.full(self._knots * self.config.knot_steps - len(steps), steps[-1])
+        self._nominal = np.concatenate([steps, tail])[:: self.config.knot_steps].copy()
+        self._value = -math.inf
+        self._sims = 0
+        return True
+
+    # -- internals -------------------------------------------------------------------------
+
+    def _require_root(self) -> Any:
+        if self._root is None:
+            raise PlannerStateError("the planner has no root yet: call reset(state) first")
+        return self._root
+
+    def _check(self, state: Any) -> Any:
+        if self._kernel is None:
+            return state
+        arr = np.asarray(state, dtype=np.float64)
+        if not np.all(np.isfinite(arr)):
+            raise ModelError(f"state has non-finite entries: {arr.tolist()}")
+        return arr
+
+    def _random_plan(self) -> np.ndarray:
+        space = self._space
+        if isinstance(space, Discrete):
+            return self._rng.integers(space.n, size=self._knots).astype(np.float64)
+        return np.full(self._knots, 0.5 * (space.low + space.high))
+
+    def _perturb(self, plan: np.ndarray) -> np.ndarray:
+        space, sigma = self._space, self.config.sigma
+        if isinstance(space, Discrete):
+            redraw = self._rng.random(self._knots) < sigma
+            out = plan.copy()
+            out[redraw] = self._rng.integers(space.n, size=int(redraw.sum()))
+            return out
+        noise = self._rng.normal(0.0, sigma * (space.high - space.low), self._knots)
+        return np.clip(plan + noise, space.low, space.high)
+
+    def _evaluate(self, plan: np.ndarray) -> float:
+        cfg = self.config
+        actions = np.repeat(plan, cfg.knot_steps)[: cfg.depth]
+        if self._kernel is not None:
+            value, _ = run_actions(self._kernel, self._root.copy(), actions, cfg.gamma)
+            return float(value)
+        state, total, disc = self._root, 0.0, 1.0
+        discrete = isinstance(self._space, Discrete)
+        for a in actions.tolist():
+            state, r, done = self.model.step(state, int(a) if discrete else a)
+            total += disc * r
+            disc *= cfg.gamma
+            if done:
+                break
+        return total
+
+
+def ps_planner(model: Model, seed: int, **config: Any) -> PSPlanner:
+    """Factory of a :class:`~anytime_mcts.runtime.PlannerSpec` for Predictive Sampling."""
+    return PSPlanner(model, PSConfig(**config), seed=seed)
