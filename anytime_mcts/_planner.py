@@ -189,6 +189,19 @@ class SSPPlanner:
         self._sims_since_root += done
         return done
 
+    def limit_tau(self, cap: int | None) -> None:
+        """Propose no edge longer than ``cap`` base steps from now on (None: the config's
+        ``tau_max``), clipped to [tau_min, tau_max]. The runtime lowers it while the plant
+        keeps drifting off the planned holds (see ``runtime.HoldCap``)."""
+        cfg = self.config
+        cap = cfg.tau_max if cap is None else min(max(int(cap), cfg.tau_min), cfg.tau_max)
+        self._params_i[T.Q_TAU_MAX] = cap
+
+    @property
+    def tau_limit(self) -> int:
+        """The longest hold proposed now (base steps)."""
+        return int(self._params_i[T.Q_TAU_MAX])
+
     def reserve(self, simulations: int) -> None:
         """Allocate room for ``simulations`` more simulations now, so that a search against a
         deadline does not stop to grow its arrays."""

@@ -135,7 +135,8 @@ def propose_edge(
         a, tau, cell = propose(
             node, node_i, node_f, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch
         )
-        return a, tau, cell, cell != NO_CELL
+        # Cells made before a lower hold limit (limit_tau) may still reach past it.
+        return a, min(tau, params_i[Q_TAU_MAX]), cell, cell != NO_CELL
     t_lo = params_i[Q_TAU_MIN]
     tau = t_lo + randint(rng, params_i[Q_TAU_MAX] - t_lo + 1)
     n_act = params_i[Q_N_ACTIONS]

@@ -414,6 +414,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="Pendulum-v1 planned by SSP-MCTS in real time")
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--out", default="out/demo", help="folder for the GIF and telemetry")
+    demo.add_argument(
+        "--no-push", action="store_true", help="no push mid-episode (default: one at step 121)"
+    )
     demo.set_defaults(func=cmd_demo)
     return parser
 

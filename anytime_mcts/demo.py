@@ -15,20 +15,28 @@ from rich.table import Table
 from .runtime import Runtime, RuntimeConfig, planner_spec
 from .runtime._telemetry import StepRow
 
+# The documented push: right after base step 120 the angular velocity gets +4 rad/s.
+PUSH_STEP = 120
+PUSH: dict[str, Any] = {"step": PUSH_STEP, "delta": [0.0, 4.0]}
 
-def _view(row: StepRow, angle: float, total: float) -> Table:
-    table = Table(title="anytime-mcts: Pendulum-v1, SSP-MCTS, real time (20 Hz)")
-    for name in ("step", "angle (deg)", "torque", "tau", "sims/decision", "misses", "return"):
+
+def _view(row: StepRow, angle: float, total: float, note: str) -> Table:
+    table = Table(title="anytime-mcts: Pendulum-v1, SSP-MCTS, real time (20 Hz)", caption=note)
+    for name in (
+        "step", "angle (deg)", "torque", "tau", "sims/decision", "misses", "corrections",
+        "pre-emptions", "return",
+    ):  # fmt: skip
         table.add_column(name, justify="right")
     table.add_row(
         str(row.step), f"{angle:+7.1f}", f"{row.action:+.2f}", str(row.tau), str(row.sims),
-        str(row.misses), f"{total:.1f}",
+        str(row.misses), str(row.corrections), str(row.preemptions), f"{total:.1f}",
     )  # fmt: skip
     return table
 
 
-def draw_pendulum(theta: float, torque: float, size: int = 160) -> Any:
-    """One GIF frame: the pole from the pivot (up is theta = 0) and the torque as an arc."""
+def draw_pendulum(theta: float, torque: float, size: int = 160, note: str = "") -> Any:
+    """One GIF frame: the pole from the pivot (up is theta = 0), the torque as an arc, and
+    ``note`` (a push, a re-decision) in the corner."""
     from PIL import Image, ImageDraw
 
     img = Image.new("P", (size, size), 0)
@@ -42,6 +50,8 @@ def draw_pendulum(theta: float, torque: float, size: int = 160) -> Any:
         span = 90 * min(abs(torque) / 2.0, 1.0)
         start = -90 - span if torque > 0 else -90
         d.arc([c - r / 3, c - r / 3, c + r / 3, c + r / 3], start, start + span, fill=3, width=3)
+    if note:
+        d.text((4, 4), note, fill=2)
     return img
 
 
@@ -53,19 +63,33 @@ def run_demo(args: argparse.Namespace) -> int:
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     console = Console(highlight=False)
-    plant = plants.make("Pendulum-v1")
+    push = None if args.no_push else PUSH
+    plant = plants.make("Pendulum-v1", push=push)
     cfg = ssp_config(plant, "ssp")
     frames: list[Any] = []
     total = 0.0
     live: Live | None = None
+    note, note_until, cuts = "", 0, 0
 
     def on_step(row: StepRow, state: Any) -> None:
-        nonlocal total
+        nonlocal total, note, note_until, cuts
         total += row.reward
         theta = math.remainder(float(state[0]), 2 * math.pi)
-        frames.append((theta, row.action))
+        event = ""
+        if push is not None and row.step == PUSH_STEP + 1:
+            event = f"push at step {row.step}: +4 rad/s"
+        if row.preemptions > cuts:
+            cuts = row.preemptions
+            event = f"edge cut, re-decided at step {row.step}"
+        if event:
+            note, note_until = event, row.step + 15
+            if live is None:
+                console.print(f"step {row.step:3d}  {event}")
+        elif row.step > note_until:
+            note = ""
+        frames.append((theta, row.action, note))
         if live is not None:
-            live.update(_view(row, math.degrees(theta), total))
+            live.update(_view(row, math.degrees(theta), total, note))
         elif row.step % 20 == 0:
             console.print(
                 f"step {row.step:3d}  angle {math.degrees(theta):+7.1f} deg  torque "
@@ -75,11 +99,13 @@ def run_demo(args: argparse.Namespace) -> int:
     console.print(
         f"[bold]anytime-mcts demo[/]: Pendulum-v1 at 20 Hz, SSP-MCTS (tau in [{cfg.tau_min}, "
         f"{cfg.tau_max}] steps, depth {cfg.depth} steps) planning in a worker process, seed "
-        f"{args.seed}; starting the worker (it compiles its kernels once)..."
+        f"{args.seed}"
+        + (f"; one push at step {PUSH_STEP + 1} (--no-push: none)" if push else "")
+        + "; starting the worker (it compiles its kernels once)..."
     )
     telemetry = out / "telemetry.jsonl"
     with open(telemetry, "w") as stream:
-        rcfg = RuntimeConfig(clock="real", standby=False)
+        rcfg = RuntimeConfig(clock="real", standby=False, preempt=plant.preempt)
         with Runtime(plant, planner_spec(cfg), rcfg, stream, on_step=on_step) as runtime:
             if console.is_terminal:
                 live = Live(console=console, refresh_per_second=10, transient=False)
@@ -91,14 +117,17 @@ def run_demo(args: argparse.Namespace) -> int:
                     live.stop()
             runtime.telemetry.summary(
                 mean_return=result.ret, misses=result.misses, corrections=result.corrections,
-                restarts=result.restarts,
+                preemptions=result.preemptions, restarts=result.restarts,
             )  # fmt: skip
     plant.close()
     gif = out / "pendulum.gif"
-    images = [draw_pendulum(t, a) for t, a in frames]
+    images = [draw_pendulum(t, a, note=n) for t, a, n in frames]
     images[0].save(gif, save_all=True, append_images=images[1:], duration=50, loop=0)
     taus = ", ".join(f"{t}:{n}" for t, n in sorted(result.tau_hist.items()))
-    console.print(f"decisions {result.decisions} (tau steps:count {taus}), misses {result.misses}")
+    console.print(
+        f"decisions {result.decisions} (tau steps:count {taus}), misses {result.misses}, "
+        f"corrections {result.corrections}, pre-emptions {result.preemptions}"
+    )
     console.print(f"wrote {gif} (one frame per step, 50 ms each) and {telemetry}")
     console.print(f"[bold]return {result.ret:.2f}[/] over {result.steps} steps")
     return 0

@@ -42,6 +42,10 @@ class GymPlant:
         drift_scale: Per state dimension, the difference that counts as 1 in the runtime's
             drift measure (model state units); None: edges are never cut for drift.
         preempt: Default drift threshold at which the runtime cuts an edge (scaled units).
+        push: One impulse on the plant, ``{"step": k, "delta": [...]}``: right after base
+            step ``k`` (0-based) of every episode, ``delta`` is added to the environment's
+            state vector (``unwrapped.state``; for Pendulum-v1 ``[0.0, 4.0]`` kicks the
+            angular velocity by 4 rad/s). The model knows nothing of it.
         make_kwargs: Extra keyword arguments of ``gymnasium.make``.
     """
 
@@ -59,6 +63,7 @@ class GymPlant:
         python_model_spec: ModelSpec | None = None,
         drift_scale: tuple[float, ...] | None = None,
         preempt: float | None = None,
+        push: dict[str, Any] | None = None,
         make_kwargs: dict[str, Any] | None = None,
     ) -> None:
         kwargs: dict[str, Any] = dict(make_kwargs or {})
@@ -85,7 +90,8 @@ class GymPlant:
             )
         self.actuator_noise = float(actuator_noise)
         self._set_params(params or {})
-        self.exact = actuator_noise == 0.0 and not params
+        self._push = self._check_push(push)
+        self.exact = actuator_noise == 0.0 and not params and push is None
         unwrapped = self.env.unwrapped
         period = getattr(unwrapped, "dt", None) or getattr(unwrapped, "tau", None)
         self.control_period = (
@@ -93,6 +99,32 @@ class GymPlant:
         )
         self._noise = np.random.default_rng(0)
         self._done = True
+        self._steps = 0
+
+    def _check_push(self, push: dict[str, Any] | None) -> tuple[int, np.ndarray] | None:
+        if push is None:
+            return None
+        state = getattr(self.env.unwrapped, "state", None)
+        if state is None and hasattr(self.env.unwrapped, "reset"):
+            self.env.reset(seed=0)
+            state = getattr(self.env.unwrapped, "state", None)
+        dim = None if state is None else np.size(state)
+        ok = isinstance(push, dict) and set(push) == {"step", "delta"}
+        step = push.get("step") if ok else None
+        delta = np.asarray(push.get("delta"), np.float64) if ok else None
+        if not (
+            dim is not None
+            and isinstance(step, int)
+            and step >= 0
+            and delta is not None
+            and delta.shape == (dim,)
+            and np.all(np.isfinite(delta))
+        ):
+            raise ConfigError(
+                f"push is {push!r}; allowed: {{'step': an integer >= 0, 'delta': {dim} finite "
+                f"numbers}} for a plant with a state vector"
+            )
+        return step, delta
 
     def _set_params(self, params: dict[str, float]) -> None:
         unwrapped = self.env.unwrapped
@@ -116,6 +148,7 @@ class GymPlant:
         self.env.reset(seed=seed)
         self._noise = np.random.default_rng([seed, 0x5EED])
         self._done = False
+        self._steps = 0
         return self.state()
 
     def step(self, action: Any) -> StepResult:
@@ -129,6 +162,12 @@ class GymPlant:
         else:
             a = int(action)
         _, reward, terminated, truncated, _ = self.env.step(a)
+        if self._push is not None and self._steps == self._push[0]:
+            u: Any = self.env.unwrapped
+            u.state = (np.asarray(u.state, np.float64) + self._push[1]).astype(
+                np.asarray(u.state).dtype
+            )
+        self._steps += 1
         self._done = bool(terminated or truncated)
         return StepResult(float(reward), bool(terminated), bool(truncated))
 

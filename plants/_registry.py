@@ -75,14 +75,14 @@ _REGISTRY["Pendulum-v1"] = Registration(
     planning={"depth": 50, "gamma": 0.99},
     python_model=ModelSpec("plants.classic:pendulum_model_python"),
     drift_scale=(2 * 3.141592653589793, 16.0),  # theta over a turn, theta_dot's range
-    preempt=0.05,
+    preempt=0.005,
 )
 _REGISTRY["MountainCarContinuous-v0"] = Registration(
     ModelSpec("plants.classic:mountain_car_model"),
     tau_range=(1, 20),
     planning={"depth": 200, "gamma": 1.0, "rollout_hold": 20},
     drift_scale=(1.8, 0.14),  # the ranges of position and velocity
-    preempt=0.05,
+    preempt=0.01,
 )
 
 

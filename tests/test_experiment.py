@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import io
+import json
 
+from anytime_mcts.cli import main
 from anytime_mcts.experiment import ResultsFile, comparable, preset, sweep
 
 
@@ -49,3 +53,30 @@ def test_ray_gives_the_results_of_the_local_pool(tmp_path):
     local = sweep("continuous", "smoke", tmp_path / "local", workers=2, show_progress=False)
     remote = sweep("continuous", "smoke", tmp_path / "ray", executor="ray", show_progress=False)
     assert comparable(local) == comparable(remote)
+
+
+def test_robustness_smoke_covers_both_clocks_every_planner_and_resumes(tmp_path):
+    from anytime_mcts.experiment import ROBUST_PLANNERS, ROBUST_PLANTS, robustness_table
+
+    rows = sweep("robustness", "smoke", tmp_path, workers=2, show_progress=False)
+    planners = {p for p, *_ in ROBUST_PLANNERS}
+    sim = [r for r in rows if r["clock"] == "sim"]
+    real = [r for r in rows if r["clock"] == "real"]
+    assert {r["env"] for r in sim} == {label for label, *_ in ROBUST_PLANTS}
+    assert {r["planner"] for r in sim} == {r["planner"] for r in real} == planners
+    assert all(r["steps"] == 12 for r in rows)
+    # Fixed holds are what they say; ps decides every step.
+    by = {(r["clock"], r["env"], r["planner"]): r for r in rows}
+    assert json.loads(by[("sim", "Pendulum-v1", "ssp tau=3")]["tau_hist"]) == {"3": 4}
+    assert by[("sim", "Pendulum-v1", "ps")]["decisions"] == 12
+    table = robustness_table(rows)
+    assert sum("ok" in t for t in table) == len(ROBUST_PLANTS) + 1  # ssp, per plant and clock
+    assert (tmp_path / "robustness_returns.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "| real | Pendulum-v1 | ps |" in (tmp_path / "robustness_summary.md").read_text()
+    again = sweep("robustness", "smoke", tmp_path, workers=2, show_progress=False)
+    assert comparable(again) == comparable(rows)  # resumed: nothing recomputed or lost
+    # The benchmark prints the same table (here from the finished CSV).
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert main(["bench", "robustness", "--out", str(tmp_path), "--json"]) == 0
+    assert json.loads(out.getvalue())["rows"] == json.loads(json.dumps(table))

@@ -150,3 +150,21 @@ def test_a_user_registers_a_model_in_a_few_lines():
         assert plant.model_spec.factory == "plants.generic:state_codec_model"
     finally:
         plants._registry._REGISTRY.pop("CartPole-v1")
+
+
+def test_a_push_kicks_the_state_once_per_episode_and_bad_pushes_are_named():
+    plain = plants.make("Pendulum-v1")
+    pushed = plants.make("Pendulum-v1", push={"step": 2, "delta": [0.0, 1.5]})
+    assert plain.exact and not pushed.exact
+    for _ in range(2):  # the same in every episode
+        assert np.array_equal(plain.reset(5), pushed.reset(5))
+        for k in range(4):
+            plain.step(0.0)
+            pushed.step(0.0)
+            if k < 2:
+                assert np.array_equal(plain.state(), pushed.state())
+        assert pushed.state()[1] > plain.state()[1] + 1.0
+    with pytest.raises(ConfigError, match=r"push is .*; allowed: \{'step': an integer >= 0"):
+        plants.make("Pendulum-v1", push={"step": -1, "delta": [0.0, 1.0]})
+    with pytest.raises(ConfigError, match="2 finite numbers"):
+        plants.make("Pendulum-v1", push={"step": 3, "delta": [1.0]})

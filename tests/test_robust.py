@@ -15,9 +15,9 @@ from anytime_mcts import PSConfig, PSPlanner, SSPPlanner, preset
 from anytime_mcts.cli import planner_config
 from anytime_mcts.runtime import (
     Drift,
+    HoldCap,
     Runtime,
     RuntimeConfig,
-    StepResult,
     drift_of,
     planner_spec,
     run_episode_inline,
@@ -56,28 +56,9 @@ def test_simulated_clock_keeps_deciding_under_corrections(options):
     assert ep.decisions >= 100 // cfg.tau_max
 
 
-class PushedPendulum:
-    """Pendulum-v1 whose angular velocity gets one kick during step ``at`` (0-based), and
-    whose planner is held to edges of exactly ``tau`` steps."""
-
-    def __init__(self, at: int, kick: float) -> None:
-        self.inner = plants.make("Pendulum-v1")
-        self.at, self.kick, self._k = at, kick, 0
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.inner, name)
-
-    def reset(self, seed: int) -> Any:
-        self._k = 0
-        return self.inner.reset(seed)
-
-    def step(self, action: Any) -> StepResult:
-        result = self.inner.step(action)
-        if self._k == self.at:
-            u = self.inner.env.unwrapped
-            u.state = np.asarray(u.state) + np.array([0.0, self.kick])
-        self._k += 1
-        return result
+def pushed_pendulum() -> Any:
+    """Pendulum-v1 whose angular velocity gets one kick of 3 rad/s after step 13 (0-based)."""
+    return plants.make("Pendulum-v1", push={"step": 13, "delta": [0.0, 3.0]})
 
 
 class Recording:
@@ -103,7 +84,7 @@ CFG = preset("ssp", depth=20, tau_min=10, tau_max=10)
 
 
 def test_a_push_mid_edge_cuts_it_at_the_next_step_simulated_clock():
-    plant = PushedPendulum(at=13, kick=3.0)
+    plant = pushed_pendulum()
     made: list[Recording] = []
 
     def make(model: Any, seed: int) -> Recording:
@@ -117,7 +98,7 @@ def test_a_push_mid_edge_cuts_it_at_the_next_step_simulated_clock():
         actions.append(float(action))
         states.append(plant.state())
 
-    drift = drift_of(plant.inner, plant.inner.preempt)
+    drift = drift_of(plant, plant.preempt)
     ep = run_episode_inline(
         plant, plant.model_spec.build(), make, sims_per_step=30, seed=1, max_steps=30,
         on_step=on_step, drift=drift,
@@ -130,7 +111,7 @@ def test_a_push_mid_edge_cuts_it_at_the_next_step_simulated_clock():
     assert any(np.array_equal(c, pushed) for c in made[0].corrected)
     # Without the drift rule the edge runs to its end.
     plain = run_episode_inline(
-        PushedPendulum(at=13, kick=3.0), plant.model_spec.build(), planner_spec(CFG).build,
+        pushed_pendulum(), plant.model_spec.build(), planner_spec(CFG).build,
         sims_per_step=30, seed=1, max_steps=30,
     )  # fmt: skip
     assert plain.preemptions == 0 and plain.decisions == 3
@@ -138,10 +119,10 @@ def test_a_push_mid_edge_cuts_it_at_the_next_step_simulated_clock():
 
 @pytest.mark.parametrize("clock", ["sim", "real"])
 def test_a_push_mid_edge_cuts_it_at_the_next_step_in_the_runtime(clock):
-    plant = PushedPendulum(at=13, kick=3.0)
+    plant = pushed_pendulum()
     rows: list[Any] = []
     rcfg = RuntimeConfig(
-        clock=clock, sims_per_step=30, scale=0.25, max_steps=30, preempt=plant.inner.preempt,
+        clock=clock, sims_per_step=30, scale=0.25, max_steps=30, preempt=plant.preempt,
         standby=False,
     )  # fmt: skip
     with Runtime(plant, planner_spec(CFG), rcfg, on_step=lambda row, s: rows.append(row)) as rt:
@@ -174,3 +155,60 @@ def test_incumbent_plan_rollouts_value_the_upright_pendulum_better():
         return float(planner._tree.meta_f[2])  # the incumbent's return from the root
 
     assert best_return(0.0) > -5.0
+
+
+def test_hold_cap_follows_the_cuts_and_lets_the_planner_know():
+    planner = SSPPlanner(plants.pendulum_model(), preset("ssp", depth=20, tau_max=10), seed=0)
+    cap = HoldCap(planner)
+    cap.completed()
+    assert cap.cap is None and planner.tau_limit == 10  # no drift seen: the config stands
+    cap.cut(2)
+    assert cap.cap == 2 and planner.tau_limit == 2
+    cap.completed()
+    assert planner.tau_limit == 3
+    cap.cut(0)  # cut before a step ran: at least one step
+    assert planner.tau_limit == 1
+    planner.reset(np.array([np.pi, 0.0]))
+    planner.improve(300)
+    assert {e.tau for e in planner.root_edges()} == {1}
+    planner.limit_tau(None)
+    assert planner.tau_limit == 10
+
+
+def test_open_loop_search_is_the_stored_state_search_on_an_exact_model():
+    plant = plants.make("Pendulum-v1")
+    model = plant.model_spec.build()
+    runs = [
+        run_episode_inline(
+            plant,
+            model,
+            planner_spec(preset("ssp", depth=20, open_loop=ol)).build,
+            sims_per_step=30,
+            seed=3,
+            max_steps=60,
+        )
+        for ol in (False, True)
+    ]
+    assert runs[0] == runs[1]
+
+
+def test_drift_rule_shortens_holds_on_a_noisy_plant_and_changes_nothing_on_an_exact_one():
+    def episode(options: dict[str, Any], preempt: float | None) -> Any:
+        plant = plants.make("Pendulum-v1", **options)
+        cfg = planner_config(plant, "ssp").replace(depth=20)
+        return run_episode_inline(
+            plant, plant.model_spec.build(), planner_spec(cfg).build, sims_per_step=20,
+            seed=7200, max_steps=100, drift=drift_of(plant, preempt),
+        )  # fmt: skip
+
+    def mean_tau(ep: Any) -> float:
+        return sum(t * n for t, n in ep.tau_hist.items()) / sum(ep.tau_hist.values())
+
+    exact = plants.make("Pendulum-v1")
+    assert episode({}, exact.preempt) == episode({}, None)
+    noisy, plain = (
+        episode({"actuator_noise": 0.5}, exact.preempt),
+        episode({"actuator_noise": 0.5}, None),
+    )
+    assert noisy.preemptions > 0 and noisy.misses == 0
+    assert mean_tau(noisy) < 0.6 * mean_tau(plain)

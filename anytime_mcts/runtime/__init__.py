@@ -4,8 +4,8 @@ with a planner worker process over shared memory."""
 from ._async import Interrupted, Runtime, RuntimeConfig, WorkerLost
 from ._inline import EpisodeResult, PlannerFactory, ci95, run_episode_inline
 from ._plant import ModelSpec, Plant, StepResult
-from ._protocol import AnytimePlanner, DecisionLike, PlannerSpec, planner_spec
-from ._session import Drift, EdgeWatch, PlannerSession, drift_of
+from ._protocol import AnytimePlanner, DecisionLike, HoldLimited, PlannerSpec, planner_spec
+from ._session import Drift, EdgeWatch, HoldCap, PlannerSession, drift_of
 
 __all__ = [
     "AnytimePlanner",
@@ -13,6 +13,8 @@ __all__ = [
     "Drift",
     "EdgeWatch",
     "EpisodeResult",
+    "HoldCap",
+    "HoldLimited",
     "Interrupted",
     "ModelSpec",
     "PlannerFactory",

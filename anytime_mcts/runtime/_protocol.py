@@ -49,6 +49,13 @@ class AnytimePlanner(Protocol):
     def can_decide(self) -> bool: ...
 
 
+@runtime_checkable
+class HoldLimited(Protocol):
+    """A planner whose longest hold the runtime may lower while the plant drifts."""
+
+    def limit_tau(self, cap: int | None) -> None: ...
+
+
 @dataclass(frozen=True, slots=True)
 class PlannerSpec:
     """How to build a planner in a worker from plain data: ``module:function`` called as

@@ -21,7 +21,7 @@ import numpy as np
 
 from .._errors import ConfigError
 from .._model import Model, same_state
-from ._protocol import AnytimePlanner, DecisionLike
+from ._protocol import AnytimePlanner, DecisionLike, HoldLimited
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,6 +77,31 @@ def drift_of(plant: Any, threshold: float | None) -> Drift | None:
     if threshold is None or scale is None:
         return None
     return Drift(float(threshold), tuple(float(s) for s in scale))
+
+
+class HoldCap:
+    """The longest hold worth planning while the plant keeps leaving the planned holds.
+
+    An edge cut for drift after ``j`` base steps lowers the cap to ``j``; every edge that
+    runs to its end raises it by one step. A plant that never drifts never sets a cap, so
+    the planner's own tau range stands. Planners without ``limit_tau`` are left alone.
+    """
+
+    def __init__(self, planner: AnytimePlanner) -> None:
+        self.planner = planner if isinstance(planner, HoldLimited) else None
+        self.cap: int | None = None
+
+    def cut(self, steps_run: int) -> None:
+        self._set(max(1, steps_run))
+
+    def completed(self) -> None:
+        if self.cap is not None:
+            self._set(self.cap + 1)
+
+    def _set(self, cap: int) -> None:
+        self.cap = cap
+        if self.planner is not None:
+            self.planner.limit_tau(cap)
 
 
 class EdgeWatch:
@@ -147,7 +172,10 @@ class PlannerSession:
         self.decision_sims = 0  # simulations behind the newest decision
         self.action: Any = None
         self._left = 0
+        self._tau = 0
         self._watch = EdgeWatch(model, tolerance, drift)
+        self._cap = HoldCap(planner)
+        self._cut = False
 
     def start(self, state: Any) -> DecisionLike:
         self.planner.reset(state)
@@ -164,6 +192,8 @@ class PlannerSession:
             self.corrections += 1
             if drifted and self._left > 0:
                 self.preemptions += 1
+                self._cap.cut(self._tau - self._left)
+                self._cut = True
                 self._left = 0
             self.planner.correct(predict(self.model, state, self.action, self._left))
         self.simulations += self.planner.improve(self.sims_per_step)
@@ -178,9 +208,12 @@ class PlannerSession:
 
     def _decide(self, state: Any) -> DecisionLike:
         decision = self.planner.decide()
+        if self.decisions and not self._cut:
+            self._cap.completed()
+        self._cut = False
         self.decisions += 1
         self.action = decision.action
-        self._left = int(decision.tau)
+        self._left = self._tau = int(decision.tau)
         self._watch.start(state, decision.action)
         self.planner.advance(decision)
         self.decision_sims = self.simulations

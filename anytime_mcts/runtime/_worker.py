@@ -37,7 +37,7 @@ from ._channel import (
 )
 from ._plant import ModelSpec
 from ._protocol import AnytimePlanner, PlannerSpec
-from ._session import Drift, EdgeWatch, Hold, PlannerSession, predict
+from ._session import Drift, EdgeWatch, Hold, HoldCap, PlannerSession, predict
 
 ALL_WORKERS = -1
 MAX_RESERVE = 200_000  # simulations reserved ahead of one search, at most (growing is a copy)
@@ -212,6 +212,7 @@ class Worker:
         self.corrections = self.preemptions = 0
         watch, watched = EdgeWatch(model, cfg.tolerance, cfg.drift), last.edge_id
         watch.predicted = last.state  # the edge in force (if any) is watched from here
+        cap, edge_start, cut = HoldCap(planner), last.step, False
         exec_action, exec_end = last.applied_action, last.edge_end
         pending: tuple[int, Any, int] | None = None  # (decision id, action, tau) not started
         if ctl.command == CMD_RESET:
@@ -230,7 +231,10 @@ class Worker:
                     break
                 if obs.edge_id != watched:  # an edge began with the step that led here
                     watch.start(last.state, obs.applied_action)
-                    watched = obs.edge_id
+                    watched, edge_start = obs.edge_id, last.step
+                    if not cut:
+                        cap.completed()
+                    cut = False
                 # A miss policy may have applied another action than the edge's.
                 corrected, drifted = watch.step(obs.state, obs.applied_action)
                 if corrected:
@@ -248,6 +252,8 @@ class Worker:
                     return
             if preempt:  # the next decision starts at the next tick, from the observed state
                 self.preemptions += 1
+                cap.cut(last.step - edge_start)
+                cut = True
                 pending, target = None, last.step
                 planner.correct(last.state)
                 sims = 0
