@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -10,6 +11,12 @@ from typing import Any, Literal
 from ._errors import ConfigError
 
 Proposal = Literal["hoo", "uniform", "untried"]
+
+
+def require(config: Any, ok: bool, what: str, allowed: str) -> None:
+    """A config's check: a ConfigError naming the field, its value and what is allowed."""
+    if not ok:
+        raise ConfigError(f"{what} is {getattr(config, what)!r}; allowed: {allowed}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -70,10 +77,7 @@ class SSPConfig:
     open_loop: bool = False
 
     def __post_init__(self) -> None:
-        def need(ok: bool, what: str, allowed: str) -> None:
-            if not ok:
-                raise ConfigError(f"{what} is {getattr(self, what)!r}; allowed: {allowed}")
-
+        need = functools.partial(require, self)
         need(isinstance(self.tau_min, int) and self.tau_min >= 1, "tau_min", "an integer >= 1")
         need(
             isinstance(self.tau_max, int) and self.tau_max >= self.tau_min,

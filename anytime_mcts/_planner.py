@@ -170,11 +170,7 @@ class SSPPlanner:
             The number of simulations run.
         """
         tree = self._require_tree()
-        if simulations is None and budget is None:
-            raise ConfigError("improve needs a number of simulations, a budget, or both")
-        if simulations is not None and simulations < 0:
-            raise ConfigError(f"simulations is {simulations}; allowed: an integer >= 0")
-        limit = math.inf if simulations is None else simulations
+        limit = simulation_limit(simulations, budget)
         done = 0
         while done < limit:
             if budget is not None and budget.exhausted(done):
@@ -486,6 +482,20 @@ class SSPPlanner:
             if done:
                 return total, t + 1
         return total, len(actions)
+
+
+def simulation_limit(simulations: Any, budget: Any) -> float:
+    """The most simulations an ``improve(simulations, budget)`` call may run (inf: only the
+    budget stops it), or a ConfigError naming what was given."""
+    if simulations is None:
+        if budget is None:
+            raise ConfigError("improve needs a number of simulations, a budget, or both")
+        return math.inf
+    if isinstance(simulations, bool) or not isinstance(simulations, int | np.integer):
+        raise ConfigError(f"simulations is {simulations!r}; allowed: an integer >= 0, or None")
+    if simulations < 0:
+        raise ConfigError(f"simulations is {simulations}; allowed: an integer >= 0")
+    return int(simulations)
 
 
 def pack_params(

@@ -9,14 +9,17 @@ steps; advancing shifts the nominal by the steps executed.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from ._config import require
 from ._errors import ConfigError, ModelError, PlannerStateError
 from ._model import CompiledModel, Model
+from ._planner import simulation_limit
 from ._search import run_actions
 from ._spaces import Box, Discrete
 
@@ -43,10 +46,7 @@ class PSConfig:
     sigma: float = 0.2
 
     def __post_init__(self) -> None:
-        def need(ok: bool, what: str, allowed: str) -> None:
-            if not ok:
-                raise ConfigError(f"{what} is {getattr(self, what)!r}; allowed: {allowed}")
-
+        need = functools.partial(require, self)
         need(isinstance(self.depth, int) and self.depth >= 1, "depth", "an integer >= 1")
         need(0.0 < self.gamma <= 1.0, "gamma", "0 < gamma <= 1")
         need(
@@ -108,11 +108,7 @@ class PSPlanner:
 
     def improve(self, simulations: int | None = None, budget: Any = None) -> int:
         self._require_root()
-        if simulations is None and budget is None:
-            raise ConfigError("improve needs a number of simulations, a budget, or both")
-        if simulations is not None and simulations < 0:
-            raise ConfigError(f"simulations is {simulations}; allowed: an integer >= 0")
-        limit = math.inf if simulations is None else simulations
+        limit = simulation_limit(simulations, budget)
         done = 0
         while done < limit:
             if budget is not None and budget.exhausted(done):

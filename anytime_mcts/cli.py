@@ -290,6 +290,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         workers=args.workers,
         ray_address=args.ray_address,
         show_progress=not args.quiet,
+        clocks=("sim", "real") if args.clock == "both" else (args.clock,),
     )
     print(
         f"{len(rows)} cells in {args.out}/{args.experiment}.csv; summary in "
@@ -409,6 +410,12 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--ray-address", help="an existing Ray cluster (default: start one)")
     exp.add_argument("--workers", type=int, help="local pool size (default: all cores)")
     exp.add_argument("--quiet", action="store_true", help="no progress bars")
+    exp.add_argument(
+        "--clock",
+        default="both",
+        choices=["sim", "real", "both"],
+        help="robustness: run only this clock's rows now (a later run adds the others)",
+    )
     exp.set_defaults(func=cmd_experiment)
 
     demo = sub.add_parser("demo", help="Pendulum-v1 planned by SSP-MCTS in real time")

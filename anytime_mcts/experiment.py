@@ -439,8 +439,10 @@ def sweep(
     workers: int | None = None,
     ray_address: str | None = None,
     show_progress: bool = True,
+    clocks: tuple[str, ...] = ("sim", "real"),
 ) -> list[dict[str, Any]]:
-    """Run (or finish) a sweep and write its CSV, plots and summary under ``out``."""
+    """Run (or finish) a sweep and write its CSV, plots and summary under ``out``;
+    ``clocks`` limits the robustness panel to some clocks this time (resume for the rest)."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
     spec = preset(experiment, preset_name)
@@ -450,7 +452,7 @@ def sweep(
     rows = results.done()
     done_keys = {row_key(r) for r in rows}
     cells = robustness_cells(preset_name) if robust else spec.cells(experiment)
-    todo = [c for c in cells if c.key not in done_keys]
+    todo = [c for c in cells if c.key not in done_keys and c.clock in clocks]
     # Real-clock episodes want the machine to themselves: one at a time, in this process.
     real = [c for c in todo if c.clock == "real"]
     todo = [c for c in todo if c.clock != "real"]

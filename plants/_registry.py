@@ -82,7 +82,7 @@ _REGISTRY["MountainCarContinuous-v0"] = Registration(
     tau_range=(1, 20),
     planning={"depth": 200, "gamma": 1.0, "rollout_hold": 20},
     drift_scale=(1.8, 0.14),  # the ranges of position and velocity
-    preempt=0.01,
+    preempt=0.02,
 )
 
 

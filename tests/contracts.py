@@ -169,6 +169,9 @@ class PlannerContract:
         assert planner.can_decide
         with pytest.raises(ConfigError, match="simulations is -1"):
             planner.improve(-1)
+        for bad in (2.5, float("nan"), True):  # 2.5 once looped forever (chunks of 0)
+            with pytest.raises(ConfigError, match=f"simulations is {bad!r}; allowed: an int"):
+                planner.improve(bad)
 
     def test_decision_is_in_the_space_and_near_the_peak(self):
         planner = self._planner()
