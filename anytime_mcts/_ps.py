@@ -102,7 +102,8 @@ class PSPlanner:
 
     def correct(self, state: Any) -> None:
         """Search from ``state``, keeping the nominal plan (measured again)."""
-        self._root = self._check(self._require_root() if state is None else state)
+        self._require_root()
+        self._root = self._check(state)
         self._value = -math.inf
         self._sims = 0
 

@@ -69,25 +69,25 @@ def run_demo(args: argparse.Namespace) -> int:
     frames: list[Any] = []
     total = 0.0
     live: Live | None = None
-    note, note_until, cuts = "", 0, 0
+    note, label, note_until, cuts = "", "", 0, 0
 
     def on_step(row: StepRow, state: Any) -> None:
-        nonlocal total, note, note_until, cuts
+        nonlocal total, note, label, note_until, cuts
         total += row.reward
         theta = math.remainder(float(state[0]), 2 * math.pi)
-        event = ""
+        event = short = ""
         if push is not None and row.step == PUSH_STEP + 1:
-            event = f"push at step {row.step}: +4 rad/s"
+            event, short = f"push at step {row.step}: +4 rad/s", "push +4 rad/s"
         if row.preemptions > cuts:
             cuts = row.preemptions
-            event = f"edge cut, re-decided at step {row.step}"
+            event, short = f"edge cut, re-decided at step {row.step}", "edge cut, re-decided"
         if event:
-            note, note_until = event, row.step + 15
+            note, label, note_until = event, short, row.step + 15
             if live is None:
                 console.print(f"step {row.step:3d}  {event}")
         elif row.step > note_until:
-            note = ""
-        frames.append((theta, row.action, note))
+            note = label = ""
+        frames.append((theta, row.action, label))
         if live is not None:
             live.update(_view(row, math.degrees(theta), total, note))
         elif row.step % 20 == 0:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import pathlib
+import re
 import signal
 import struct
 import subprocess
@@ -280,7 +281,12 @@ def test_the_demo_runs_without_a_terminal(tmp_path):
         assert gif.n_frames > 10
     lines = (tmp_path / "telemetry.jsonl").read_text().splitlines()
     assert sum('"step"' in line for line in lines) == 200
-    assert json.loads(lines[-1])["summary"]["misses"] == 0
+    summary = json.loads(lines[-1])["summary"]
+    assert summary["misses"] == 0
+    # The documented push lands after step 120 and the runtime cuts the edge at once.
+    assert "step 121  push at step 121: +4 rad/s" in proc.stdout
+    assert re.search(r"edge cut, re-decided at step 12[2-4]", proc.stdout), proc.stdout
+    assert summary["preemptions"] >= 1 and summary["corrections"] >= 1
 
 
 def test_real_clock_on_an_emulator_starts_no_simulation_it_cannot_finish():

@@ -73,8 +73,10 @@ class Drift:
 
 def drift_of(plant: Any, threshold: float | None) -> Drift | None:
     """The plant's drift rule at ``threshold`` (None when off or the plant has no scale)."""
+    if threshold is None:
+        return None
     scale = plant.drift_scale
-    if threshold is None or scale is None:
+    if scale is None:
         return None
     return Drift(float(threshold), tuple(float(s) for s in scale))
 
