@@ -126,7 +126,7 @@ PRESETS: dict[str, dict[str, Preset]] = {
             ("pw", "pw_hoot", "ssp"),
             (5, 10, 20, 50, 100, 200, 500),
             100,
-            description="7 budgets, 100 full episodes each (about 20 minutes here)",
+            description="7 budgets, 100 full episodes each (about 10 minutes here)",
         ),
         "paper": Preset(
             CONTINUOUS_ENVS,
