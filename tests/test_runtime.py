@@ -193,7 +193,12 @@ def test_sigkill_of_the_worker_is_survived_within_a_second(tmp_path):
 
 @pytest.mark.parametrize(
     ("sig", "clock"),
-    [(signal.SIGTERM, "real"), (signal.SIGINT, "real"), (signal.SIGTERM, "sim")],
+    [
+        (signal.SIGTERM, "real"),
+        (signal.SIGINT, "real"),
+        (signal.SIGHUP, "real"),
+        (signal.SIGTERM, "sim"),
+    ],
 )
 def test_a_signal_stops_the_run_within_a_second_and_releases_everything(tmp_path, sig, clock):
     tel = tmp_path / "t.jsonl"

@@ -45,6 +45,8 @@ from ._session import drift_of
 from ._telemetry import StepRow, Telemetry
 from ._worker import ALL_WORKERS, WorkerConfig, worker_main
 
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
 MissPolicy = Literal["hold", "noop"] | Callable[[Any], Any]
 
 
@@ -53,7 +55,7 @@ class WorkerLost(AnytimeMCTSError):
 
 
 class Interrupted(AnytimeMCTSError):
-    """SIGINT or SIGTERM stopped the run (the runtime released everything)."""
+    """SIGINT, SIGTERM or SIGHUP stopped the run (the runtime released everything)."""
 
     def __init__(self, signum: int) -> None:
         super().__init__(f"stopped by {signal.Signals(signum).name}")
@@ -415,7 +417,8 @@ class Runtime:
     def run(self, episodes: int, seed: int) -> list[EpisodeResult]:
         """Run ``episodes`` episodes on the configured event loop, seeds ``seed``, ``seed+1``...
 
-        SIGINT and SIGTERM stop the run within a second; the shared memory is released.
+        SIGINT, SIGTERM and SIGHUP (a closed terminal) stop the run within a second; the
+        shared memory is released.
         """
 
         caught: list[int] = []
@@ -429,12 +432,12 @@ class Runtime:
                 caught.append(signum)
                 task.cancel()
 
-            for sig in (signal.SIGINT, signal.SIGTERM):
+            for sig in STOP_SIGNALS:
                 loop.add_signal_handler(sig, stop, sig)
             try:
                 return [await self.episode(seed + i) for i in range(episodes)]
             finally:
-                for sig in (signal.SIGINT, signal.SIGTERM):
+                for sig in STOP_SIGNALS:
                     loop.remove_signal_handler(sig)
 
         try:
