@@ -192,7 +192,7 @@ def bench_runtime(
     run_episode_inline(
         timed,
         model,
-        planner_spec(config).build,
+        spec.build,
         sims_per_step=sims_per_step,
         seed=0,
         max_steps=sim_steps,
@@ -202,7 +202,7 @@ def bench_runtime(
     bare_ep = run_episode_inline(
         timed,
         model,
-        planner_spec(config).build,
+        spec.build,
         sims_per_step=sims_per_step,
         seed=1,
         max_steps=sim_steps,

@@ -110,10 +110,12 @@ class EdgeWatch:
     """The edge in force as the planner sees it: the state predicted for the next step (for
     corrections) and the nominal trajectory the decision was planned on (for drift)."""
 
-    def __init__(self, model: Model, tolerance: float, drift: Drift | None) -> None:
+    def __init__(self, model: Model, tolerance: float, drift: Drift | None, at: Any = None) -> None:
+        """``at``: the plant's state now, if an edge of unknown origin is already in force
+        (a worker taking over); its steps are then checked for corrections, not drift."""
         self.model, self.tolerance, self.drift = model, tolerance, drift
         self.action: Any = None
-        self.predicted: Any = None
+        self.predicted: Any = at
         self.nominal: Any = None
 
     def start(self, state: Any, action: Any) -> None:

@@ -210,8 +210,7 @@ class Worker:
         planner = self._planner(ctl)
         reserve = getattr(planner, "reserve", None)
         self.corrections = self.preemptions = 0
-        watch, watched = EdgeWatch(model, cfg.tolerance, cfg.drift), last.edge_id
-        watch.predicted = last.state  # the edge in force (if any) is watched from here
+        watch, watched = EdgeWatch(model, cfg.tolerance, cfg.drift, at=last.state), last.edge_id
         cap, edge_start, cut = HoldCap(planner), last.step, False
         exec_action, exec_end = last.applied_action, last.edge_end
         pending: tuple[int, Any, int] | None = None  # (decision id, action, tau) not started
