@@ -5,13 +5,14 @@ The public API is what ``__all__`` lists; modules starting with ``_`` are intern
 
 from ._config import PRESETS, SSPConfig, preset
 from ._errors import AnytimeMCTSError, ConfigError, ModelError, PlannerStateError
-from ._model import CompiledModel, Model
+from ._model import ActionNoise, CompiledModel, Model
 from ._planner import Budget, Cell, Decision, Edge, SSPPlanner
 from ._ps import PSConfig, PSDecision, PSPlanner
 from ._spaces import ActionSpace, Box, Discrete
 
 __all__ = [
     "PRESETS",
+    "ActionNoise",
     "ActionSpace",
     "AnytimeMCTSError",
     "Box",

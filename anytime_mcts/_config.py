@@ -11,6 +11,7 @@ from typing import Any, Literal
 from ._errors import ConfigError
 
 Proposal = Literal["hoo", "uniform", "untried"]
+Backup = Literal["auto", "mean", "max", "bellman"]
 
 
 def require(config: Any, ok: bool, what: str, allowed: str) -> None:
@@ -54,6 +55,23 @@ class SSPConfig:
             storing one state per node. Costs up to twice the model steps, but a correction
             (the plant is not where the model said) keeps the tree and its statistics
             instead of rebuilding it, and a stochastic model is sampled anew each time.
+        state_widening_k: State progressive widening (MCTS.jl's DPW ``k_state``), used only
+            with a stochastic model (one with ``action_noise``) and without ``open_loop``: an
+            edge visited N times leads to at most ceil(k * N**alpha) sampled next states,
+            each with a subtree of its own, so the search values what it can still do after
+            the noise has acted, and a long open-loop hold is charged for what it cannot.
+        state_widening_alpha: Exponent of state widening, in (0, 1].
+        backup: What an edge's value is, for UCB1, HOO, pruning and the decision:
+            ``"mean"``: the mean return of the simulations through it (the paper's).
+            ``"max"``: the best return through it. With a deterministic model every
+            simulated return is achievable by repeating its actions, so the best one is a
+            lower bound of the edge's value that exploration below does not drag down; the
+            decision is then the best edge, of equal ones the longest hold.
+            ``"bellman"``: the mean over samples of the edge's reward plus the best child
+            value of the state the sample reached (MaxUCT: expectation over the noise,
+            maximum over the choices still to come), for stochastic models.
+            ``"auto"``: max for a deterministic model, bellman for a stochastic one (mean
+            with ``open_loop``, whose nodes are not states).
 
     Values are normalized for UCB1 and HOO: a return G is mapped to
     (G - min) / (max - min) over every return backed up in the current tree, so ``ucb_c``,
@@ -75,6 +93,9 @@ class SSPConfig:
     rollout_hold: int = 1
     rollout_explore: float = 0.5
     open_loop: bool = False
+    state_widening_k: float = 1.0
+    state_widening_alpha: float = 0.5
+    backup: Backup = "auto"
 
     def __post_init__(self) -> None:
         need = functools.partial(require, self)
@@ -105,6 +126,15 @@ class SSPConfig:
             "an integer >= 1",
         )
         need(0.0 <= self.rollout_explore <= 1.0, "rollout_explore", "0 <= p <= 1")
+        need(
+            math.isfinite(self.state_widening_k) and self.state_widening_k > 0.0,
+            "state_widening_k",
+            "a finite number > 0",
+        )
+        need(0.0 < self.state_widening_alpha <= 1.0, "state_widening_alpha", "0 < alpha <= 1")
+        need(
+            self.backup in ("auto", "mean", "max", "bellman"), "backup", "auto, mean, max, bellman"
+        )
 
     def replace(self, **changes: Any) -> SSPConfig:
         """A copy with some fields changed (validated again)."""

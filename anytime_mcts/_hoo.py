@@ -31,8 +31,7 @@ from ._tree import (
     MF_Q_MAX,
     MF_Q_MIN,
     N_HOO_ROOT,
-    N_VALUE_SUM,
-    N_VISITS,
+    N_VALUE,
     NO_CELL,
     NO_NODE,
     P_A_HI,
@@ -137,10 +136,7 @@ def refresh(root, node_i, node_f, cell_i, cell_f, meta_f, params_f, scratch):
         total = 0.0
         if cell_i[c, C_HAS_X] == 1:
             edge = cell_i[c, C_EDGE]
-            if edge != NO_NODE:
-                raw = node_f[edge, N_VALUE_SUM] / max(node_i[edge, N_VISITS], 1)
-            else:
-                raw = cell_f[c, C_X_RAW]
+            raw = node_f[edge, N_VALUE] if edge != NO_NODE else cell_f[c, C_X_RAW]
             total += normalize(raw, meta_f)
         b_max = -np.inf
         first = cell_i[c, C_FIRST_CHILD]

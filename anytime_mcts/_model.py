@@ -2,19 +2,27 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from ._spaces import ActionSpace
+from ._errors import ConfigError
+from ._spaces import ActionSpace, Box
 
 
 @runtime_checkable
 class Model(Protocol):
-    """A planning model: deterministic, state in and state out.
+    """A planning model: state in and state out.
 
     ``step`` must not change the state it is given. Actions are floats for a :class:`Box` and
     integers for :class:`Discrete`. Any Python object can be a state.
+
+    ``step`` itself is deterministic. A model is *stochastic* when it also has an attribute
+    ``action_noise > 0`` (box actions; see :class:`ActionNoise`): the planner then adds
+    Gaussian noise of that standard deviation, drawn from its own random stream, to the
+    action of every base step it simulates, as a plant with actuator noise does, and widens
+    the sampled next states of every edge (``SSPConfig.state_widening_k``).
 
     Two optional methods let a model whose states are costly to load and save (an emulator)
     do many steps per load; the planner uses them when present:
@@ -60,3 +68,50 @@ def same_state(a: Any, b: Any, tolerance: float = 0.0) -> bool:
             return bool(np.max(np.abs(a - b), initial=0.0) <= tolerance)
         return bool(np.array_equal(a, b))
     return bool(a == b)
+
+
+class ActionNoise:
+    """``model`` made stochastic: every simulated base step applies the action plus Gaussian
+    noise of standard deviation ``std`` (action units). Everything else is ``model``'s own,
+    its ``step`` (deterministic, the nominal prediction) included.
+
+    Raises:
+        ConfigError: ``std`` is not a finite number > 0, ``model`` has no box actions, or it
+            steps many base steps per call (``hold``/``rollout``) where noise cannot reach.
+    """
+
+    def __init__(self, model: Model, std: float) -> None:
+        if isinstance(std, bool) or not (isinstance(std, int | float) and 0.0 < std < math.inf):
+            raise ConfigError(f"action_noise is {std!r}; allowed: a finite number > 0")
+        if not isinstance(model.action_space, Box):
+            raise ConfigError(f"action_noise needs box actions; the model has {model.action_space}")
+        if hasattr(model, "hold") or hasattr(model, "rollout"):
+            raise ConfigError(
+                "action_noise cannot reach a model that steps many base steps per call "
+                "(it has hold/rollout)"
+            )
+        self.model = model
+        self.action_noise = float(std)
+
+    def __getattr__(self, name: str) -> Any:
+        model = self.__dict__.get("model")
+        if model is None:
+            raise AttributeError(name)
+        return getattr(model, name)
+
+    @property
+    def action_space(self) -> ActionSpace:
+        return self.model.action_space
+
+    def step(self, state: Any, action: Any) -> tuple[Any, float, bool]:
+        return self.model.step(state, action)
+
+
+def action_noise(model: Model) -> float:
+    """The model's action noise (0.0 for a deterministic model), validated."""
+    std = getattr(model, "action_noise", 0.0)
+    if isinstance(std, bool) or not (isinstance(std, int | float) and 0.0 <= std < math.inf):
+        raise ConfigError(f"the model's action_noise is {std!r}; allowed: a finite number >= 0")
+    if std > 0.0 and not isinstance(model.action_space, Box):
+        raise ConfigError(f"action_noise needs box actions; the model has {model.action_space}")
+    return float(std)

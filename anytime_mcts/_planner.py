@@ -12,13 +12,14 @@ import numpy as np
 from . import _tree as T
 from ._config import SSPConfig
 from ._errors import ConfigError, ModelError, PlannerStateError
-from ._model import CompiledModel, Model, same_state
+from ._model import CompiledModel, Model, action_noise, same_state
 from ._rng import new_rng
 from ._search import (
     backup,
     descend,
     hold_steps,
     mean_return,
+    noisy,
     offer_plan,
     record_transition,
     rollout_actions,
@@ -120,6 +121,19 @@ class SSPPlanner:
             raise ConfigError(f"action_space must be a Box or Discrete, got {space!r}")
         self._space = space
         self._params_f, self._params_i = pack_params(config, n_actions, a_lo, a_hi, child_cap)
+        self._noise = action_noise(model)
+        self._params_f[T.P_ACTION_NOISE] = self._noise
+        if self._noise > 0.0 and not config.open_loop:
+            self._params_f[T.P_STATE_K] = config.state_widening_k
+            self._params_f[T.P_STATE_ALPHA] = config.state_widening_alpha
+        backup = config.backup
+        if backup == "auto":
+            backup = "max" if self._noise == 0.0 else "mean" if config.open_loop else "bellman"
+        self._params_f[T.P_BACKUP] = {
+            "mean": T.BACKUP_MEAN,
+            "max": T.BACKUP_MAX,
+            "bellman": T.BACKUP_BELLMAN,
+        }[backup]
         self._kernel: Any = None
         self._state_dim: int | None = None
         if isinstance(model, CompiledModel):
@@ -214,7 +228,7 @@ class SSPPlanner:
             tau=int(ni[child, T.N_TAU]),
             value=float(mean_return(child, ni, nf)),
             visits=int(ni[child, T.N_VISITS]),
-            root_visits=int(ni[tree.root, T.N_VISITS]),
+            root_visits=int(ni[tree.root, T.N_STATE_VISITS]),
             simulations=self._sims_since_root,
             children=int(ni[tree.root, T.N_CHILDREN]),
             tree_nodes=tree.num_nodes,
@@ -351,6 +365,12 @@ class SSPPlanner:
                 "simulation after reset (a terminal root has none)"
             )
         kids = tree.kids[root, :n]
+        if self._params_f[T.P_BACKUP] == T.BACKUP_MAX:
+            # A deterministic model's best return is achievable: the best edge, and of equal
+            # ones the longest hold (more time to think about the next decision).
+            return int(
+                max(kids, key=lambda c: (nf[c, T.N_VALUE], ni[c, T.N_TAU], ni[c, T.N_VISITS]))
+            )
         return int(max(kids, key=lambda c: (ni[c, T.N_VISITS], mean_return(c, ni, nf))))
 
     def _find_child(self, tree: T.Tree, decision: Decision) -> int:
@@ -388,7 +408,9 @@ class SSPPlanner:
         )
 
     def _simulate_python(self, tree: T.Tree, n: int) -> None:
-        hold = getattr(self.model, "hold", None) or functools.partial(_hold, self.model.step)
+        hold = getattr(self.model, "hold", None) or functools.partial(
+            _hold, self.model.step, self._rng, self._noise
+        )
         gamma = self.config.gamma
         pf, pi, rng = self._params_f, self._params_i, self._rng
         for _ in range(n):
@@ -404,6 +426,7 @@ class SSPPlanner:
                 pi,
                 rng,
                 tree.scratch,
+                tree.plan,
                 tree.path,
             )
             if self.config.open_loop:
@@ -421,6 +444,8 @@ class SSPPlanner:
                 stored_rewards(
                     tree.path, length, tree.node_i, tree.node_f, tree.path_r, tree.path_n
                 )
+                if self._noise:
+                    self._fresh_rewards(tree, length - 1 if expanded else length, hold)
                 state, done = tree.states[leaf], bool(tree.node_i[leaf, T.N_TERMINAL])
             leaf = int(tree.path[length - 1])
             t0 = int(tree.node_i[leaf, T.N_TIME] - tree.node_i[tree.root, T.N_TIME])
@@ -432,7 +457,7 @@ class SSPPlanner:
                 tree.meta_i[T.M_STEPS] += ran
             g = backup(
                 tree.path, length, value, tree.path_r, tree.path_n, tree.node_i, tree.node_f,
-                tree.meta_f, pf,
+                tree.kids, tree.meta_f, pf,
             )  # fmt: skip
             offer_plan(
                 tree.path, length, g, t0 + ran, tree.node_i, tree.node_f, tree.meta_i,
@@ -463,6 +488,18 @@ class SSPPlanner:
                 return k + 1, state, True
         return length, state, False
 
+    def _fresh_rewards(self, tree: T.Tree, last: int, hold: Any) -> None:
+        """A stochastic model: the path's edges sampled anew from their parents' states for
+        this simulation's rewards (as the compiled driver's ``_fresh_rewards``)."""
+        ni, nf = tree.node_i, tree.node_f
+        for k in range(1, last):
+            node = int(tree.path[k])
+            parent = tree.states[int(ni[node, T.N_PARENT])]
+            action = self._action_out(nf[node, T.N_ACTION])
+            _, r, ran, _ = hold(parent, action, int(ni[node, T.N_STEPPED]), self.config.gamma)
+            tree.path_r[k], tree.path_n[k] = r, ran
+            tree.meta_i[T.M_STEPS] += ran
+
     def _rollout_python(self, state: Any, actions: np.ndarray) -> tuple[float, int]:
         """Apply ``actions`` (one per base step) with the model's Python step; (discounted
         return, steps run)."""
@@ -473,10 +510,10 @@ class SSPPlanner:
         if rollout is not None:
             result: tuple[float, int] = rollout(state, actions, 1, len(actions), gamma)
             return result
-        step = self.model.step
+        step, rng, noise = self.model.step, self._rng, self._noise
         total, disc = 0.0, 1.0
         for t, a in enumerate(actions.tolist()):
-            state, r, done = step(state, a)
+            state, r, done = step(state, noisy(a, rng, noise) if noise else a)
             total += disc * r
             disc *= gamma
             if done:
@@ -526,11 +563,11 @@ def pack_params(
 
 
 def _hold(
-    step: Any, state: Any, action: Any, steps: int, gamma: float
+    step: Any, rng: np.ndarray, noise: float, state: Any, action: Any, steps: int, gamma: float
 ) -> tuple[Any, float, int, bool]:
     total, disc = 0.0, 1.0
     for t in range(steps):
-        state, r, done = step(state, action)
+        state, r, done = step(state, noisy(action, rng, noise) if noise else action)
         total += disc * r
         disc *= gamma
         if done:

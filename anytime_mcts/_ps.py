@@ -185,7 +185,9 @@ class PSPlanner:
         cfg = self.config
         actions = np.repeat(plan, cfg.knot_steps)[: cfg.depth]
         if self._kernel is not None:
-            value, _ = run_actions(self._kernel, self._root.copy(), actions, cfg.gamma)
+            # The nominal model: Predictive Sampling compares candidates on one deterministic
+            # rollout each (a model's action_noise is not applied).
+            value, _, _ = run_actions(self._kernel, self._root.copy(), actions, cfg.gamma)
             return float(value)
         state, total, disc = self._root, 0.0, 1.0
         discrete = isinstance(self._space, Discrete)

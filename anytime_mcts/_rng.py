@@ -4,6 +4,8 @@ Every planner owns its own stream, so results depend only on the seed and not on
 else runs in the process, compiled or not.
 """
 
+import math
+
 import numba
 import numpy as np
 
@@ -41,3 +43,10 @@ def uniform(rng):
 def randint(rng, n):
     """An integer in [0, n)."""
     return min(int(uniform(rng) * n), n - 1)
+
+
+@numba.njit(cache=True, nogil=True)
+def normal(rng):
+    """A standard normal draw (Box-Muller from two uniforms)."""
+    u = 1.0 - uniform(rng)  # in (0, 1]
+    return math.sqrt(-2.0 * math.log(u)) * math.cos(2.0 * math.pi * uniform(rng))

@@ -18,8 +18,10 @@ import numba
 import numpy as np
 
 from ._hoo import normalize, propose
-from ._rng import randint, uniform
+from ._rng import normal, randint, uniform
 from ._tree import (
+    BACKUP_BELLMAN,
+    BACKUP_MAX,
     C_EDGE,
     C_X_RAW,
     M_NODES,
@@ -32,22 +34,31 @@ from ._tree import (
     N_ACTION,
     N_CHILDREN,
     N_HOO_CELL,
+    N_NEXT_OUTCOME,
+    N_OUTCOMES,
     N_PARENT,
+    N_PRIMARY,
     N_PROPOSED,
     N_PRUNED,
     N_REWARD,
+    N_STATE_VISITS,
     N_STEPPED,
     N_TAU,
     N_TERMINAL,
     N_TIME,
+    N_VALUE,
     N_VALUE_SUM,
     N_VISITS,
     NO_CELL,
     NO_NODE,
     P_A_HI,
     P_A_LO,
+    P_ACTION_NOISE,
+    P_BACKUP,
     P_EXPLORE,
     P_GAMMA,
+    P_STATE_ALPHA,
+    P_STATE_K,
     P_UCB_C,
     P_WIDEN_ALPHA,
     P_WIDEN_K,
@@ -67,14 +78,14 @@ from ._tree import (
 
 @numba.njit(cache=True, nogil=True)
 def mean_return(node, node_i, node_f):
-    return node_f[node, N_VALUE_SUM] / max(node_i[node, N_VISITS], 1)
+    return node_f[node, N_VALUE]
 
 
 @numba.njit(cache=True, nogil=True)
 def ucb1_select(node, node_i, node_f, kids, meta_f, params_f):
     """The child maximizing X-bar_j + C sqrt(2 ln n / n_j) (paper eq. 1), X-bar normalized."""
     c_ucb = params_f[P_UCB_C]
-    log_n = math.log(max(node_i[node, N_VISITS], 1))
+    log_n = math.log(max(node_i[node, N_STATE_VISITS], 1))
     best = NO_NODE
     best_u = -np.inf
     for k in range(node_i[node, N_CHILDREN]):
@@ -97,7 +108,7 @@ def widening_allows(node, node_i, params_f, params_i):
     k = params_f[P_WIDEN_K]
     if k == np.inf:
         return True
-    visits = max(node_i[node, N_VISITS], 1)
+    visits = max(node_i[node, N_STATE_VISITS], 1)
     return proposed < math.ceil(k * visits ** params_f[P_WIDEN_ALPHA])
 
 
@@ -115,7 +126,10 @@ def prune_worst(node, node_i, node_f, kids, cell_i, cell_f):
     kids[node, worst_k] = kids[node, n - 1]
     kids[node, n - 1] = NO_NODE
     node_i[node, N_CHILDREN] = n - 1
-    node_i[child, N_PRUNED] = 1
+    outcome = child
+    while outcome != NO_NODE:
+        node_i[outcome, N_PRUNED] = 1
+        outcome = node_i[outcome, N_NEXT_OUTCOME]
     cell = node_i[child, N_HOO_CELL]
     if cell != NO_CELL:
         cell_f[cell, C_X_RAW] = worst_q
@@ -124,7 +138,7 @@ def prune_worst(node, node_i, node_f, kids, cell_i, cell_f):
 
 @numba.njit(cache=True, nogil=True)
 def propose_edge(
-    node, node_i, node_f, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch
+    node, node_i, node_f, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch, plan
 ):
     """A new (action, tau) for ``node`` by the configured proposal; cell is NO_CELL outside HOO.
 
@@ -132,9 +146,12 @@ def propose_edge(
     """
     kind = params_i[Q_PROPOSAL]
     if kind == PROPOSAL_HOO:
+        first = node_i[node, N_PROPOSED] == 0
         a, tau, cell = propose(
             node, node_i, node_f, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch
         )
+        if first and cell != NO_CELL and params_i[Q_N_ACTIONS] == 0:
+            a, tau = plan_edge(node, node_i, meta_i, params_i, plan, a, tau)
         # Cells made before a lower hold limit (limit_tau) may still reach past it.
         return a, min(tau, params_i[Q_TAU_MAX]), cell, cell != NO_CELL
     t_lo = params_i[Q_TAU_MIN]
@@ -149,13 +166,32 @@ def propose_edge(
 
 
 @numba.njit(cache=True, nogil=True)
+def plan_edge(node, node_i, meta_i, params_i, plan, a, tau):
+    """The first edge of a box node's HOO: the incumbent plan's action at the node's time,
+    held as long as the plan holds it (within the tau range), instead of a uniform point of
+    the whole HOO root cell (which the split that follows still covers). Without a plan
+    there, (a, tau) as proposed."""
+    t = node_i[node, N_TIME] - node_i[meta_i[M_ROOT], N_TIME]
+    plan_len = meta_i[M_PLAN_LEN]
+    if t >= plan_len:
+        return a, tau
+    action = plan[t]
+    run = 1
+    while t + run < plan_len and plan[t + run] == action:
+        run += 1
+    return action, min(max(run, params_i[Q_TAU_MIN]), params_i[Q_TAU_MAX])
+
+
+@numba.njit(cache=True, nogil=True)
 def expand(
-    node, node_i, node_f, kids, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch
-):
+    node, node_i, node_f, kids, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch,
+    plan,
+):  # fmt: skip
     """Add one child edge to ``node`` (pruning the worst child at the cap); NO_NODE if none."""
     a, tau, cell, ok = propose_edge(
-        node, node_i, node_f, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch
-    )
+        node, node_i, node_f, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch,
+        plan,
+    )  # fmt: skip
     if not ok:
         return NO_NODE
     if node_i[node, N_CHILDREN] >= params_i[Q_MAX_CHILDREN]:
@@ -174,8 +210,9 @@ def expand(
 
 @numba.njit(cache=True, nogil=True)
 def descend(
-    node_i, node_f, kids, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch, path
-):
+    node_i, node_f, kids, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch, plan,
+    path,
+):  # fmt: skip
     """Selection and expansion: walk down by UCB1 until a node may widen, and widen it.
 
     Returns:
@@ -202,16 +239,51 @@ def descend(
                 params_i,
                 rng,
                 scratch,
+                plan,
             )
             if child != NO_NODE:
                 path[length] = child
                 return length + 1, True
         if node_i[node, N_CHILDREN] == 0:
             break
-        node = ucb1_select(node, node_i, node_f, kids, meta_f, params_f)
+        edge = ucb1_select(node, node_i, node_f, kids, meta_f, params_f)
+        node = edge
+        if params_f[P_STATE_K] > 0.0:
+            node, new = widen_state(edge, node_i, node_f, meta_i, params_f, rng)
+            if new:
+                path[length] = node
+                return length + 1, True
         path[length] = node
         length += 1
     return length, False
+
+
+@numba.njit(cache=True, nogil=True)
+def widen_state(edge, node_i, node_f, meta_i, params_f, rng):
+    """State progressive widening (MCTS.jl's DPW) for a stochastic model: the edge's visit N
+    allows ceil(k * N**alpha) sampled outcomes; below that a new outcome node is added (its
+    state still to be sampled), else one of the outcomes is drawn uniformly.
+
+    Returns (node, new).
+    """
+    n_out = node_i[edge, N_OUTCOMES]
+    visits = max(node_i[edge, N_VISITS], 1)
+    if n_out < math.ceil(params_f[P_STATE_K] * visits ** params_f[P_STATE_ALPHA]):
+        node = meta_i[M_NODES]
+        meta_i[M_NODES] = node + 1
+        parent = node_i[edge, N_PARENT]
+        tau = node_i[edge, N_TAU]
+        time = node_i[parent, N_TIME] + tau
+        init_node(node_i, node_f, node, parent, node_f[edge, N_ACTION], tau, time)
+        node_i[node, N_PRIMARY] = edge
+        node_i[node, N_NEXT_OUTCOME] = node_i[edge, N_NEXT_OUTCOME]
+        node_i[edge, N_NEXT_OUTCOME] = node
+        node_i[edge, N_OUTCOMES] = n_out + 1
+        return node, True
+    node = edge
+    for _ in range(randint(rng, n_out)):
+        node = node_i[node, N_NEXT_OUTCOME]
+    return node, False
 
 
 @numba.njit(cache=True, nogil=True)
@@ -252,24 +324,45 @@ def stored_rewards(path, length, node_i, node_f, path_r, path_n):
 
 
 @numba.njit(cache=True, nogil=True)
-def backup(path, length, value, path_r, path_n, node_i, node_f, meta_f, params_f):
+def backup(path, length, value, path_r, path_n, node_i, node_f, kids, meta_f, params_f):
     """Propagate the leaf value up: G <- r_edge + gamma**steps * G at every edge of the path,
     with this simulation's edge rewards ``path_r`` and steps ``path_n``.
+
+    Backup "max" keeps each edge's best G; "mean" its mean G; "bellman" (a stochastic model)
+    its mean over samples of r_edge + gamma**steps * V, where V is the best child value of
+    the state the sample reached (the search's own choice there, not its exploration).
 
     Returns the simulation's return from the root state.
     """
     gamma = params_f[P_GAMMA]
+    mode = params_f[P_BACKUP]
     g = value
+    below = value
     for k in range(length - 1, 0, -1):
         node = path[k]
-        g = path_r[k] + gamma ** path_n[k] * g
-        node_f[node, N_VALUE_SUM] += g
-        node_i[node, N_VISITS] += 1
+        disc = gamma ** path_n[k]
+        g = path_r[k] + disc * g
+        edge = node_i[node, N_PRIMARY]
+        node_f[edge, N_VALUE_SUM] += path_r[k] + disc * below if mode == BACKUP_BELLMAN else g
+        n = node_i[edge, N_VISITS] + 1
+        node_i[edge, N_VISITS] = n
+        if mode == BACKUP_MAX:
+            node_f[edge, N_VALUE] = g if n == 1 else max(node_f[edge, N_VALUE], g)
+        else:
+            node_f[edge, N_VALUE] = node_f[edge, N_VALUE_SUM] / n
+        node_i[node, N_STATE_VISITS] += 1
         if g < meta_f[MF_Q_MIN]:
             meta_f[MF_Q_MIN] = g
         if g > meta_f[MF_Q_MAX]:
             meta_f[MF_Q_MAX] = g
+        if mode == BACKUP_BELLMAN:
+            parent = node_i[node, N_PARENT]
+            best = -np.inf
+            for j in range(node_i[parent, N_CHILDREN]):
+                best = max(best, node_f[kids[parent, j], N_VALUE])
+            below = best
     node_i[path[0], N_VISITS] += 1
+    node_i[path[0], N_STATE_VISITS] += 1
     return g
 
 
@@ -320,9 +413,31 @@ def random_action(rng, params_f, params_i):
     return lo + uniform(rng) * (params_f[P_A_HI] - lo)
 
 
+@numba.njit(cache=True, nogil=True)
+def noisy(action, rng, noise):
+    """The action a stochastic model applies: ``action`` plus N(0, noise**2) (noise 0: as is)."""
+    if noise > 0.0:
+        return action + noise * normal(rng)
+    return action
+
+
+@numba.njit(cache=True, nogil=True)
+def noisy_actions(actions, rng, noise):
+    """``actions`` with this simulation's noise drawn for each base step, in order (a new
+    array; ``actions`` itself when ``noise`` is 0)."""
+    if noise == 0.0:
+        return actions
+    out = np.empty(actions.shape[0])
+    for t in range(actions.shape[0]):
+        out[t] = actions[t] + noise * normal(rng)
+    return out
+
+
 @numba.njit(nogil=True)
-def _hold(step, state, action, steps, gamma):
+def _hold(step, state, action, steps, gamma, rng, noise):
     """Apply ``action`` for ``steps`` base steps in place; (discounted reward, steps, terminal)."""
+    if noise > 0.0:
+        return run_actions(step, state, noisy_actions(np.full(steps, action), rng, noise), gamma)
     total = 0.0
     disc = 1.0
     for t in range(steps):
@@ -336,7 +451,8 @@ def _hold(step, state, action, steps, gamma):
 
 @numba.njit(nogil=True)
 def run_actions(step, state, actions, gamma):
-    """Apply ``actions`` one base step each, in place; (discounted return, steps run)."""
+    """Apply ``actions`` one base step each, in place; (discounted return, steps run,
+    terminated)."""
     total = 0.0
     disc = 1.0
     for t in range(actions.shape[0]):
@@ -344,14 +460,14 @@ def run_actions(step, state, actions, gamma):
         total += disc * r
         disc *= gamma
         if done:
-            return total, t + 1
-    return total, actions.shape[0]
+            return total, t + 1, True
+    return total, actions.shape[0], False
 
 
 @numba.njit(nogil=True)
 def _resimulate(
     step, path, length, expanded, node_i, node_f, meta_i, params_i, states, work, path_r,
-    path_n, gamma,
+    path_n, gamma, rng, noise,
 ):  # fmt: skip
     """Open loop: run the path's edges from the root state into ``work``, the new edge
     included, keeping each node's newest state. Returns (length simulated, terminated)."""
@@ -360,7 +476,7 @@ def _resimulate(
         node = path[k]
         new = expanded and k == length - 1
         steps = hold_steps(node, node_i, meta_i, params_i) if new else node_i[node, N_STEPPED]
-        r, ran, done = _hold(step, work, node_f[node, N_ACTION], steps, gamma)
+        r, ran, done = _hold(step, work, node_f[node, N_ACTION], steps, gamma, rng, noise)
         if new:
             record_transition(node, r, ran, done, node_i, node_f)
         path_r[k] = r
@@ -370,6 +486,27 @@ def _resimulate(
         if done:
             return k + 1, True
     return length, False
+
+
+@numba.njit(nogil=True)
+def _fresh_rewards(
+    step, path, length, expanded, node_i, node_f, meta_i, states, work, path_r, path_n, gamma,
+    rng, noise,
+):  # fmt: skip
+    """A stochastic model: every edge of the path is sampled anew from its parent's state for
+    this simulation's reward, so an edge's value averages fresh noise instead of the few
+    outcomes that state widening keeps (the continuation still comes from the outcome's
+    subtree). The new edge's reward was just sampled."""
+    last = length - 1 if expanded else length
+    for k in range(1, last):
+        node = path[k]
+        work[:] = states[node_i[node, N_PARENT], :]
+        r, ran, _ = _hold(
+            step, work, node_f[node, N_ACTION], node_i[node, N_STEPPED], gamma, rng, noise
+        )
+        path_r[k] = r
+        path_n[k] = ran
+        meta_i[M_STEPS] += ran
 
 
 @numba.njit(nogil=True)
@@ -397,6 +534,7 @@ def simulate_compiled(
 ):
     """Run ``n`` simulations with a compiled model step ``step(state, action, out)``."""
     gamma = params_f[P_GAMMA]
+    noise = params_f[P_ACTION_NOISE]
     for _ in range(n):
         length, expanded = descend(
             node_i,
@@ -410,12 +548,13 @@ def simulate_compiled(
             params_i,
             rng,
             scratch,
+            plan,
             path,
         )
         if params_i[Q_OPEN_LOOP] == 1:
             length, done = _resimulate(
                 step, path, length, expanded, node_i, node_f, meta_i, params_i, states, work,
-                path_r, path_n, gamma,
+                path_r, path_n, gamma, rng, noise,
             )  # fmt: skip
         else:
             leaf = path[length - 1]
@@ -423,10 +562,16 @@ def simulate_compiled(
                 parent = path[length - 2]
                 states[leaf, :] = states[parent, :]
                 k = hold_steps(leaf, node_i, meta_i, params_i)
-                r, ran, done = _hold(step, states[leaf], node_f[leaf, N_ACTION], k, gamma)
+                a = node_f[leaf, N_ACTION]
+                r, ran, done = _hold(step, states[leaf], a, k, gamma, rng, noise)
                 record_transition(leaf, r, ran, done, node_i, node_f)
                 meta_i[M_STEPS] += ran
             stored_rewards(path, length, node_i, node_f, path_r, path_n)
+            if noise > 0.0:
+                _fresh_rewards(
+                    step, path, length, expanded, node_i, node_f, meta_i, states, work, path_r,
+                    path_n, gamma, rng, noise,
+                )  # fmt: skip
             work[:] = states[leaf, :]
             done = node_i[leaf, N_TERMINAL] == 1
         leaf = path[length - 1]
@@ -436,7 +581,8 @@ def simulate_compiled(
         ran = 0
         if left > 0:
             rollout_actions(rng, params_f, params_i, meta_i, plan, t0, left, trace)
-            value, ran = run_actions(step, work, trace[t0 : t0 + left], gamma)
+            actions = noisy_actions(trace[t0 : t0 + left], rng, noise)
+            value, ran, _ = run_actions(step, work, actions, gamma)
             meta_i[M_STEPS] += ran
-        g = backup(path, length, value, path_r, path_n, node_i, node_f, meta_f, params_f)
+        g = backup(path, length, value, path_r, path_n, node_i, node_f, kids, meta_f, params_f)
         offer_plan(path, length, g, t0 + ran, node_i, node_f, meta_i, meta_f, plan, trace)

@@ -1,6 +1,10 @@
 """The search tree as a struct of arrays indexed by node id, and the HOO cells of every node.
 
 Node ``i`` is reached from its parent by the edge (action, tau) stored on ``i`` itself.
+With a stochastic model one edge may lead to several sampled states (state progressive
+widening): the first, the *primary*, sits in the parent's child list and holds the edge's
+visits and values; the others are chained from it by ``N_NEXT_OUTCOME`` and hold only their
+own state, reward and subtree.
 Children always have larger ids than their parents, and HOO cells larger ids than their
 parent cells: the allocator only bumps, and :func:`compact` renumbers when the root moves.
 """
@@ -18,7 +22,7 @@ NO_CELL = -1
 
 # Node integer fields (node_i[:, F]).
 N_PARENT = 0  # parent node id, NO_NODE for the root
-N_VISITS = 1  # simulations through this node (count)
+N_VISITS = 1  # simulations through the incoming edge (count; on a primary, all outcomes')
 N_PROPOSED = 2  # edges ever proposed from this node, pruned ones included (count)
 N_CHILDREN = 3  # live children in kids[node, :N_CHILDREN] (count)
 N_HOO_ROOT = 4  # root cell of this node's HOO tree, NO_CELL until first queried
@@ -28,13 +32,18 @@ N_TIME = 7  # base steps from the tree's origin to this node's state (steps)
 N_TERMINAL = 8  # 1 when the model reported termination on the incoming edge
 N_PRUNED = 9  # 1 when pruned away from its parent
 N_STEPPED = 10  # base steps the incoming edge really ran (< tau when it hit a terminal)
-NODE_INT_FIELDS = 11
+N_STATE_VISITS = 11  # simulations through this node's state (count; N_VISITS counts the edge)
+N_PRIMARY = 12  # the node holding the incoming edge's statistics (itself, or the first outcome)
+N_NEXT_OUTCOME = 13  # next sampled outcome of the same edge (state widening), or NO_NODE
+N_OUTCOMES = 14  # on a primary: outcomes sampled for its edge, itself included (count)
+NODE_INT_FIELDS = 15
 
 # Node float fields (node_f[:, F]).
 N_ACTION = 0  # action of the incoming edge (box value, or action index for discrete)
 N_REWARD = 1  # discounted reward collected on the incoming edge (reward units)
 N_VALUE_SUM = 2  # sum of returns backed up through the incoming edge, edge reward included
-NODE_FLOAT_FIELDS = 3
+N_VALUE = 3  # the edge's value estimate: mean return, or best return with backup "max"
+NODE_FLOAT_FIELDS = 4
 
 # HOO cell integer fields (cell_i[:, F]).
 C_FIRST_CHILD = 0  # first child cell; children are contiguous
@@ -80,7 +89,11 @@ P_GAMMA = 6
 P_A_LO = 7
 P_A_HI = 8
 P_EXPLORE = 9  # probability that a rollout draws uniform actions instead of following the plan
-PARAM_FLOAT_FIELDS = 10
+P_ACTION_NOISE = 10  # std of the Gaussian noise the model puts on every box action (0: none)
+P_STATE_K = 11  # state widening: an edge visited N times has at most ceil(k N**alpha) outcomes
+P_STATE_ALPHA = 12  # (P_STATE_K 0: one outcome per edge, a deterministic model)
+P_BACKUP = 13  # how an edge's value is backed up: BACKUP_MEAN, BACKUP_MAX or BACKUP_BELLMAN
+PARAM_FLOAT_FIELDS = 14
 Q_TAU_MIN = 0
 Q_TAU_MAX = 1
 Q_DEPTH = 2
@@ -90,6 +103,10 @@ Q_N_ACTIONS = 5  # 0 for a box action
 Q_HOLD = 6
 Q_OPEN_LOOP = 7  # 1: states are re-simulated from the root in every simulation
 PARAM_INT_FIELDS = 8
+
+BACKUP_MEAN = 0.0
+BACKUP_MAX = 1.0
+BACKUP_BELLMAN = 2.0
 
 PROPOSAL_HOO = 0
 PROPOSAL_UNIFORM = 1
@@ -209,9 +226,13 @@ def init_node(node_i, node_f, node, parent, action, tau, time):
     node_i[node, N_TAU] = tau
     node_i[node, N_TIME] = time
     node_i[node, N_STEPPED] = tau
+    node_i[node, N_PRIMARY] = node
+    node_i[node, N_NEXT_OUTCOME] = NO_NODE
+    node_i[node, N_OUTCOMES] = 1
     node_f[node, N_ACTION] = action
     node_f[node, N_REWARD] = 0.0
     node_f[node, N_VALUE_SUM] = 0.0
+    node_f[node, N_VALUE] = 0.0
 
 
 @numba.njit(cache=True, nogil=True)
@@ -260,8 +281,13 @@ def compact(tree: Tree, new_root: int) -> None:
     node_i[:, N_PARENT] = remap(node_i[:, N_PARENT], node_map)
     node_i[:, N_HOO_ROOT] = remap(node_i[:, N_HOO_ROOT], cell_map)
     node_i[:, N_HOO_CELL] = remap(node_i[:, N_HOO_CELL], cell_map)
+    node_i[:, N_PRIMARY] = remap(node_i[:, N_PRIMARY], node_map)
+    node_i[:, N_NEXT_OUTCOME] = remap(node_i[:, N_NEXT_OUTCOME], node_map)
     node_i[0, N_PARENT] = NO_NODE
     node_i[0, N_HOO_CELL] = NO_CELL
+    node_i[0, N_PRIMARY] = 0
+    node_i[0, N_NEXT_OUTCOME] = NO_NODE
+    node_i[0, N_OUTCOMES] = 1
     # Slots past a node's live children hold stale ids (pruned, or from before a reset).
     kids = tree.kids[keep_n]
     live = np.arange(kids.shape[1])[None, :] < node_i[:, N_CHILDREN][:, None]

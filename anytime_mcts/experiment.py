@@ -184,9 +184,11 @@ ROBUST_PLANTS: tuple[tuple[str, str, dict[str, Any], int, dict[str, Any]], ...] 
     # here preset, so that a row takes minutes rather than hours here.
     ("ALE/Pong-v5 sticky 0.25", "ALE/Pong-v5", {"max_frames": 1000}, 20, {"depth": 20}),
 )  # fmt: skip
-# (label, planner, overrides)
+# (label, planner, overrides); "model_noise" plans with the plant's actuator noise (a
+# stochastic model), on the plants that have it.
 ROBUST_PLANNERS: tuple[tuple[str, str, dict[str, Any]], ...] = (
     ("ssp", "ssp", {}),
+    ("ssp noise model", "ssp", {"model_noise": True}),
     ("ssp tau=1", "ssp", {"tau": 1}),
     ("ssp tau=3", "ssp", {"tau": 3}),
     ("ssp tau=max", "ssp", {"tau": "max"}),
@@ -215,10 +217,16 @@ def robustness_cells(name: str) -> list[Cell]:
                 atari_real_n if atari else real_n
             )  # fmt: skip
             for planner, preset_name, over in ROBUST_PLANNERS:
-                overrides = {**base, **over} if preset_name != "ps" else dict(over)
+                over = dict(over)
+                plant_options = dict(options)
+                if over.pop("model_noise", False):
+                    if not options.get("actuator_noise"):
+                        continue
+                    plant_options["model_noise"] = True
+                overrides = {**base, **over} if preset_name != "ps" else over
                 cells += [
                     Cell("robustness", env, planner, budget if clock == "sim" else 0, seed,
-                         max_steps, dict(options), overrides, label, preset_name, clock)
+                         max_steps, plant_options, overrides, label, preset_name, clock)
                     for seed in range(n)
                 ]  # fmt: skip
     return cells

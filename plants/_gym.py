@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import Any
 
@@ -35,7 +36,10 @@ class GymPlant:
         planning: SSPConfig fields suited to this plant.
         max_episode_steps: Override of the registered time limit (base steps).
         actuator_noise: Standard deviation of Gaussian noise added to every continuous action
-            before the environment sees it (action units); the model stays noiseless.
+            before the environment sees it (action units); the model stays noiseless
+            unless ``model_noise``.
+        model_noise: Hand the actuator noise to the planning model, so that the planner
+            plans with it (a stochastic model; see ``anytime_mcts.ActionNoise``).
         params: Attributes of ``env.unwrapped`` to set after construction, to make the plant
             differ from the nominal model (for example ``{"m": 1.3}`` for Pendulum-v1).
         python_model_spec: A plain-Python version of the model, where one exists.
@@ -64,6 +68,7 @@ class GymPlant:
         drift_scale: tuple[float, ...] | None = None,
         preempt: float | None = None,
         push: dict[str, Any] | None = None,
+        model_noise: bool = False,
         make_kwargs: dict[str, Any] | None = None,
     ) -> None:
         kwargs: dict[str, Any] = dict(make_kwargs or {})
@@ -89,6 +94,12 @@ class GymPlant:
                 f"actuator_noise needs continuous actions; {env_id} has {self.action_space}"
             )
         self.actuator_noise = float(actuator_noise)
+        if not isinstance(model_noise, bool) or (model_noise and actuator_noise == 0.0):
+            raise ConfigError(
+                f"model_noise is {model_noise!r}; allowed: true (with actuator_noise > 0) or false"
+            )
+        if model_noise:
+            self.model_spec = dataclasses.replace(model_spec, action_noise=self.actuator_noise)
         self._set_params(params or {})
         self._push = self._check_push(push)
         self.exact = actuator_noise == 0.0 and not params and push is None

@@ -62,3 +62,43 @@ class PeakModel:
 @pytest.fixture
 def peak_model() -> PeakModel:
     return PeakModel()
+
+
+@numba.njit(cache=True)
+def _dead_zone_step(state, action, out):
+    # Actions within 0.3 of zero do nothing; beyond, x moves by the excess. Reward -|x|.
+    push = 0.0
+    if action > 0.3:
+        push = action - 0.3
+    elif action < -0.3:
+        push = action + 0.3
+    x = min(max(state[0] + push, -5.0), 5.0)
+    out[0] = x
+    return -abs(x), False
+
+
+class DeadZoneModel:
+    """Stay at x = 0, where any action within 0.3 of zero keeps x still (compiled; reward
+    -|x| per step). Without noise, holding such an action for the whole horizon is optimal;
+    with noise on the action, x wanders off during a long open-loop hold, and only a
+    search that re-decides at the states the noise reaches can steer it back."""
+
+    action_space = Box(-1.0, 1.0)
+    state_dim = 1
+    step_kernel = staticmethod(_dead_zone_step)
+
+    def step(self, state: Any, action: float) -> tuple[np.ndarray, float, bool]:
+        out = np.empty(1)
+        r, done = _dead_zone_step(np.asarray(state, np.float64), float(action), out)
+        return out, float(r), bool(done)
+
+
+class DeadZoneModelPython:
+    """:class:`DeadZoneModel` in plain Python (the planner's Python driver)."""
+
+    action_space = Box(-1.0, 1.0)
+
+    def step(self, x: float, a: float) -> tuple[float, float, bool]:
+        push = a - 0.3 if a > 0.3 else a + 0.3 if a < -0.3 else 0.0
+        x = min(max(x + push, -5.0), 5.0)
+        return x, -abs(x), False

@@ -43,7 +43,7 @@ def _run_hoo(f, n_pulls, *, tau=(1, 1), n_actions=0, a=(0.0, 1.0), seed=0):
         v = f(action, t)
         values.append(v)
         tree.node_i[child, T.N_VISITS] = 1
-        tree.node_f[child, T.N_VALUE_SUM] = v
+        tree.node_f[child, T.N_VALUE_SUM] = tree.node_f[child, T.N_VALUE] = v
         tree.cell_i[cell, T.C_EDGE] = child
         tree.meta_f[T.MF_Q_MIN], tree.meta_f[T.MF_Q_MAX] = min(values), max(values)
     root = hoo_root(0, tree.node_i, tree.cell_i, tree.cell_f, tree.meta_i, pf, pi)
@@ -114,10 +114,7 @@ def test_hoo_invariants_r_hat_b_value_and_pulls(peak_model):
         kids = range(first, first + k)
         assert ci[c, T.C_PULLS] == ci[c, T.C_HAS_X] + sum(ci[j, T.C_PULLS] for j in kids)
         edge = ci[c, T.C_EDGE]
-        if edge != T.NO_NODE:
-            raw = tree.node_f[edge, T.N_VALUE_SUM] / tree.node_i[edge, T.N_VISITS]
-        else:
-            raw = cf[c, T.C_X_RAW]
+        raw = tree.node_f[edge, T.N_VALUE] if edge != T.NO_NODE else cf[c, T.C_X_RAW]
         lo, hi = tree.meta_f[T.MF_Q_MIN], tree.meta_f[T.MF_Q_MAX]
         x = (raw - lo) / (hi - lo)
         r_hat = (x * ci[c, T.C_HAS_X] + sum(ci[j, T.C_PULLS] * cf[j, T.C_R] for j in kids)) / ci[

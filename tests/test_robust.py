@@ -3,15 +3,17 @@ corrections, drift cuts an edge in both clocks, incumbent-plan rollouts, Predict
 
 from __future__ import annotations
 
+import pickle
 import re
 from typing import Any
 
 import numpy as np
 import pytest
+from conftest import DeadZoneModel, DeadZoneModelPython
 from contracts import PlannerContract
 
 import plants
-from anytime_mcts import PSConfig, PSPlanner, SSPPlanner, preset
+from anytime_mcts import ActionNoise, ConfigError, PSConfig, PSPlanner, SSPPlanner, preset
 from anytime_mcts.cli import planner_config
 from anytime_mcts.runtime import (
     Drift,
@@ -32,6 +34,11 @@ class TestSSPPlannerContract(PlannerContract):
 class TestSSPOpenLoopContract(PlannerContract):
     def make(self, model: Any, seed: int) -> Any:
         return SSPPlanner(model, preset("ssp", depth=5, tau_max=3, open_loop=True), seed=seed)
+
+
+class TestSSPStochasticModelContract(PlannerContract):
+    def make(self, model: Any, seed: int) -> Any:
+        return SSPPlanner(ActionNoise(model, 0.1), preset("ssp", depth=5, tau_max=3), seed=seed)
 
 
 class TestPSPlannerContract(PlannerContract):
@@ -157,6 +164,25 @@ def test_incumbent_plan_rollouts_value_the_upright_pendulum_better():
     assert best_return(0.0) > -5.0
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_upright_pendulum_root_value_is_near_zero(seed):
+    # Keeping the still, upright pendulum up costs almost nothing over the 50-step horizon.
+    # The paper's mean backups average in every exploring simulation below the root edge
+    # (each new edge is a random torque that knocks the pendulum down): about -90. With a
+    # deterministic model the best return through an edge is achievable, and it is the
+    # edge's value.
+    model = plants.pendulum_model()
+
+    def root_value(backup: str) -> float:
+        planner = SSPPlanner(model, preset("ssp", depth=50, backup=backup), seed=seed)
+        planner.reset(np.array([0.05, 0.0]))
+        planner.improve(2000)
+        return planner.decide().value
+
+    assert root_value("auto") >= -10.0
+    assert root_value("mean") < -50.0  # what the known answer rules out
+
+
 def test_hold_cap_follows_the_cuts_and_lets_the_planner_know():
     planner = SSPPlanner(plants.pendulum_model(), preset("ssp", depth=20, tau_max=10), seed=0)
     cap = HoldCap(planner)
@@ -212,3 +238,102 @@ def test_drift_rule_shortens_holds_on_a_noisy_plant_and_changes_nothing_on_an_ex
     )
     assert noisy.preemptions > 0 and noisy.misses == 0
     assert mean_tau(noisy) < 0.6 * mean_tau(plain)
+
+
+def _taus(model: Any, config: Any, seeds: int = 16, sims: int = 3000) -> list[int]:
+    out = []
+    for seed in range(seeds):
+        planner = SSPPlanner(model, config, seed=seed)
+        planner.reset(np.zeros(1) if hasattr(model, "state_dim") else 0.0)
+        planner.improve(sims)
+        out.append(int(planner.decide().tau))
+    return out
+
+
+@pytest.mark.parametrize("model", [DeadZoneModel, DeadZoneModelPython], ids=["compiled", "python"])
+def test_stochastic_model_charges_a_long_open_loop_hold(model):
+    # Without noise, holding an action of the dead zone for the whole horizon keeps x at 0:
+    # the long hold is optimal and picked. With noise on the action the same hold wanders
+    # off, short holds can steer back, and the search must see it: state widening with
+    # Bellman backups picks a short hold in every seed. (The paper's mean backups pick the
+    # long hold in 13 of 16 seeds with the noise: exploration below a short hold drags
+    # its mean down.)
+    cfg = preset("ssp", tau_max=3, depth=3, gamma=1.0)
+    assert _taus(model(), cfg) == [3] * 16
+    assert all(t < 3 for t in _taus(ActionNoise(model(), 0.5), cfg))
+
+
+def test_stochastic_search_has_no_bias_towards_short_holds():
+    # Where re-deciding is worth nothing (the reward depends on the action alone), short and
+    # long holds are worth the same under noise. One stored sample per edge, or open-loop
+    # nodes, with Bellman's max over children both fall for the luckiest sample and pick
+    # short holds (mean tau 2.5 and 4.1 of 10); state widening does not (about 8.7).
+    from conftest import PeakModel
+
+    cfg = preset("ssp", tau_max=10, depth=10, gamma=1.0)
+    assert np.mean(_taus(ActionNoise(PeakModel(), 0.3), cfg)) >= 7.0
+
+
+def test_a_long_hold_is_valued_at_its_expectation_under_noise():
+    # Only 3-step holds: each root edge's value must be the expected return of holding its
+    # action under the noise. Reusing the rewards of the few outcomes that state widening
+    # keeps would overrate every edge by about 0.28 and the decided one by about 0.35.
+    cfg = preset("ssp", tau_min=3, tau_max=3, depth=3, gamma=1.0)
+    rng = np.random.default_rng(0)
+    noise = 0.5 * rng.standard_normal((100_000, 3))
+
+    def expected(a: float) -> float:
+        u = a + noise
+        x = np.cumsum(np.where(u > 0.3, u - 0.3, np.where(u < -0.3, u + 0.3, 0.0)), axis=1)
+        return float(-np.abs(x).sum(axis=1).mean())
+
+    errors, decided = [], []
+    for seed in range(3):
+        planner = SSPPlanner(ActionNoise(DeadZoneModel(), 0.5), cfg, seed=seed)
+        planner.reset(np.zeros(1))
+        planner.improve(4000)
+        errors += [e.value - expected(e.action) for e in planner.root_edges() if e.visits >= 50]
+        d = planner.decide()
+        decided.append(d.value - expected(d.action))
+    assert abs(np.mean(errors)) < 0.12, errors
+    assert max(decided) < 0.2, decided
+
+
+def test_action_noise_is_validated_and_reaches_the_worker_model():
+    for bad in (0.0, -1.0, float("nan"), float("inf"), True, "0.1"):
+        with pytest.raises(ConfigError, match="action_noise is"):
+            ActionNoise(DeadZoneModel(), bad)  # type: ignore[arg-type]
+    from conftest import HoldModel
+
+    with pytest.raises(ConfigError, match="needs box actions"):
+        ActionNoise(HoldModel(3), 0.1)
+    with pytest.raises(ConfigError, match=r"model_noise is True; allowed: true \(with actuator"):
+        plants.make("Pendulum-v1", model_noise=True)
+    with pytest.raises(ConfigError, match="model_noise is 'yes'"):
+        plants.make("Pendulum-v1", actuator_noise=0.2, model_noise="yes")
+    plant = plants.make("Pendulum-v1", actuator_noise=0.2, model_noise=True)
+    spec = pickle.loads(pickle.dumps(plant.model_spec))  # what a worker process gets
+    model = spec.build()
+    assert model.action_noise == 0.2 and model.state_dim == 2
+    # The nominal prediction (the runtime's drift watch) stays deterministic.
+    s = np.array([0.3, -0.2])
+    nominal = plants.make("Pendulum-v1").model_spec.build()
+    assert np.array_equal(model.step(s, 1.0)[0], nominal.step(s, 1.0)[0])
+
+
+def test_stochastic_model_plans_deterministically_in_the_runtime():
+    plant = plants.make("Pendulum-v1", actuator_noise=0.5, model_noise=True)
+    cfg = planner_config(plant, "ssp").replace(depth=20)
+    runs = [
+        run_episode_inline(
+            plant,
+            plant.model_spec.build(),
+            planner_spec(cfg).build,
+            sims_per_step=20,
+            seed=7200,
+            max_steps=60,
+        )
+        for _ in range(2)
+    ]
+    assert runs[0].ret == runs[1].ret
+    assert runs[0].misses == 0 and runs[0].decisions >= 60 // cfg.tau_max

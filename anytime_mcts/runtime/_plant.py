@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from .._errors import ConfigError
-from .._model import Model
+from .._model import ActionNoise, Model
 from .._spaces import ActionSpace
 
 
@@ -23,10 +23,12 @@ class StepResult:
 @dataclass(frozen=True, slots=True)
 class ModelSpec:
     """How to build a planning model anywhere, from plain data: ``module:function`` and
-    keyword arguments that are themselves plain data (numbers, strings, tuples, dicts)."""
+    keyword arguments that are themselves plain data (numbers, strings, tuples, dicts).
+    ``action_noise`` > 0 makes the built model stochastic (see :class:`ActionNoise`)."""
 
     factory: str
     kwargs: dict[str, Any] = field(default_factory=dict)
+    action_noise: float = 0.0
 
     def build(self) -> Model:
         module_name, _, func_name = self.factory.partition(":")
@@ -36,7 +38,7 @@ class ModelSpec:
             )
         func = getattr(importlib.import_module(module_name), func_name)
         model: Model = func(**self.kwargs)
-        return model
+        return ActionNoise(model, self.action_noise) if self.action_noise else model
 
 
 class Plant(Protocol):
