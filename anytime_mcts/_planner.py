@@ -15,6 +15,9 @@ from ._errors import ConfigError, ModelError, PlannerStateError
 from ._model import CompiledModel, Model, action_noise, same_state
 from ._rng import new_rng
 from ._search import (
+    BAD_NONE,
+    BAD_ROLLOUT,
+    BAD_TRANSITION,
     backup,
     descend,
     hold_steps,
@@ -80,6 +83,8 @@ class Decision:
         simulations: Simulations run since the last reset or advance.
         children: Live edges at the root.
         tree_nodes: Nodes in the tree.
+        node: The edge's node in the tree as it was decided (``advance`` follows it, so
+            two edges with the same action and tau are told apart).
     """
 
     action: float | int
@@ -90,6 +95,7 @@ class Decision:
     simulations: int
     children: int
     tree_nodes: int
+    node: int = -1
 
 
 class SSPPlanner:
@@ -143,6 +149,7 @@ class SSPPlanner:
         # (with one cell per discrete action) and one split (at most four cells).
         self._cells_per_sim = 1 + n_actions + 4
         self._rng = new_rng(seed)
+        self._checks_left = 64  # expansions whose input state is checked for mutation
         self._work = np.zeros(self._state_dim or 1)
         self._tree: T.Tree | None = None
         self._sims_since_root = 0
@@ -232,6 +239,7 @@ class SSPPlanner:
             simulations=self._sims_since_root,
             children=int(ni[tree.root, T.N_CHILDREN]),
             tree_nodes=tree.num_nodes,
+            node=child,
         )
 
     def advance(self, decision: Decision, observed_state: Any = None) -> bool:
@@ -258,9 +266,9 @@ class SSPPlanner:
         return True
 
     def predicted_state(self, decision: Decision) -> Any:
-        """The model's state at the end of ``decision``'s edge."""
+        """The model's state at the end of ``decision``'s edge (a copy)."""
         tree = self._require_tree()
-        return tree.states[self._find_child(tree, decision)]
+        return _copy(tree.states[self._find_child(tree, decision)])
 
     @property
     def model_steps(self) -> int:
@@ -281,7 +289,9 @@ class SSPPlanner:
 
     @property
     def root_state(self) -> Any:
-        return self._require_tree().states[self._require_tree().root]
+        """The state searched from (a copy)."""
+        tree = self._require_tree()
+        return _copy(tree.states[tree.root])
 
     def root_edges(self) -> list[Edge]:
         """The live edges out of the root, in the order they were added."""
@@ -376,7 +386,12 @@ class SSPPlanner:
     def _find_child(self, tree: T.Tree, decision: Decision) -> int:
         ni, nf = tree.node_i, tree.node_f
         root = tree.root
-        for c in tree.kids[root, : ni[root, T.N_CHILDREN]]:
+        kids = tree.kids[root, : ni[root, T.N_CHILDREN]]
+        node = getattr(decision, "node", -1)
+        same = node in kids and ni[node, T.N_TAU] == decision.tau
+        if same and nf[node, T.N_ACTION] == decision.action:
+            return int(node)
+        for c in kids:
             if ni[c, T.N_TAU] == decision.tau and nf[c, T.N_ACTION] == decision.action:
                 return int(c)
         raise PlannerStateError(
@@ -384,7 +399,7 @@ class SSPPlanner:
         )
 
     def _simulate_compiled(self, tree: T.Tree, n: int) -> None:
-        simulate_compiled(
+        bad, node = simulate_compiled(
             self._kernel,
             n,
             tree.node_i,
@@ -406,12 +421,29 @@ class SSPPlanner:
             tree.path_r,
             tree.path_n,
         )
+        if bad != BAD_NONE:
+            new = bad == BAD_TRANSITION or bad == BAD_ROLLOUT + 1
+            what = "an edge" if bad == BAD_TRANSITION else "a rollout"
+            self._model_failed(tree, int(node), new, f"{what} gave a non-finite reward or state")
+
+    def _model_failed(self, tree: T.Tree, node: int, new: bool, what: str) -> None:
+        """Undo the simulation's new node (if ``new``) and raise a ModelError naming the
+        state and action the model was given; the tree is as before the simulation."""
+        ni = tree.node_i
+        parent = int(ni[node, T.N_PARENT])
+        state = tree.states[parent] if new else tree.states[node]
+        action = self._action_out(tree.node_f[node, T.N_ACTION])
+        if new:
+            _remove_node(tree, node)
+        where = f"from state {_show(state)} with action {action!r}" if new else (
+            f"from state {_show(state)}"
+        )  # fmt: skip
+        raise ModelError(f"the model failed: {what} {where}")
 
     def _simulate_python(self, tree: T.Tree, n: int) -> None:
         hold = getattr(self.model, "hold", None) or functools.partial(
             _hold, self.model.step, self._rng, self._noise
         )
-        gamma = self.config.gamma
         pf, pi, rng = self._params_f, self._params_i, self._rng
         for _ in range(n):
             length, expanded = descend(
@@ -437,7 +469,7 @@ class SSPPlanner:
                     state = tree.states[int(tree.path[length - 2])]
                     a = self._action_out(tree.node_f[leaf, T.N_ACTION])
                     k = int(hold_steps(leaf, tree.node_i, tree.meta_i, pi))
-                    state, r, ran, terminal = hold(state, a, k, gamma)
+                    state, r, ran, terminal = self._checked_hold(tree, leaf, hold, state, a, k)
                     tree.states[leaf] = state
                     record_transition(leaf, r, ran, terminal, tree.node_i, tree.node_f)
                     tree.meta_i[T.M_STEPS] += ran
@@ -453,7 +485,12 @@ class SSPPlanner:
             value, ran = 0.0, 0
             if left > 0:
                 rollout_actions(rng, pf, pi, tree.meta_i, tree.plan, t0, left, tree.trace)
-                value, ran = self._rollout_python(state, tree.trace[t0 : t0 + left])
+                try:
+                    value, ran = self._rollout_python(state, tree.trace[t0 : t0 + left])
+                except Exception as err:
+                    self._model_failed(tree, leaf, expanded, f"a rollout raised {_err(err)}")
+                if not math.isfinite(value):
+                    self._model_failed(tree, leaf, expanded, f"a rollout returned {value!r}")
                 tree.meta_i[T.M_STEPS] += ran
             g = backup(
                 tree.path, length, value, tree.path_r, tree.path_n, tree.node_i, tree.node_f,
@@ -478,7 +515,10 @@ class SSPPlanner:
                 hold_steps(node, ni, tree.meta_i, self._params_i) if new else ni[node, T.N_STEPPED]
             )
             action = self._action_out(nf[node, T.N_ACTION])
-            state, r, ran, done = hold(state, action, steps, self.config.gamma)
+            if new:
+                state, r, ran, done = self._checked_hold(tree, node, hold, state, action, steps)
+            else:
+                state, r, ran, done = hold(state, action, steps, self.config.gamma)
             if new:
                 record_transition(node, r, ran, done, ni, nf)
             tree.path_r[k], tree.path_n[k] = r, ran
@@ -487,6 +527,42 @@ class SSPPlanner:
             if done:
                 return k + 1, state, True
         return length, state, False
+
+    def _checked_hold(
+        self, tree: T.Tree, node: int, hold: Any, state: Any, action: Any, steps: int
+    ) -> tuple[Any, float, int, bool]:
+        """The new edge's transition, with the model's contract checked: no exception, a
+        finite reward, a next state like the root's, the input state left alone (checked
+        on the first expansions, while the cost of a copy is noticed least)."""
+        before = None
+        if self._checks_left > 0 and isinstance(state, np.ndarray):
+            self._checks_left -= 1
+            before = state.copy()
+        try:
+            out = hold(state, action, steps, self.config.gamma)
+        except Exception as err:
+            self._model_failed(tree, node, True, f"its step raised {_err(err)}")
+        nxt, r = out[0], out[1]
+        if before is not None and not np.array_equal(before, state, equal_nan=True):
+            changed = _show(state)
+            state[...] = before  # the tree's own state: put it back
+            self._model_failed(
+                tree, node, True, f"its step changed the state it was given to {changed}"
+            )
+        if not (isinstance(r, int | float | np.floating | np.integer) and math.isfinite(r)):
+            self._model_failed(tree, node, True, f"its step returned reward {r!r}")
+        root = tree.states[tree.root]
+        if isinstance(nxt, np.ndarray):
+            bad = (isinstance(root, np.ndarray) and nxt.shape != root.shape) or (
+                nxt.dtype.kind == "f" and not np.all(np.isfinite(nxt))
+            )
+        else:  # a tuple of floats, say; other states are the model's own business
+            bad = isinstance(nxt, tuple) and any(
+                isinstance(x, float) and not math.isfinite(x) for x in nxt
+            )
+        if bad:
+            self._model_failed(tree, node, True, f"its step returned state {_show(nxt)}")
+        return out
 
     def _fresh_rewards(self, tree: T.Tree, last: int, hold: Any) -> None:
         """A stochastic model: the path's edges sampled anew from their parents' states for
@@ -519,6 +595,47 @@ class SSPPlanner:
             if done:
                 return total, t + 1
         return total, len(actions)
+
+
+def _show(state: Any) -> str:
+    """A state for an error message, cut to a line."""
+    text = repr(state.tolist() if isinstance(state, np.ndarray) else state)
+    return text if len(text) <= 120 else text[:117] + "..."
+
+
+def _err(err: BaseException) -> str:
+    return f"{type(err).__name__}: {err}"
+
+
+def _remove_node(tree: T.Tree, node: int) -> None:
+    """Take a node added by the current simulation out of the tree again (its row stays
+    allocated, marked pruned, and goes at the next compaction)."""
+    ni = tree.node_i
+    parent, primary = int(ni[node, T.N_PARENT]), int(ni[node, T.N_PRIMARY])
+    if primary != node:  # a sampled outcome, chained right after its primary
+        ni[primary, T.N_NEXT_OUTCOME] = ni[node, T.N_NEXT_OUTCOME]
+        ni[primary, T.N_OUTCOMES] -= 1
+    else:
+        n = int(ni[parent, T.N_CHILDREN])
+        kids = tree.kids[parent]
+        k = int(np.flatnonzero(kids[:n] == node)[0])
+        kids[k] = kids[n - 1]
+        kids[n - 1] = T.NO_NODE
+        ni[parent, T.N_CHILDREN] = n - 1
+        cell = int(ni[node, T.N_HOO_CELL])
+        if cell != T.NO_CELL:  # the cell keeps its pull, valued as the worst seen so far
+            lo = tree.meta_f[T.MF_Q_MIN]
+            tree.cell_i[cell, T.C_EDGE] = T.NO_NODE
+            tree.cell_f[cell, T.C_X_RAW] = lo if math.isfinite(lo) else 0.0
+    ni[node, T.N_PRUNED] = 1
+    if isinstance(tree.states, list):
+        tree.states[node] = None
+
+
+def _copy(state: Any) -> Any:
+    """A state the tree cannot move or overwrite later (float vectors are rows of its
+    arrays; other states are the model's own objects)."""
+    return state.copy() if isinstance(state, np.ndarray) else state
 
 
 def simulation_limit(simulations: Any, budget: Any) -> float:

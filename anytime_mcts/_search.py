@@ -509,6 +509,22 @@ def _fresh_rewards(
         meta_i[M_STEPS] += ran
 
 
+BAD_NONE = 0
+BAD_TRANSITION = 1  # the new edge's reward or state is not finite (the node is new)
+BAD_ROLLOUT = 2  # the rollout's return or end state is not finite (+1: the leaf is new)
+
+
+@numba.njit(cache=True, nogil=True)
+def finite(reward, state):
+    """A reward and a state vector without NaN or infinity."""
+    if not math.isfinite(reward):
+        return False
+    for x in state:  # noqa: SIM110 (a compiled loop; all() over a generator is not)
+        if not math.isfinite(x):
+            return False
+    return True
+
+
 @numba.njit(nogil=True)
 def simulate_compiled(
     step,
@@ -532,7 +548,12 @@ def simulate_compiled(
     path_r,
     path_n,
 ):
-    """Run ``n`` simulations with a compiled model step ``step(state, action, out)``."""
+    """Run ``n`` simulations with a compiled model step ``step(state, action, out)``.
+
+    Returns (BAD_NONE, 0) when all ran; else the simulation stopped before its backup
+    because the model returned a non-finite reward or state: (BAD_TRANSITION, new node)
+    for the new edge, (BAD_ROLLOUT, leaf) for the rollout below the leaf.
+    """
     gamma = params_f[P_GAMMA]
     noise = params_f[P_ACTION_NOISE]
     for _ in range(n):
@@ -556,6 +577,8 @@ def simulate_compiled(
                 step, path, length, expanded, node_i, node_f, meta_i, params_i, states, work,
                 path_r, path_n, gamma, rng, noise,
             )  # fmt: skip
+            if not finite(path_r[length - 1], work):
+                return BAD_TRANSITION if expanded else BAD_ROLLOUT, path[length - 1]
         else:
             leaf = path[length - 1]
             if expanded:
@@ -564,8 +587,10 @@ def simulate_compiled(
                 k = hold_steps(leaf, node_i, meta_i, params_i)
                 a = node_f[leaf, N_ACTION]
                 r, ran, done = _hold(step, states[leaf], a, k, gamma, rng, noise)
-                record_transition(leaf, r, ran, done, node_i, node_f)
                 meta_i[M_STEPS] += ran
+                if not finite(r, states[leaf]):
+                    return BAD_TRANSITION, leaf
+                record_transition(leaf, r, ran, done, node_i, node_f)
             stored_rewards(path, length, node_i, node_f, path_r, path_n)
             if noise > 0.0:
                 _fresh_rewards(
@@ -584,5 +609,8 @@ def simulate_compiled(
             actions = noisy_actions(trace[t0 : t0 + left], rng, noise)
             value, ran, _ = run_actions(step, work, actions, gamma)
             meta_i[M_STEPS] += ran
+            if not finite(value, work):
+                return BAD_ROLLOUT + expanded, leaf
         g = backup(path, length, value, path_r, path_n, node_i, node_f, kids, meta_f, params_f)
         offer_plan(path, length, g, t0 + ran, node_i, node_f, meta_i, meta_f, plan, trace)
+    return BAD_NONE, 0

@@ -10,7 +10,7 @@ import math
 import statistics
 import sys
 import warnings
-from typing import Any
+from typing import IO, Any
 
 from ._config import PRESETS, SSPConfig, preset
 from ._errors import AnytimeMCTSError, ConfigError
@@ -21,6 +21,7 @@ from .runtime import (
     Plant,
     Runtime,
     RuntimeConfig,
+    WorkerLost,
     ci95,
     drift_of,
     planner_spec,
@@ -144,7 +145,9 @@ def cmd_run(args: argparse.Namespace) -> int:
             preempt=preempt,
         )
         with contextlib.ExitStack() as stack:
-            stream = stack.enter_context(open(args.telemetry, "w")) if args.telemetry else None
+            stream = None
+            if args.telemetry:
+                stream = stack.enter_context(_open_telemetry(args.telemetry))
             runtime = stack.enter_context(Runtime(plant, planner_spec(cfg), rcfg, stream))
             for k in range(args.episodes):
                 (ep,) = runtime.run(1, args.seed + k)
@@ -167,6 +170,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     else:
         print(f"mean return {out['mean_return']:.2f} ± {out['ci95']:.2f} (95% CI)")
     return 0
+
+
+def _open_telemetry(path: str) -> IO[str]:
+    """The telemetry file, opened for writing before any work starts, or a ConfigError."""
+    try:
+        return open(path, "w")
+    except OSError as err:
+        raise ConfigError(f"--telemetry {path!r}: {err.strerror or err}") from None
 
 
 def _summary(episodes: list[EpisodeResult]) -> dict[str, Any]:
@@ -305,16 +316,46 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return run_demo(args)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line usage error (the value, what is allowed) and exit code 2."""
+
+    def error(self, message: str) -> Any:
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _number(kind: type, low: float, strict: bool) -> Any:
+    """An argparse type: a ``kind`` (int or float) >= ``low`` (> ``low`` when ``strict``)."""
+    allowed = f"{'an integer' if kind is int else 'a number'} {'>' if strict else '>='} {low:g}"
+
+    def parse(text: str) -> Any:
+        try:
+            value = kind(text)
+        except ValueError:
+            value = None
+        if value is None or not math.isfinite(value) or value < low or (strict and value == low):
+            raise argparse.ArgumentTypeError(f"{text!r}; allowed: {allowed}")
+        return value
+
+    parse.__name__ = "value"  # argparse names the type in its message
+    return parse
+
+
+_COUNT = _number(int, 1, False)  # episodes, steps, simulations, workers
+_SEED = _number(int, 0, False)
+_RATE = _number(float, 0, True)  # hz, scale, seconds
+_NONNEG = _number(float, 0, False)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="anytime-mcts", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = _Parser(prog="anytime-mcts", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     def planner_options(p: argparse.ArgumentParser) -> None:
         p.add_argument("--plant", default="Pendulum-v1", help="gymnasium id of the plant")
         p.add_argument("--planner", default="ssp", choices=PLANNERS)
-        p.add_argument("--depth", type=int, help="search horizon (base steps)")
-        p.add_argument("--tau-min", type=int, help="shortest hold (base steps)")
-        p.add_argument("--tau-max", type=int, help="longest hold (base steps)")
+        p.add_argument("--depth", type=_COUNT, help="search horizon (base steps)")
+        p.add_argument("--tau-min", type=_COUNT, help="shortest hold (base steps)")
+        p.add_argument("--tau-max", type=_COUNT, help="longest hold (base steps)")
         p.add_argument("--gamma", type=float, help="discount per base step")
         p.add_argument("--ucb-c", type=float, help="UCB1 exploration constant")
         p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -330,10 +371,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--clock", default="sim", choices=["sim", "real"], help="simulated or wall-clock time"
     )
-    run.add_argument("--sims-per-step", type=int, default=100, help="simulations per base step")
-    run.add_argument("--episodes", type=int, default=1)
-    run.add_argument("--seed", type=int, default=0, help="seed of the first episode")
-    run.add_argument("--max-steps", type=int, help="stop an episode after this many base steps")
+    run.add_argument("--sims-per-step", type=_COUNT, default=100, help="simulations per base step")
+    run.add_argument("--episodes", type=_COUNT, default=1)
+    run.add_argument("--seed", type=_SEED, default=0, help="seed of the first episode")
+    run.add_argument("--max-steps", type=_COUNT, help="stop an episode after this many base steps")
     run.add_argument(
         "--mode",
         default="async",
@@ -342,10 +383,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--loop", default="uvloop", choices=["uvloop", "asyncio"])
     run.add_argument("--telemetry", metavar="FILE", help="JSON lines, one per plant step")
-    run.add_argument("--scale", type=float, default=1.0, help="real clock: plant s per wall s")
-    run.add_argument("--hz", type=float, help="control rate (default: the plant's own)")
+    run.add_argument("--scale", type=_RATE, default=1.0, help="real clock: plant s per wall s")
+    run.add_argument("--hz", type=_RATE, help="control rate (default: the plant's own)")
     run.add_argument(
-        "--tolerance", type=float, default=0.0, help="state difference that is no correction"
+        "--tolerance", type=_NONNEG, default=0.0, help="state difference that is no correction"
     )
     run.add_argument(
         "--preempt",
@@ -360,10 +401,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench_sub = bench.add_subparsers(dest="what", required=True)
     bp = bench_sub.add_parser("planner", help="simulations per second of the bare planner")
     planner_options(bp)
-    bp.add_argument("--seconds", type=float, default=5.0, help="measuring time (wall seconds)")
+    bp.add_argument("--seconds", type=_RATE, default=5.0, help="measuring time (wall seconds)")
     bp.add_argument(
         "--sims-per-decision",
-        type=int,
+        type=_COUNT,
         help="simulations between advances (default 2000; 20 for Atari)",
     )
     bp.add_argument(
@@ -376,20 +417,20 @@ def build_parser() -> argparse.ArgumentParser:
 
     br = bench_sub.add_parser("runtime", help="tick lateness, handoff and throughput")
     planner_options(br)
-    br.add_argument("--hz", type=float, default=60.0, help="real-clock control rate")
-    br.add_argument("--seconds", type=float, default=20.0, help="real-clock run (plant s)")
-    br.add_argument("--sims-per-step", type=int, default=100, help="simulated-clock budget")
-    br.add_argument("--sim-steps", type=int, default=400, help="simulated-clock base steps")
+    br.add_argument("--hz", type=_RATE, default=60.0, help="real-clock control rate")
+    br.add_argument("--seconds", type=_RATE, default=20.0, help="real-clock run (plant s)")
+    br.add_argument("--sims-per-step", type=_COUNT, default=100, help="simulated-clock budget")
+    br.add_argument("--sim-steps", type=_COUNT, default=400, help="simulated-clock base steps")
     br.add_argument("--loop", default="uvloop", choices=["uvloop", "asyncio"])
     br.set_defaults(func=cmd_bench_runtime)
 
     bq = bench_sub.add_parser("quality", help="returns of the planners, simulated clock")
     bq.add_argument("--plants", nargs="+", default=["Pendulum-v1", "MountainCarContinuous-v0"])
     bq.add_argument("--planners", nargs="+", default=["ssp", "pw_hoot", "pw"])
-    bq.add_argument("--sims-per-step", type=int, default=100)
-    bq.add_argument("--episodes", type=int, default=20)
-    bq.add_argument("--seed", type=int, default=0)
-    bq.add_argument("--max-steps", type=int, help="cut episodes (smoke runs)")
+    bq.add_argument("--sims-per-step", type=_COUNT, default=100)
+    bq.add_argument("--episodes", type=_COUNT, default=20)
+    bq.add_argument("--seed", type=_SEED, default=0)
+    bq.add_argument("--max-steps", type=_COUNT, help="cut episodes (smoke runs)")
     bq.add_argument("--json", action="store_true")
     bq.set_defaults(func=cmd_bench_quality)
 
@@ -398,7 +439,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     brob.add_argument("--preset", default="smoke", choices=["smoke", "here"])
     brob.add_argument("--out", help="keep the CSV, plot and summary in this folder")
-    brob.add_argument("--workers", type=int, help="local pool size (default: all cores)")
+    brob.add_argument("--workers", type=_COUNT, help="local pool size (default: all cores)")
     brob.add_argument("--json", action="store_true")
     brob.set_defaults(func=cmd_bench_robustness)
 
@@ -408,7 +449,7 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--out", required=True, help="folder for CSV, PNG and summary (resumable)")
     exp.add_argument("--executor", default="local", choices=["local", "ray"])
     exp.add_argument("--ray-address", help="an existing Ray cluster (default: start one)")
-    exp.add_argument("--workers", type=int, help="local pool size (default: all cores)")
+    exp.add_argument("--workers", type=_COUNT, help="local pool size (default: all cores)")
     exp.add_argument("--quiet", action="store_true", help="no progress bars")
     exp.add_argument(
         "--clock",
@@ -419,7 +460,7 @@ def build_parser() -> argparse.ArgumentParser:
     exp.set_defaults(func=cmd_experiment)
 
     demo = sub.add_parser("demo", help="Pendulum-v1 planned by SSP-MCTS in real time")
-    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--seed", type=_SEED, default=0)
     demo.add_argument("--out", default="out/demo", help="folder for the GIF and telemetry")
     demo.add_argument(
         "--no-push", action="store_true", help="no push mid-episode (default: one at step 121)"
@@ -442,6 +483,11 @@ def main(argv: list[str] | None = None) -> int:
     except Interrupted as err:
         print(f"anytime-mcts: {err}", file=sys.stderr)
         return 128 + err.signum
+    except WorkerLost as err:  # the planner or model failed in the worker: show where
+        if err.worker_traceback:
+            print(err.worker_traceback.rstrip(), file=sys.stderr)
+        print(f"anytime-mcts: error: {err}", file=sys.stderr)
+        return 1
     except AnytimeMCTSError as err:
         print(f"anytime-mcts: error: {err}", file=sys.stderr)
         return 2

@@ -50,7 +50,6 @@ class GymPlant:
             step ``k`` (0-based) of every episode, ``delta`` is added to the environment's
             state vector (``unwrapped.state``; for Pendulum-v1 ``[0.0, 4.0]`` kicks the
             angular velocity by 4 rad/s). The model knows nothing of it.
-        make_kwargs: Extra keyword arguments of ``gymnasium.make``.
     """
 
     def __init__(
@@ -69,12 +68,15 @@ class GymPlant:
         preempt: float | None = None,
         push: dict[str, Any] | None = None,
         model_noise: bool = False,
-        make_kwargs: dict[str, Any] | None = None,
     ) -> None:
-        kwargs: dict[str, Any] = dict(make_kwargs or {})
+        kwargs: dict[str, Any] = {}
         if max_episode_steps is not None:
-            if max_episode_steps < 1:
-                raise ConfigError(f"max_episode_steps is {max_episode_steps}; allowed: >= 1")
+            if isinstance(max_episode_steps, bool) or not (
+                isinstance(max_episode_steps, int) and max_episode_steps >= 1
+            ):
+                raise ConfigError(
+                    f"max_episode_steps is {max_episode_steps!r}; allowed: an integer >= 1"
+                )
             kwargs["max_episode_steps"] = max_episode_steps
         self.env = gym.make(env_id, **kwargs)
         self.env_id = env_id
@@ -87,7 +89,8 @@ class GymPlant:
         self.planning = planning
         self.action_space = spaces_of(env_id, self.env.action_space)
         self._gym_space = self.env.action_space
-        if not (actuator_noise >= 0.0 and np.isfinite(actuator_noise)):
+        number = isinstance(actuator_noise, int | float) and not isinstance(actuator_noise, bool)
+        if not (number and actuator_noise >= 0.0 and np.isfinite(actuator_noise)):
             raise ConfigError(f"actuator_noise is {actuator_noise!r}; allowed: a number >= 0")
         if actuator_noise > 0.0 and not isinstance(self.action_space, Box):
             raise ConfigError(
@@ -100,7 +103,7 @@ class GymPlant:
             )
         if model_noise:
             self.model_spec = dataclasses.replace(model_spec, action_noise=self.actuator_noise)
-        self._set_params(params or {})
+        self._set_params({} if params is None else params)
         self._push = self._check_push(push)
         self.exact = actuator_noise == 0.0 and not params and push is None
         unwrapped = self.env.unwrapped
@@ -138,6 +141,14 @@ class GymPlant:
         return step, delta
 
     def _set_params(self, params: dict[str, float]) -> None:
+        if not isinstance(params, dict) or not all(
+            isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v)
+            for v in params.values()
+        ):
+            raise ConfigError(
+                f"params is {params!r}; allowed: a JSON object of names and finite numbers, "
+                'e.g. {"m": 1.3}'
+            )
         unwrapped = self.env.unwrapped
         settable = sorted(
             k for k, v in vars(unwrapped).items() if isinstance(v, float) and not k.startswith("_")

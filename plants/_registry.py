@@ -86,6 +86,10 @@ _REGISTRY["MountainCarContinuous-v0"] = Registration(
 )
 
 
+GYM_OPTIONS = ("max_episode_steps", "actuator_noise", "model_noise", "params", "push")
+ATARI_OPTIONS = ("frame_skip", "sticky", "max_frames", "full_action_space")
+
+
 def make(env_id: str, **options: Any) -> Plant:
     """A plant for a gymnasium id.
 
@@ -103,8 +107,15 @@ def make(env_id: str, **options: Any) -> Plant:
         close = difflib.get_close_matches(env_id, known, n=3, cutoff=0.6)
         hint = f"; did you mean {', '.join(close)}?" if close else ""
         raise ConfigError(f"unknown plant {env_id!r}{hint}")
+    atari = env_id.startswith("ALE/")
+    allowed = ATARI_OPTIONS if atari else GYM_OPTIONS
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise ConfigError(
+            f"{env_id} has no option {', '.join(map(repr, unknown))}; allowed: {', '.join(allowed)}"
+        )
     try:
-        if env_id.startswith("ALE/"):
+        if atari:
             return AtariPlant(env_id, **options)
         reg = _REGISTRY.get(env_id) or _generic(env_id)
         return GymPlant(

@@ -33,6 +33,20 @@ def crashing(model: Any, seed: int, after: int, marker: str, **config: Any) -> _
     return _Crashing(ssp_planner(model, seed, **config), after, marker)
 
 
+class _AlwaysCrashing(_Crashing):
+    """SSP-MCTS that raises after ``after`` improve calls in every worker (a model bug)."""
+
+    def improve(self, simulations: Any = None, budget: Any = None) -> int:
+        self.after -= 1
+        if self.after < 0:
+            raise FloatingPointError("the model diverged on purpose")
+        return int(self.inner.improve(simulations, budget))
+
+
+def always_crashing(model: Any, seed: int, after: int, **config: Any) -> _AlwaysCrashing:
+    return _AlwaysCrashing(ssp_planner(model, seed, **config), after, "")
+
+
 class FailingPlant:
     """A plant that raises on its ``fail_at``-th step."""
 

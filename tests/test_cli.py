@@ -169,3 +169,41 @@ def test_bench_quality_smoke(capsys):
     for r in rows:
         assert r["episodes"] == 2 and r["mean_steps"] <= 30
         assert 0.0 <= r["terminated_rate"] <= 1.0
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--episodes", "0"], "argument --episodes: '0'; allowed: an integer >= 1"),
+        (["--seed", "-1"], "argument --seed: '-1'; allowed: an integer >= 0"),
+        (["--hz", "0"], "argument --hz: '0'; allowed: a number > 0"),
+        (["--hz", "-10"], "argument --hz: '-10'; allowed: a number > 0"),
+        (["--max-steps", "-1"], "argument --max-steps: '-1'; allowed: an integer >= 1"),
+        (["--tolerance", "-1"], "argument --tolerance: '-1'; allowed: a number >= 0"),
+        (["--depth", "0"], "argument --depth: '0'; allowed: an integer >= 1"),
+        (["--sims-per-step", "nan"], "argument --sims-per-step: 'nan'; allowed: an integer >= 1"),
+        (["--scale", "inf"], "argument --scale: 'inf'; allowed: a number > 0"),
+    ],
+)
+def test_bad_arguments_are_one_line_and_exit_2(capsys, argv, message):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["run", *argv])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.strip().splitlines() == [f"anytime-mcts run: error: {message}"]
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--plant-opt", "actuator_noise=abc"], "actuator_noise is 'abc'; allowed: a number"),
+        (["--plant-opt", "params={bad json"], "params is '{bad json'; allowed: a JSON object"),
+        (["--plant-opt", "bogus=1"], "Pendulum-v1 has no option 'bogus'; allowed: "),
+        (["--planner", "uct", "--mode", "async"], "proposal 'untried' (UCT) needs discrete"),
+        (["--telemetry", "/nonexistent/dir/t.jsonl"], "--telemetry '/nonexistent/dir/t.jsonl'"),
+    ],
+)
+def test_bad_options_are_one_config_error_line_before_any_work(capsys, argv, message):
+    assert main(["run", "--max-steps", "2", *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"anytime-mcts: error: {message}"), err

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from typing import Any, ClassVar
 
 import numpy as np
@@ -119,8 +120,21 @@ def test_bad_plant_options_are_named():
         plants.make("Pendulum-v1", params={"mass": 2.0})
     with pytest.raises(ConfigError, match="actuator_noise needs continuous actions"):
         plants.make("CartPole-v1", actuator_noise=0.1)
-    with pytest.raises(ConfigError, match="unexpected keyword argument 'sticky'"):
+    with pytest.raises(
+        ConfigError, match=r"Pendulum-v1 has no option 'sticky'; allowed: max_episode_steps, "
+    ):
         plants.make("Pendulum-v1", sticky=0.1)
+    with pytest.raises(ConfigError, match="has no option 'actuator_noise'; allowed: frame_skip"):
+        plants.make("ALE/Pong-v5", actuator_noise=0.1)
+    for bad, message in [
+        ({"actuator_noise": "abc"}, "actuator_noise is 'abc'; allowed: a number >= 0"),
+        ({"actuator_noise": True}, "actuator_noise is True; allowed: a number >= 0"),
+        ({"params": "{bad json"}, "params is '{bad json'; allowed: a JSON object"),
+        ({"params": {"m": "x"}}, "params is {'m': 'x'}; allowed: a JSON object"),
+        ({"max_episode_steps": 0}, "max_episode_steps is 0; allowed: an integer >= 1"),
+    ]:
+        with pytest.raises(ConfigError, match=re.escape(message)):
+            plants.make("Pendulum-v1", **bad)
     with pytest.raises(ConfigError, match=r"sticky is 1.5; allowed: 0 <= sticky < 1"):
         plants.make("ALE/Pong-v5", sticky=1.5)
     with pytest.raises(ConfigError, match=r"unknown plant 'ALE/Pongg-v5'.*ALE/Pong-v5"):

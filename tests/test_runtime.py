@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import pathlib
@@ -11,6 +12,7 @@ import struct
 import subprocess
 import sys
 import time
+from typing import Any
 
 import numpy as np
 import pytest
@@ -21,6 +23,7 @@ from anytime_mcts.runtime import (
     PlannerSpec,
     Runtime,
     RuntimeConfig,
+    WorkerLost,
     planner_spec,
     run_episode_inline,
 )
@@ -116,12 +119,41 @@ def test_a_worker_exception_is_survived(tmp_path):
     path = tmp_path / "telemetry.jsonl"
     with open(path, "w") as stream:
         rcfg = RuntimeConfig(clock="sim", sims_per_step=10, max_steps=60)
-        with Runtime(plant, spec, rcfg, stream) as rt:
+        with (
+            pytest.warns(RuntimeWarning, match="planner crashed on purpose; replaced .1 of"),
+            Runtime(plant, spec, rcfg, stream) as rt,
+        ):
             (ep,) = rt.run(1, seed=0)
     assert ep.steps == 60 and ep.restarts == 1
     events = [json.loads(line) for line in path.read_text().splitlines() if '"event"' in line]
     assert [e["event"] for e in events] == ["worker_lost", "worker_started"]
     assert events[0]["exitcode"] == 1
+    assert events[0]["error"] == "RuntimeError: planner crashed on purpose"
+
+
+# Real clock: one restart, so that the failing replacement is the warm spare (a worker
+# started on demand compiles for seconds while the plant goes on with misses).
+@pytest.mark.parametrize(("clock", "cap"), [("sim", 2), ("real", 1)])
+def test_a_crash_looping_model_fails_the_run_with_its_error(clock, cap):
+    plant = plants.make("Pendulum-v1")
+    cfg = planner_config(plant, "ssp").replace(depth=10)
+    fields = {k: getattr(cfg, k) for k in cfg.__dataclass_fields__}
+    spec = PlannerSpec("faulty:always_crashing", {"after": 5, **fields})
+    rcfg = RuntimeConfig(clock=clock, sims_per_step=10, max_restarts=cap)
+    before = _shm_names()
+    with (
+        pytest.warns(RuntimeWarning, match="the model diverged on purpose"),
+        pytest.raises(WorkerLost, match=rf"failed {cap + 1} times in one episode \(max_restarts "
+                      rf"{cap}\); last: FloatingPointError: the model diverged on purpose") as err,
+        Runtime(plant, spec, rcfg) as rt,
+    ):  # fmt: skip
+        procs = [w.process for w in (rt.active, rt.spare) if w is not None]
+        rt.run(1, seed=0)
+    assert 'raise FloatingPointError("the model diverged on purpose")' in err.value.worker_traceback
+    assert not any(p.is_alive() for p in procs)
+    del rt, err  # the semaphores go with the runtime's objects
+    gc.collect()
+    assert _shm_names() <= before
 
 
 def test_a_plant_exception_stops_the_run_cleanly():
@@ -188,6 +220,44 @@ def test_sigkill_of_the_worker_is_survived_within_a_second(tmp_path):
     lost = next(r for r in rows if r.get("event") == "worker_lost")
     started = next(r for r in rows if r.get("event") == "worker_started")
     assert started["time"] - lost["time"] < 1.0
+    assert _shm_names() <= before
+
+
+def _status(p: Any) -> str | None:
+    import psutil
+
+    try:
+        return str(p.status())
+    except psutil.NoSuchProcess:
+        return None
+
+
+@pytest.mark.parametrize("clock", ["real", "sim"])
+def test_sigkill_of_the_parent_leaves_no_worker_and_no_shared_memory(tmp_path, clock):
+    import psutil
+
+    tel = tmp_path / "t.jsonl"
+    before = _shm_names()
+    proc = _cli("run", "--plant", "Pendulum-v1", "--clock", clock, "--episodes", "50",
+                "--sims-per-step", "3000", "--telemetry", str(tel))  # fmt: skip
+    _wait_for_lines(tel, 10)
+    children = psutil.Process(proc.pid).children(recursive=True)
+    workers = [c for c in children if "spawn_main" in " ".join(c.cmdline())]
+    assert len(workers) >= 2  # the active worker and the spare
+    proc.kill()
+    t0 = time.monotonic()
+    _, alive = psutil.wait_procs(workers, timeout=1.0)
+    # Orphans are reparented; a reaper that is slow to collect them leaves zombies, which
+    # have exited all the same.
+    running = [p for p in alive if _status(p) not in (psutil.STATUS_ZOMBIE, None)]
+    assert not running, f"{len(running)} workers still running {time.monotonic() - t0:.1f} s later"
+    proc.communicate(timeout=10)
+    # The resource tracker (the last child) removes the segment and semaphores once the
+    # workers are gone.
+    psutil.wait_procs(children, timeout=5.0)
+    end = time.monotonic() + 5.0
+    while not _shm_names() <= before and time.monotonic() < end:
+        time.sleep(0.05)
     assert _shm_names() <= before
 
 

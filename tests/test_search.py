@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 import pytest
 from conftest import BanditModel, HoldModel
 
 from anytime_mcts import (
+    Box,
     ConfigError,
     ModelError,
     PlannerStateError,
@@ -209,3 +211,78 @@ def test_advance_after_a_reset_ignores_stale_child_slots(peak_model):
     assert planner.advance(d)
     planner.improve(50)
     assert planner.decide().visits > 0
+
+
+class _Flaky:
+    """A Python box model that misbehaves in the way ``mode`` says at its ``at``-th step."""
+
+    def __init__(self, mode: str, at: int) -> None:
+        self.action_space = Box(-1.0, 1.0)
+        self.mode, self.at, self.calls = mode, at, 0
+
+    def step(self, state, action):
+        self.calls += 1
+        bad = self.calls == self.at
+        if bad and self.mode == "raise":
+            raise ZeroDivisionError("the model broke once")
+        if bad and self.mode == "mutate":
+            state[0] += 1.0
+        nxt = state + np.array([action])
+        reward = -(float(action) ** 2)
+        if bad and self.mode == "nan_reward":
+            reward = math.nan
+        if bad and self.mode == "nan_state":
+            nxt = np.array([math.nan])
+        if bad and self.mode == "wrong_shape":
+            nxt = np.zeros(3)
+        return nxt, reward, False
+
+
+@pytest.mark.parametrize(
+    ("mode", "message"),
+    [
+        ("raise", r"its step raised ZeroDivisionError: the model broke once"),
+        ("mutate", r"its step changed the state it was given to \[1\.0\]"),
+        ("nan_reward", r"its step returned reward nan"),
+        ("nan_state", r"its step returned state \[nan\]"),
+        ("wrong_shape", r"its step returned state \[0\.0, 0\.0, 0\.0\]"),
+    ],
+)
+def test_a_model_that_breaks_its_contract_is_named_and_the_planner_recovers(mode, message):
+    # The model's first step is the first expansion (depth 1: no rollout steps).
+    model = _Flaky(mode, at=1)
+    planner = SSPPlanner(model, preset("ssp", depth=1, tau_max=1), seed=0)
+    planner.reset(np.zeros(1))
+    with pytest.raises(ModelError, match=rf"the model failed: {message} from state \[0\.0\] "
+                       r"with action -?\d"):  # fmt: skip
+        planner.improve(10)
+    assert not planner.can_decide  # the failed edge was taken out again
+    assert planner.improve(50) == 50  # and the model works again
+    assert abs(planner.decide().action) < 0.3
+
+
+@numba.njit(cache=True)
+def _nan_below(state, action, out):
+    # Finite for x < 2, NaN past it: the rollouts that get there fail.
+    out[0] = state[0] + action
+    return (math.nan if out[0] > 2.0 else -abs(out[0])), False
+
+
+class _NanModel:
+    action_space = Box(0.5, 1.0)
+    state_dim = 1
+    step_kernel = staticmethod(_nan_below)
+
+    def step(self, state, action):
+        out = np.empty(1)
+        r, done = _nan_below(np.asarray(state, np.float64), float(action), out)
+        return out, r, done
+
+
+def test_a_compiled_model_returning_nan_is_caught_before_the_backup():
+    planner = SSPPlanner(_NanModel(), preset("ssp", depth=6, tau_max=2), seed=0)
+    planner.reset(np.zeros(1))
+    with pytest.raises(ModelError, match="non-finite reward or state"):
+        planner.improve(100)
+    edges = planner.root_edges()
+    assert all(math.isfinite(e.value) for e in edges)  # no NaN reached a value

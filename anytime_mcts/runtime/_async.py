@@ -16,6 +16,7 @@ import contextlib
 import math
 import multiprocessing
 import signal
+import warnings
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -50,8 +51,20 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 MissPolicy = Literal["hold", "noop"] | Callable[[Any], Any]
 
 
+def _last_line(text: str) -> str:
+    """The last line of a traceback: the exception and its message."""
+    lines = [line for line in text.strip().splitlines() if line.strip()]
+    return lines[-1].strip() if lines else ""
+
+
 class WorkerLost(AnytimeMCTSError):
-    """No worker could be started to continue the run."""
+    """No worker could be started to continue the run, or workers failed more often in one
+    episode than ``RuntimeConfig.max_restarts`` allows. ``worker_traceback`` is the last
+    failed worker's traceback (empty when it died without one, e.g. killed)."""
+
+    def __init__(self, message: str, worker_traceback: str = "") -> None:
+        super().__init__(message)
+        self.worker_traceback = worker_traceback
 
 
 class Interrupted(AnytimeMCTSError):
@@ -84,6 +97,8 @@ class RuntimeConfig:
             ``drift_scale``); None never cuts an edge.
         standby: Keep a warmed-up spare worker so that a lost worker is replaced at once.
         max_steps: Cut every episode after this many base steps.
+        max_restarts: Workers lost in one episode before the run fails with the last
+            worker's error (:class:`WorkerLost`); a lost worker is replaced up to this often.
     """
 
     clock: Literal["sim", "real"] = "real"
@@ -97,6 +112,7 @@ class RuntimeConfig:
     preempt: float | None = None
     standby: bool = True
     max_steps: int | None = None
+    max_restarts: int = 3
 
     def __post_init__(self) -> None:
         if self.clock not in ("sim", "real"):
@@ -111,6 +127,12 @@ class RuntimeConfig:
             raise ConfigError(f"period is {self.period}; allowed: > 0 seconds")
         if self.preempt is not None and not (math.isfinite(self.preempt) and self.preempt > 0):
             raise ConfigError(f"preempt is {self.preempt!r}; allowed: a number > 0, or None")
+        if not (isinstance(self.max_restarts, int) and self.max_restarts >= 0):
+            raise ConfigError(f"max_restarts is {self.max_restarts!r}; allowed: an integer >= 0")
+        if self.max_steps is not None and not (
+            isinstance(self.max_steps, int) and self.max_steps >= 1
+        ):
+            raise ConfigError(f"max_steps is {self.max_steps!r}; allowed: an integer >= 1, or None")
         if not (callable(self.miss_policy) or self.miss_policy in ("hold", "noop")):
             raise ConfigError(
                 f"miss_policy is {self.miss_policy!r}; allowed: hold, noop, a function"
@@ -123,6 +145,14 @@ class _WorkerProc:
     process: Any
     ready: Any  # set once the worker has built and compiled its planner
     wake: Any  # the worker sleeps on it; the plant posts it after each message
+    errors: Any  # receives the worker's traceback if it fails
+
+    def error(self) -> str:
+        """The worker's traceback, if it sent one before it died."""
+        with contextlib.suppress(EOFError, OSError):
+            if self.errors.poll():
+                return str(self.errors.recv())
+        return ""
 
 
 class Runtime:
@@ -148,6 +178,9 @@ class Runtime:
         self.period = config.period or plant.control_period
         self.margin = config.margin if config.margin is not None else 0.1 * self.period
         self.clock = RealClock(config.scale)
+        # Build the model and planner here once, so that a bad configuration is one error
+        # in this process rather than a traceback from every worker.
+        planner.build(plant.model_spec.build(), 0)
         start_state = plant.reset(0)
         _kind, blob = encode_state(start_state)
         self._state_cap = max(64, 2 * len(blob))
@@ -159,6 +192,7 @@ class Runtime:
         self.active: _WorkerProc | None = None
         self.spare: _WorkerProc | None = None
         self.restarts = 0
+        self._episode_restarts = 0
         self.episode_id = 0
         self.handoffs: list[float] = []  # simulated clock: worker publish to plant read (s)
         self._closed = False
@@ -190,36 +224,62 @@ class Runtime:
             drift=drift_of(self.plant, self.config.preempt),
         )
         ready, wake = self._ctx.Event(), self._ctx.Semaphore(0)
+        errors, errors_in = self._ctx.Pipe(duplex=False)
         proc = self._ctx.Process(
             target=worker_main,
-            args=(cfg, wake, self.to_plant, ready, self._warm_state),
+            args=(cfg, wake, self.to_plant, ready, self._warm_state, errors_in),
             name=f"anytime-mcts-worker-{wid}",
             daemon=True,
         )
         proc.start()
-        return _WorkerProc(wid, proc, ready, wake)
+        errors_in.close()
+        return _WorkerProc(wid, proc, ready, wake, errors)
 
     def _await_ready(self, w: _WorkerProc) -> None:
         """Wait while the worker builds its model and compiles its planner."""
         while not w.ready.wait(0.05):
             if not w.process.is_alive():
+                w.process.join(timeout=1.0)
+                tb = w.error()
                 raise WorkerLost(
                     f"worker {w.id} exited with code {w.process.exitcode} while starting"
+                    + (f": {_last_line(tb)}" if tb else ""),
+                    tb,
                 )
 
-    def _replace_worker(self) -> _WorkerProc:
-        """The active worker is gone: promote the spare (or start one) and order another."""
+    def _replace_worker(self, wait: bool = True) -> _WorkerProc:
+        """The active worker is gone: promote the spare (or start one) and order another,
+        unless this episode has lost ``max_restarts`` workers already. ``wait`` False (the
+        real clock, which must keep ticking) returns before the new worker is ready."""
         dead = self.active
         assert dead is not None
+        dead.process.join(timeout=1.0)
+        tb = dead.error()
         self.restarts += 1
+        self._episode_restarts += 1
         self.telemetry.event(
-            "worker_lost", worker=dead.id, exitcode=dead.process.exitcode, time=self.clock.now()
+            "worker_lost", worker=dead.id, exitcode=dead.process.exitcode,
+            error=_last_line(tb), time=self.clock.now(),
+        )  # fmt: skip
+        cause = f": {_last_line(tb)}" if tb else f" (exit code {dead.process.exitcode})"
+        if self._episode_restarts > self.config.max_restarts:
+            raise WorkerLost(
+                f"the worker failed {self._episode_restarts} times in one episode "
+                f"(max_restarts {self.config.max_restarts}); last{cause}",
+                tb,
+            )
+        warnings.warn(
+            f"worker {dead.id} failed{cause}; replaced ({self._episode_restarts} of at most "
+            f"{self.config.max_restarts} in this episode)",
+            RuntimeWarning,
+            stacklevel=2,
         )
         if self.spare is not None and self.spare.process.is_alive():
             new, self.spare = self.spare, None
         else:
             new = self._spawn()
-        self._await_ready(new)
+        if wait:
+            self._await_ready(new)
         self.active = new
         if self.config.standby:
             self.spare = self._spawn()
@@ -313,6 +373,7 @@ class Runtime:
         """Run one episode; the plant keeps running through worker faults."""
         real = self.config.clock == "real"
         self.episode_id += 1
+        self._episode_restarts = 0
         plant = self.plant
         # Ticks follow wall time, or the simulations: sims_per_step of them are one period.
         clock: RealClock | SimulatedClock = (
@@ -334,12 +395,19 @@ class Runtime:
         decisions, misses, corrections, preemptions, total = 1, 0, 0, 0, 0.0
         t_start = clock.now()
         k = 0
+        takeover = False  # a new worker is starting: it takes over once ready
         while True:
             lateness = await clock.sleep_until(t_start + k * self.period)
             if real:
                 if not self._alive():
-                    self._replace_worker()
+                    self._replace_worker(wait=False)
+                    takeover = True
+                if takeover and self.active is not None and self.active.ready.is_set():
                     self._control(CMD_TAKEOVER, seed, k)
+                    self.telemetry.event(
+                        "takeover", worker=self.active.id, step=k, time=self.clock.now()
+                    )
+                    takeover = False
                 r = self._newest_decision(edge_id)
                 # A decision starts at the end of the edge in force, or earlier when the
                 # worker cut the edge for it (it names the tick it is meant to start at).

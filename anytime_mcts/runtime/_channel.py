@@ -3,7 +3,8 @@
 Writer: bump the sequence to odd, write the fields, bump it to even. Reader: read the
 sequence, copy the fields, read the sequence again; a torn read (odd, or changed) is retried.
 This relies on x86-64 keeping stores in order (total store order), as CPython and NumPy
-write them one after the other. No pickling on the hot path: fields are packed with
+write them one after the other: other machines are refused (``SUPPORTED_MACHINES``; run
+them with the simulated clock inline). No pickling on the hot path: fields are packed with
 ``struct`` and states are raw bytes.
 
 One owner (the plant side) creates and unlinks the segment; workers attach and never unlink.
@@ -12,6 +13,7 @@ One owner (the plant side) creates and unlinks the segment; workers attach and n
 from __future__ import annotations
 
 import contextlib
+import platform
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -31,6 +33,8 @@ CMD_TAKEOVER = 3  # a new worker continues the episode from the newest observati
 REPLY_DECISION = 1
 REPLY_CONTINUE = 2  # simulated clock: the edge goes on
 REPLY_HOLD = 3  # simulated clock: the decision is missed, hold one more step
+
+SUPPORTED_MACHINES = ("x86_64", "amd64")  # platform.machine(), lower case
 
 STATE_VECTOR = 1  # float64 vector
 STATE_BYTES = 2  # opaque bytes (an emulator state)
@@ -88,6 +92,8 @@ class Control:
 class _Slot:
     """One message behind a sequence word: [seq u64][blob length u64][fields][blob]."""
 
+    SPIN = 200_000  # reads of an odd sequence word before giving up (a few milliseconds)
+
     def __init__(self, buf: memoryview, offset: int, fields: struct.Struct, blob_cap: int):
         self._buf = buf
         self._seq = np.ndarray((2,), np.uint64, buffer=buf, offset=offset)
@@ -108,16 +114,22 @@ class _Slot:
     def write(self, values: tuple[Any, ...], blob: bytes = b"") -> None:
         if len(blob) > self._cap:
             raise ModelError(f"a state of {len(blob)} bytes exceeds the channel's {self._cap}")
-        s = self._seq[0]
-        self._seq[0] = s + np.uint64(1)
+        s = int(self._seq[0])
+        # Odd while writing. A writer that died mid-write left the word odd: the next one
+        # goes on from the following odd value, so that readers never take its half-written
+        # message for a finished one.
+        writing = s + 1 if s % 2 == 0 else s + 2
+        self._seq[0] = np.uint64(writing)
         self._fields.pack_into(self._buf, self._f_off, *values)
         self._buf[self._b_off : self._b_off + len(blob)] = blob
         self._seq[1] = len(blob)
-        self._seq[0] = s + np.uint64(2)
+        self._seq[0] = np.uint64(writing + 1)
 
     def read(self) -> tuple[int, tuple[Any, ...], bytes]:
-        """(sequence, fields, blob), never torn."""
-        while True:
+        """(sequence, fields, blob), never torn. A message that stays half-written for
+        ``SPIN`` tries (its writer died mid-write) reads as no message: sequence 0 and zero
+        fields, which match no episode."""
+        for _ in range(self.SPIN):
             s1 = int(self._seq[0])
             if s1 & 1:
                 continue
@@ -126,6 +138,7 @@ class _Slot:
             blob = bytes(self._buf[self._b_off : self._b_off + min(n, self._cap)])
             if int(self._seq[0]) == s1:
                 return s1, values, blob
+        return 0, self._fields.unpack(bytes(self._fields.size)), b""
 
 
 def encode_state(state: Any) -> tuple[int, bytes]:
@@ -176,6 +189,13 @@ class Channel:
 
     @classmethod
     def create(cls, state_cap: int) -> Channel:
+        machine = platform.machine()
+        if machine.lower() not in SUPPORTED_MACHINES:
+            raise ConfigError(
+                f"the shared-memory channel needs x86-64's store order; this machine is "
+                f"{machine!r} (allowed: {', '.join(SUPPORTED_MACHINES)}); run the simulated "
+                "clock with --mode inline instead"
+            )
         if state_cap < 8:
             raise ConfigError(f"state capacity is {state_cap} bytes; allowed: >= 8")
         shm = shared_memory.SharedMemory(create=True, size=cls.size(state_cap))
@@ -223,10 +243,29 @@ class Channel:
         self.ring[o.step % self.RING].write(values, blob)
 
     def read_observation(self, episode: int, step: int) -> Observation | None:
-        """The observation of ``step`` in ``episode`` if it is in the ring, else None."""
+        """The observation of ``step`` in ``episode``; None while it is not written yet.
+
+        A reader more than ``RING`` steps behind finds its step overwritten: it gets the
+        newest observation of the episode instead (its ``step`` is larger than asked for),
+        so that it catches up rather than waiting for a step that is gone."""
         seq, v, blob = self.ring[step % self.RING].read()
-        if seq == 0 or v[0] != episode or v[1] != step:
+        if seq == 0 or v[0] != episode or v[1] < step:
             return None
+        if v[1] > step:
+            return self._newest(episode)
+        return Observation(
+            v[0], v[1], v[2], v[3], bool(v[4]), v[5], v[6], v[7], decode_state(v[8], blob)
+        )
+
+    def _newest(self, episode: int) -> Observation | None:
+        best = None
+        for slot in self.ring:
+            seq, v, blob = slot.read()
+            if seq != 0 and v[0] == episode and (best is None or v[1] > best[0][1]):
+                best = (v, blob)
+        if best is None:
+            return None
+        v, blob = best
         return Observation(
             v[0], v[1], v[2], v[3], bool(v[4]), v[5], v[6], v[7], decode_state(v[8], blob)
         )

@@ -11,6 +11,8 @@ next tick, searched from the observed state).
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import math
 import os
 import signal
@@ -223,11 +225,24 @@ class Worker:
         sims = 0
 
         while True:
+            if not self.alive():
+                raise SystemExit(0)  # the plant's process is gone
             reroot = preempt = False
             while True:  # every new observation, in order
                 obs = self._observation(ctl, last.step + 1, wait=False)
                 if obs is None:
                     break
+                if obs.step != last.step + 1:  # this worker fell behind the ring: catch up
+                    watch = EdgeWatch(model, cfg.tolerance, cfg.drift, at=obs.state)
+                    watched, edge_start = obs.edge_id, obs.step
+                    reroot = True
+                    self.corrections += 1
+                    exec_action, exec_end, last = obs.applied_action, obs.edge_end, obs
+                    if pending is not None and obs.edge_id == pending[0]:
+                        pending = None
+                    if obs.done:
+                        return
+                    continue
                 if obs.edge_id != watched:  # an edge began with the step that led here
                     watch.start(last.state, obs.applied_action)
                     watched, edge_start = obs.edge_id, last.step
@@ -293,12 +308,30 @@ class Worker:
                 sims += planner.improve(1)
 
 
+def _die_with_parent() -> None:
+    """Linux: have the kernel send SIGTERM to this process when its parent dies, however it
+    dies (the search loops also check the parent, the portable fallback)."""
+    if not sys.platform.startswith("linux"):
+        return
+    parent = os.getppid()
+    with contextlib.suppress(OSError, AttributeError):
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    if os.getppid() != parent:  # the parent died before the call took effect
+        raise SystemExit(0)
+
+
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
 def worker_main(
-    cfg: WorkerConfig, to_worker: Any, to_plant: Any, ready: Any, warm_state: Any
+    cfg: WorkerConfig, to_worker: Any, to_plant: Any, ready: Any, warm_state: Any, errors: Any
 ) -> None:
     """Entry point of a worker process: build, warm up (compile) on ``warm_state``, signal
-    ``ready``, then serve control messages until told to stop."""
+    ``ready``, then serve control messages until told to stop. A failure's traceback goes
+    to the plant's process through ``errors``."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the plant's process stops the workers
+    _die_with_parent()
     worker = None
     try:
         worker = Worker(cfg, to_worker, to_plant)
@@ -310,7 +343,10 @@ def worker_main(
     except (KeyboardInterrupt, SystemExit):
         pass
     except BaseException:
-        traceback.print_exc(file=sys.stderr)
+        try:
+            errors.send(traceback.format_exc())
+        except OSError:  # the plant's process is gone
+            traceback.print_exc(file=sys.stderr)
         raise SystemExit(1) from None
     finally:
         if worker is not None:
