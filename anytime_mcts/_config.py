@@ -61,6 +61,10 @@ class SSPConfig:
             each with a subtree of its own, so the search values what it can still do after
             the noise has acted, and a long open-loop hold is charged for what it cannot.
         state_widening_alpha: Exponent of state widening, in (0, 1].
+        max_tree_bytes: The most memory the tree's arrays may take (bytes). A full tree
+            adds no node: simulations go on from the leaves it has (``Decision.tree_full``)
+            until advancing the root frees room. The default, 256 MiB, is about 250,000
+            nodes for Pendulum-v1.
         backup: What an edge's value is, for UCB1, HOO, pruning and the decision:
             ``"mean"``: the mean return of the simulations through it (the paper's).
             ``"max"``: the best return through it. With a deterministic model every
@@ -96,6 +100,7 @@ class SSPConfig:
     state_widening_k: float = 1.0
     state_widening_alpha: float = 0.5
     backup: Backup = "auto"
+    max_tree_bytes: int = 256 * 2**20
 
     def __post_init__(self) -> None:
         need = functools.partial(require, self)
@@ -134,6 +139,11 @@ class SSPConfig:
         need(0.0 < self.state_widening_alpha <= 1.0, "state_widening_alpha", "0 < alpha <= 1")
         need(
             self.backup in ("auto", "mean", "max", "bellman"), "backup", "auto, mean, max, bellman"
+        )
+        need(
+            isinstance(self.max_tree_bytes, int) and self.max_tree_bytes >= 2**20,
+            "max_tree_bytes",
+            "an integer >= 1048576 (1 MiB)",
         )
 
     def replace(self, **changes: Any) -> SSPConfig:

@@ -85,6 +85,9 @@ class Decision:
         tree_nodes: Nodes in the tree.
         node: The edge's node in the tree as it was decided (``advance`` follows it, so
             two edges with the same action and tau are told apart).
+        tree_bytes: Memory held by the tree's arrays.
+        tree_full: The tree reached ``SSPConfig.max_tree_bytes`` during this search and
+            stopped adding nodes.
     """
 
     action: float | int
@@ -96,6 +99,8 @@ class Decision:
     children: int
     tree_nodes: int
     node: int = -1
+    tree_bytes: int = 0
+    tree_full: bool = False
 
 
 class SSPPlanner:
@@ -148,6 +153,13 @@ class SSPPlanner:
         # A simulation adds at most one node and, in that node's parent, one HOO root
         # (with one cell per discrete action) and one split (at most four cells).
         self._cells_per_sim = 1 + n_actions + 4
+        per_node = 8 * (
+            T.NODE_INT_FIELDS + T.NODE_FLOAT_FIELDS + child_cap + (self._state_dim or 1)
+        )
+        per_cells = self._cells_per_sim * 8 * (T.CELL_INT_FIELDS + T.CELL_FLOAT_FIELDS + 1)
+        self._max_nodes = max(config.max_tree_bytes // (per_node + per_cells), 64)
+        self._max_cells = self._max_nodes * self._cells_per_sim
+        self._no_room_at_root = 0  # the tree's M_NO_ROOM when the root was last set
         self._rng = new_rng(seed)
         self._checks_left = 64  # expansions whose input state is checked for mutation
         self._work = np.zeros(self._state_dim or 1)
@@ -172,6 +184,7 @@ class SSPPlanner:
             )
         T.set_root(self._tree, state)
         self._sims_since_root = 0
+        self._no_room_at_root = int(self._require_tree().meta_i[T.M_NO_ROOM])
 
     def correct(self, state: Any) -> None:
         """The plant is not where the tree predicted: search from ``state`` (a rebuild that
@@ -183,6 +196,7 @@ class SSPPlanner:
             return
         T.set_root(tree, state, keep_plan=True)
         self._sims_since_root = 0
+        self._no_room_at_root = int(self._require_tree().meta_i[T.M_NO_ROOM])
 
     def improve(self, simulations: int | None = None, budget: Budget | None = None) -> int:
         """Run up to ``simulations`` simulations, stopping early when ``budget`` is exhausted.
@@ -197,7 +211,7 @@ class SSPPlanner:
             if budget is not None and budget.exhausted(done):
                 break
             n = int(min(self._chunk, limit - done))
-            T.ensure_capacity(tree, n, n * self._cells_per_sim)
+            T.ensure_capacity(tree, n, n * self._cells_per_sim, self._max_nodes, self._max_cells)
             if self._kernel is not None:
                 self._simulate_compiled(tree, n)
             else:
@@ -223,10 +237,13 @@ class SSPPlanner:
         """Allocate room for ``simulations`` more simulations now, so that a search against a
         deadline does not stop to grow its arrays."""
         tree = self._require_tree()
-        T.ensure_capacity(tree, simulations, simulations * self._cells_per_sim)
+        T.ensure_capacity(
+            tree, simulations, simulations * self._cells_per_sim, self._max_nodes, self._max_cells
+        )
 
     def decide(self) -> Decision:
-        """The root's most visited edge (ties: the larger mean return)."""
+        """The root edge to take: with ``backup`` "max" the best one (ties: the longest
+        hold, then the most visited); otherwise the most visited (ties: the larger value)."""
         tree = self._require_tree()
         child = self._best_child(tree)
         ni, nf = tree.node_i, tree.node_f
@@ -240,6 +257,8 @@ class SSPPlanner:
             children=int(ni[tree.root, T.N_CHILDREN]),
             tree_nodes=tree.num_nodes,
             node=child,
+            tree_bytes=T.tree_bytes(tree),
+            tree_full=int(tree.meta_i[T.M_NO_ROOM]) > self._no_room_at_root,
         )
 
     def advance(self, decision: Decision, observed_state: Any = None) -> bool:
@@ -263,6 +282,7 @@ class SSPPlanner:
                 tree.states[child] = observed_state
         T.compact(tree, child)
         self._sims_since_root = 0
+        self._no_room_at_root = int(self._require_tree().meta_i[T.M_NO_ROOM])
         return True
 
     def predicted_state(self, decision: Decision) -> Any:

@@ -7,6 +7,10 @@ actions instead, as the paper's rollouts do). Every leaf is then valued by the s
 continuation, whatever the hold of the edges above it, so a long hold is not favoured for
 leaving less of a random rollout below it.
 
+A stochastic model (``action_noise`` > 0) adds state widening (:func:`widen_state`), fresh
+rewards for every path edge (:func:`_fresh_rewards`) and Bellman backups; see
+``SSPConfig.backup`` and ``SSPConfig.state_widening_k``.
+
 The same kernels serve two drivers: :func:`simulate_compiled` runs whole simulations in
 compiled code for models that provide a numba step kernel, and the planner's Python driver
 calls :func:`descend` and :func:`backup` around a plain-Python model.
@@ -24,6 +28,8 @@ from ._tree import (
     BACKUP_MAX,
     C_EDGE,
     C_X_RAW,
+    M_CELLS,
+    M_NO_ROOM,
     M_NODES,
     M_PLAN_LEN,
     M_ROOT,
@@ -224,8 +230,13 @@ def descend(
     node = root
     path[0] = root
     length = 1
+    # A full tree (SSPConfig.max_tree_bytes) adds no node: simulations still run, from
+    # the leaves there are.
+    room = has_room(node_i, cell_i, meta_i, params_i)
+    if not room:
+        meta_i[M_NO_ROOM] += 1
     while node_i[node, N_TERMINAL] == 0 and node_i[node, N_TIME] < horizon:
-        if widening_allows(node, node_i, params_f, params_i):
+        if room and widening_allows(node, node_i, params_f, params_i):
             child = expand(
                 node,
                 node_i,
@@ -249,7 +260,7 @@ def descend(
         edge = ucb1_select(node, node_i, node_f, kids, meta_f, params_f)
         node = edge
         if params_f[P_STATE_K] > 0.0:
-            node, new = widen_state(edge, node_i, node_f, meta_i, params_f, rng)
+            node, new = widen_state(edge, node_i, node_f, meta_i, params_f, rng, room)
             if new:
                 path[length] = node
                 return length + 1, True
@@ -259,7 +270,14 @@ def descend(
 
 
 @numba.njit(cache=True, nogil=True)
-def widen_state(edge, node_i, node_f, meta_i, params_f, rng):
+def has_room(node_i, cell_i, meta_i, params_i):
+    """Room for one more node and the HOO cells one expansion may add."""
+    cells = 5 + params_i[Q_N_ACTIONS]
+    return meta_i[M_NODES] < node_i.shape[0] and meta_i[M_CELLS] + cells <= cell_i.shape[0]
+
+
+@numba.njit(cache=True, nogil=True)
+def widen_state(edge, node_i, node_f, meta_i, params_f, rng, room):
     """State progressive widening (MCTS.jl's DPW) for a stochastic model: the edge's visit N
     allows ceil(k * N**alpha) sampled outcomes; below that a new outcome node is added (its
     state still to be sampled), else one of the outcomes is drawn uniformly.
@@ -268,7 +286,7 @@ def widen_state(edge, node_i, node_f, meta_i, params_f, rng):
     """
     n_out = node_i[edge, N_OUTCOMES]
     visits = max(node_i[edge, N_VISITS], 1)
-    if n_out < math.ceil(params_f[P_STATE_K] * visits ** params_f[P_STATE_ALPHA]):
+    if room and n_out < math.ceil(params_f[P_STATE_K] * visits ** params_f[P_STATE_ALPHA]):
         node = meta_i[M_NODES]
         meta_i[M_NODES] = node + 1
         parent = node_i[edge, N_PARENT]

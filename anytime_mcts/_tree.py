@@ -72,7 +72,8 @@ M_CELLS = 1  # cells allocated
 M_ROOT = 2  # root node id
 M_STEPS = 3  # model steps taken by simulations (count, never reset)
 M_PLAN_LEN = 4  # base steps of ``plan`` that hold actions (0: no incumbent plan yet)
-META_INT_FIELDS = 5
+M_NO_ROOM = 5  # simulations that found the tree full and added no node (count, never reset)
+META_INT_FIELDS = 6
 MF_Q_MIN = 0  # smallest return backed up (reward units)
 MF_Q_MAX = 1  # largest return backed up (reward units)
 MF_PLAN_VALUE = 2  # return of the incumbent plan from the root (-inf: not yet measured)
@@ -189,12 +190,15 @@ def set_root(tree: Tree, state: Any, keep_plan: bool = False) -> None:
     tree.states[0] = state
 
 
-def ensure_capacity(tree: Tree, nodes: int, cells: int) -> None:
-    """Grow the arrays (doubling) so that ``nodes`` more nodes and ``cells`` more cells fit."""
-    need_n = tree.num_nodes + nodes
+def ensure_capacity(
+    tree: Tree, nodes: int, cells: int, max_nodes: int = 1 << 62, max_cells: int = 1 << 62
+) -> None:
+    """Grow the arrays (doubling) so that ``nodes`` more nodes and ``cells`` more cells fit,
+    never past ``max_nodes`` and ``max_cells`` rows (the search stops adding nodes there)."""
+    need_n = min(tree.num_nodes + nodes, max_nodes)
     cap_n = tree.node_i.shape[0]
     if need_n > cap_n:
-        new = max(need_n, 2 * cap_n)
+        new = min(max(need_n, 2 * cap_n), max_nodes)
         tree.node_i = _grow(tree.node_i, new, 0)
         tree.node_f = _grow(tree.node_f, new, 0.0)
         tree.kids = _grow(tree.kids, new, NO_NODE)
@@ -202,10 +206,10 @@ def ensure_capacity(tree: Tree, nodes: int, cells: int) -> None:
             tree.states.extend([None] * (new - cap_n))
         else:
             tree.states = _grow(tree.states, new, 0.0)
-    need_c = tree.num_cells + cells
+    need_c = min(tree.num_cells + cells, max_cells)
     cap_c = tree.cell_i.shape[0]
     if need_c > cap_c:
-        new = max(need_c, 2 * cap_c)
+        new = min(max(need_c, 2 * cap_c), max_cells)
         tree.cell_i = _grow(tree.cell_i, new, 0)
         tree.cell_f = _grow(tree.cell_f, new, 0.0)
         tree.scratch = np.zeros(new, np.int64)
@@ -308,3 +312,10 @@ def compact(tree: Tree, new_root: int) -> None:
     else:
         tree.states[:kn] = tree.states[keep_n]
     tree.meta_i[M_NODES], tree.meta_i[M_CELLS], tree.meta_i[M_ROOT] = kn, kc, 0
+
+
+def tree_bytes(tree: Tree) -> int:
+    """Bytes held by the tree's arrays (states in a Python list count as pointers)."""
+    arrays = (tree.node_i, tree.node_f, tree.kids, tree.cell_i, tree.cell_f, tree.scratch)
+    states = tree.states.nbytes if isinstance(tree.states, np.ndarray) else 8 * len(tree.states)
+    return int(sum(a.nbytes for a in arrays) + states)

@@ -26,6 +26,7 @@ from .runtime import (
     drift_of,
     planner_spec,
     run_episode_inline,
+    stop_on_signals,
 )
 
 PLANNERS = (*sorted(PRESETS), "ps")
@@ -149,11 +150,13 @@ def cmd_run(args: argparse.Namespace) -> int:
             if args.telemetry:
                 stream = stack.enter_context(_open_telemetry(args.telemetry))
             runtime = stack.enter_context(Runtime(plant, planner_spec(cfg), rcfg, stream))
-            for k in range(args.episodes):
-                (ep,) = runtime.run(1, args.seed + k)
-                episodes.append(ep)
-                report(k, ep)
-            runtime.telemetry.summary(**_summary(episodes))
+            try:
+                for k in range(args.episodes):
+                    (ep,) = runtime.run(1, args.seed + k)
+                    episodes.append(ep)
+                    report(k, ep)
+            finally:  # a stopped run too: what it finished
+                runtime.telemetry.summary(episodes=len(episodes), **_summary(episodes))
     plant.close()
     out = {
         "plant": args.plant,
@@ -183,8 +186,8 @@ def _open_telemetry(path: str) -> IO[str]:
 def _summary(episodes: list[EpisodeResult]) -> dict[str, Any]:
     returns = [e.ret for e in episodes]
     return {
-        "mean_return": statistics.fmean(returns),
-        "ci95": ci95(returns),
+        "mean_return": statistics.fmean(returns) if returns else math.nan,
+        "ci95": ci95(returns) if returns else math.nan,
         "misses": sum(e.misses for e in episodes),
         "corrections": sum(e.corrections for e in episodes),
         "preemptions": sum(e.preemptions for e in episodes),
@@ -479,7 +482,8 @@ def main(argv: list[str] | None = None) -> int:
     if argv is None:  # the console script: warnings as one line each, no source excerpt
         warnings.showwarning = _show_warning
     try:
-        code: int = args.func(args)
+        with stop_on_signals():  # also while starting: one line, nothing left behind
+            code: int = args.func(args)
     except Interrupted as err:
         print(f"anytime-mcts: {err}", file=sys.stderr)
         return 128 + err.signum

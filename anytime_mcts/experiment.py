@@ -13,6 +13,7 @@ import json
 import math
 import os
 import pathlib
+import signal
 import statistics
 from collections import defaultdict
 from collections.abc import Callable, Iterable
@@ -23,7 +24,7 @@ from typing import Any
 from clocks import RealClock
 
 from ._errors import ConfigError
-from .runtime import ci95, planner_spec, run_episode_inline
+from .runtime import Interrupted, ci95, planner_spec, run_episode_inline, stop_on_signals
 
 COLUMNS = [
     "experiment",
@@ -382,24 +383,49 @@ def run_local(
     on_result: Callable[[dict[str, Any]], None],
     on_progress: Callable[[tuple[Any, int, int]], None],
 ) -> None:
-    """Cells on a pool of ``workers`` spawned processes."""
+    """Cells on a pool of ``workers`` spawned processes. The pool's processes ignore
+    SIGINT (the sweep's process stops them), die with the sweep's process, and are
+    terminated at once when the sweep stops early."""
     import multiprocessing
     import queue
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     ctx = multiprocessing.get_context("spawn")
-    with ctx.Manager() as manager, ProcessPoolExecutor(workers, mp_context=ctx) as pool:
-        progress = manager.Queue()
-        pending = {pool.submit(run_cell, c, progress) for c in cells}
+    progress = ctx.Queue()
+    pool = ctx.Pool(workers, initializer=_pool_worker, initargs=(progress,))
+    try:
+        pending = [pool.apply_async(_run_pooled, (c,)) for c in cells]
         while pending:
-            finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+            pending[0].wait(0.2)
             while True:
                 try:
                     on_progress(progress.get_nowait())
                 except queue.Empty:
                     break
-            for fut in finished:
-                on_result(fut.result())
+            for res in [r for r in pending if r.ready()]:
+                pending.remove(res)
+                on_result(res.get())
+        pool.close()
+    finally:
+        pool.terminate()
+        pool.join()
+        progress.close()
+        progress.join_thread()
+
+
+_PROGRESS: Any = None  # a pool process's progress queue
+
+
+def _pool_worker(progress: Any) -> None:
+    global _PROGRESS
+    from .runtime._worker import _die_with_parent
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent()
+    _PROGRESS = progress
+
+
+def _run_pooled(cell: Cell) -> dict[str, Any]:
+    return run_cell(cell, _PROGRESS)
 
 
 def run_ray(
@@ -493,15 +519,22 @@ def sweep(
             rows.append(row)
             bar.advance(overall)
 
-        if todo:
-            if executor == "ray":
-                run_ray(todo, ray_address, on_result, on_progress)
-            elif executor == "local":
-                run_local(todo, workers or os.cpu_count() or 1, on_result, on_progress)
-            else:
-                raise ConfigError(f"executor is {executor!r}; allowed: local, ray")
-        for c in real:
-            on_result(run_cell(c))
+        if executor not in ("local", "ray"):
+            raise ConfigError(f"executor is {executor!r}; allowed: local, ray")
+        with stop_on_signals():
+            try:
+                if todo and executor == "ray":
+                    run_ray(todo, ray_address, on_result, on_progress)
+                elif todo:
+                    run_local(todo, workers or os.cpu_count() or 1, on_result, on_progress)
+                for c in real:
+                    on_result(run_cell(c))
+            except Interrupted as stop:
+                stop.args = (
+                    f"{stop.args[0]}; {len(rows)} finished cells kept in {results.path} "
+                    "(run the same command again to go on)",
+                )
+                raise
     report(experiment, spec, preset_name, rows, out)
     return rows
 

@@ -46,17 +46,23 @@ def _peak_step(state, action, out):
     return -((action - 0.3) ** 2), False
 
 
-class PeakModel:
-    """A compiled box model whose best action is a = 0.3 at every step."""
+class _KernelModel:
+    """A compiled box model on [-1, 1] with a 1-D state; ``step`` calls the kernel."""
 
     action_space = Box(-1.0, 1.0)
     state_dim = 1
-    step_kernel = staticmethod(_peak_step)
+    step_kernel: Any
 
     def step(self, state: Any, action: float) -> tuple[np.ndarray, float, bool]:
         out = np.empty(1)
-        r, done = _peak_step(np.asarray(state, np.float64), float(action), out)
+        r, done = self.step_kernel(np.asarray(state, np.float64), float(action), out)
         return out, float(r), bool(done)
+
+
+class PeakModel(_KernelModel):
+    """A compiled box model whose best action is a = 0.3 at every step."""
+
+    step_kernel = staticmethod(_peak_step)
 
 
 @pytest.fixture
@@ -77,20 +83,13 @@ def _dead_zone_step(state, action, out):
     return -abs(x), False
 
 
-class DeadZoneModel:
+class DeadZoneModel(_KernelModel):
     """Stay at x = 0, where any action within 0.3 of zero keeps x still (compiled; reward
     -|x| per step). Without noise, holding such an action for the whole horizon is optimal;
     with noise on the action, x wanders off during a long open-loop hold, and only a
     search that re-decides at the states the noise reaches can steer it back."""
 
-    action_space = Box(-1.0, 1.0)
-    state_dim = 1
     step_kernel = staticmethod(_dead_zone_step)
-
-    def step(self, state: Any, action: float) -> tuple[np.ndarray, float, bool]:
-        out = np.empty(1)
-        r, done = _dead_zone_step(np.asarray(state, np.float64), float(action), out)
-        return out, float(r), bool(done)
 
 
 class DeadZoneModelPython:

@@ -6,6 +6,13 @@ import contextlib
 import csv
 import io
 import json
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
 
 from anytime_mcts.cli import main
 from anytime_mcts.experiment import ResultsFile, comparable, preset, sweep
@@ -83,3 +90,44 @@ def test_robustness_smoke_covers_both_clocks_every_planner_and_resumes(tmp_path)
     with contextlib.redirect_stdout(out):
         assert main(["bench", "robustness", "--out", str(tmp_path), "--json"]) == 0
     assert json.loads(out.getvalue())["rows"] == json.loads(json.dumps(table))
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
+def test_a_signal_stops_a_sweep_keeps_its_rows_and_leaves_nothing_running(tmp_path, sig):
+    import psutil
+
+    before = _shm_names()
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "anytime_mcts.cli", "experiment", "robustness", "--preset",
+         "smoke", "--out", str(out), "--workers", "2", "--quiet", "--clock", "sim"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    csv_path = out / "robustness.csv"
+    end = time.monotonic() + 120
+    while time.monotonic() < end:
+        if csv_path.exists() and len(csv_path.read_text().splitlines()) >= 3:
+            break
+        time.sleep(0.05)
+    children = psutil.Process(proc.pid).children(recursive=True)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 128 + sig, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(
+        f"anytime-mcts: stopped by {signal.Signals(sig).name}; "
+    ), err
+    kept = len(ResultsFile(csv_path).done())
+    assert kept >= 2 and f"{kept} finished cells kept in {csv_path}" in lines[0]
+    _, alive = psutil.wait_procs(children, timeout=5.0)
+    assert not [p for p in alive if p.status() != psutil.STATUS_ZOMBIE]
+    assert _shm_names() <= before
+    # Resuming finishes the sweep without recomputing what was kept.
+    rows = sweep("robustness", "smoke", out, workers=2, show_progress=False, clocks=("sim",))
+    assert len(ResultsFile(csv_path).done()) == len(rows) > kept
+
+
+def _shm_names() -> set[str]:
+    return {
+        p.name for p in pathlib.Path("/dev/shm").iterdir() if p.name.startswith(("psm_", "sem.mp-"))
+    }

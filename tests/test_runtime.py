@@ -284,7 +284,28 @@ def test_a_signal_stops_the_run_within_a_second_and_releases_everything(tmp_path
     assert proc.returncode == 128 + sig
     assert _shm_names() <= before
     lines = tel.read_text().splitlines()
-    assert json.loads(lines[-1]) == {"event": "stopped", "signal": signal.Signals(sig).name}
+    assert json.loads(lines[-2]) == {"event": "stopped", "signal": signal.Signals(sig).name}
+    assert json.loads(lines[-1])["summary"]["episodes"] >= 0  # written when stopped too
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
+def test_a_signal_while_starting_is_one_line_and_leaves_nothing(tmp_path, sig):
+    import psutil
+
+    before = _shm_names()
+    proc = _cli("run", "--plant", "Pendulum-v1", "--clock", "real", "--max-steps", "5")
+    # Wait for the workers to be spawned (they compile for a few seconds before ready).
+    end = time.monotonic() + 60
+    while time.monotonic() < end and len(psutil.Process(proc.pid).children()) < 2:
+        time.sleep(0.02)
+    children = psutil.Process(proc.pid).children(recursive=True)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 128 + sig
+    assert err.strip().splitlines() == [f"anytime-mcts: stopped by {signal.Signals(sig).name}"]
+    _, alive = psutil.wait_procs(children, timeout=5.0)
+    assert not [p for p in alive if _status(p) not in (psutil.STATUS_ZOMBIE, None)]
+    assert _shm_names() <= before
 
 
 def test_seqlock_readers_never_see_a_torn_message():

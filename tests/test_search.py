@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numba
@@ -286,3 +287,57 @@ def test_a_compiled_model_returning_nan_is_caught_before_the_backup():
         planner.improve(100)
     edges = planner.root_edges()
     assert all(math.isfinite(e.value) for e in edges)  # no NaN reached a value
+
+
+def test_advance_follows_the_decided_node_among_equal_edges():
+    # PW draws actions at random: its two root edges (the cap for two actions and tau 1)
+    # are often the same action.
+    for seed in range(20):
+        planner = SSPPlanner(HoldModel(3), preset("pw", depth=6), seed=seed)
+        planner.reset(0)
+        planner.improve(40)
+        tree = planner._tree
+        ni, nf = tree.node_i, tree.node_f
+        kids = [int(c) for c in tree.kids[0, : ni[0, T.N_CHILDREN]]]
+        same = [c for c in kids if nf[c, T.N_ACTION] == nf[kids[-1], T.N_ACTION]]
+        if len(same) >= 2 and ni[same[0], T.N_STATE_VISITS] != ni[same[-1], T.N_STATE_VISITS]:
+            break
+    else:
+        raise AssertionError("no seed gave two root edges with the same action")
+    chosen = same[-1]  # not the first match a search by (action, tau) would find
+    visits = int(ni[chosen, T.N_STATE_VISITS])
+    d = dataclasses.replace(
+        planner.decide(), action=int(nf[chosen, T.N_ACTION]), tau=1, node=chosen
+    )
+    planner.advance(d)
+    assert int(planner._tree.node_i[0, T.N_STATE_VISITS]) == visits
+    copy = planner.root_state
+    assert copy == planner.root_state  # an int state; vectors are copies (below)
+
+
+def test_state_accessors_return_copies(peak_model):
+    planner = SSPPlanner(peak_model, preset("ssp", depth=5, tau_max=3), seed=0)
+    planner.reset(np.zeros(1))
+    planner.improve(50)
+    d = planner.decide()
+    predicted = planner.predicted_state(d)
+    predicted[0] = 99.0
+    assert planner.predicted_state(d)[0] != 99.0
+    root = planner.root_state
+    planner.advance(d)  # compaction moves rows
+    assert root[0] == 0.0
+
+
+def test_the_tree_stops_growing_at_its_memory_cap_and_keeps_searching(peak_model):
+    cfg = preset("ssp", depth=20, tau_max=3, max_tree_bytes=2**20)
+    planner = SSPPlanner(peak_model, cfg, seed=0)
+    planner.reset(np.zeros(1))
+    assert planner.improve(20_000) == 20_000
+    d = planner.decide()
+    assert d.tree_full and d.tree_bytes <= 2**20
+    assert d.tree_nodes < 20_000 and abs(d.action - 0.3) < 0.15
+    planner.advance(d)  # compaction frees room: the next search grows again
+    planner.improve(10)
+    assert not planner.decide().tree_full or planner._tree.num_nodes < d.tree_nodes
+    with pytest.raises(ConfigError, match=r"max_tree_bytes is 1000; allowed: an integer >= "):
+        preset("ssp", max_tree_bytes=1000)

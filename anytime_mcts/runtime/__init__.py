@@ -1,7 +1,7 @@
 """The runtime around a planner: plants, episodes inline, and the asynchronous plant loop
 with a planner worker process over shared memory."""
 
-from ._async import Interrupted, Runtime, RuntimeConfig, WorkerLost
+from ._async import Interrupted, Runtime, RuntimeConfig, WorkerLost, stop_on_signals
 from ._inline import EpisodeResult, PlannerFactory, ci95, run_episode_inline
 from ._plant import ModelSpec, Plant, StepResult
 from ._protocol import AnytimePlanner, DecisionLike, HoldLimited, PlannerSpec, planner_spec
@@ -29,4 +29,5 @@ __all__ = [
     "drift_of",
     "planner_spec",
     "run_episode_inline",
+    "stop_on_signals",
 ]

@@ -16,9 +16,10 @@ import contextlib
 import math
 import multiprocessing
 import signal
+import threading
 import warnings
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import IO, Any, Literal
 
@@ -49,6 +50,26 @@ from ._worker import ALL_WORKERS, WorkerConfig, worker_main
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 MissPolicy = Literal["hold", "noop"] | Callable[[Any], Any]
+
+
+@contextlib.contextmanager
+def stop_on_signals() -> Iterator[None]:
+    """While inside: SIGINT, SIGTERM and SIGHUP raise :class:`Interrupted` in the main
+    thread (a setup step, a sweep between cells), so that whatever is running unwinds and
+    releases what it holds. :meth:`Runtime.run` has its own handlers and restores these."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum: int, frame: Any) -> None:
+        raise Interrupted(signum)
+
+    previous = {sig: signal.signal(sig, stop) for sig in STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def _last_line(text: str) -> str:
@@ -490,6 +511,7 @@ class Runtime:
         """
 
         caught: list[int] = []
+        previous = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
 
         async def main() -> list[EpisodeResult]:
             loop = asyncio.get_running_loop()
@@ -507,6 +529,8 @@ class Runtime:
             finally:
                 for sig in STOP_SIGNALS:
                     loop.remove_signal_handler(sig)
+                    # The caller's handlers again (asyncio would leave the defaults).
+                    signal.signal(sig, previous[sig])
 
         try:
             if self.config.loop == "uvloop":
