@@ -14,6 +14,20 @@ Proposal = Literal["hoo", "uniform", "untried"]
 Backup = Literal["auto", "mean", "max", "bellman"]
 
 
+def integer(value: Any, low: Any) -> bool:
+    """An int (not a bool) >= ``low`` (False when ``low`` is not a number itself)."""
+    if isinstance(value, bool) or not isinstance(value, int):
+        return False
+    return isinstance(low, int | float) and not isinstance(low, bool) and value >= low
+
+
+def number(value: Any, inf: bool = False) -> bool:
+    """A real number (not a bool), finite unless ``inf``."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return False
+    return not math.isnan(value) and (inf or math.isfinite(value))
+
+
 def require(config: Any, ok: bool, what: str, allowed: str) -> None:
     """A config's check: a ConfigError naming the field, its value and what is allowed."""
     if not ok:
@@ -104,44 +118,53 @@ class SSPConfig:
 
     def __post_init__(self) -> None:
         need = functools.partial(require, self)
-        need(isinstance(self.tau_min, int) and self.tau_min >= 1, "tau_min", "an integer >= 1")
+        need(integer(self.tau_min, 1), "tau_min", "an integer >= 1")
+        need(integer(self.depth, 1), "depth", "an integer >= 1")
         need(
-            isinstance(self.tau_max, int) and self.tau_max >= self.tau_min,
+            integer(self.tau_max, self.tau_min),
             "tau_max",
             f"an integer >= tau_min ({self.tau_min})",
         )
         need(self.tau_max <= self.depth, "tau_max", f"at most depth ({self.depth} base steps)")
         need(self.proposal in ("hoo", "uniform", "untried"), "proposal", "hoo, uniform, untried")
-        need(isinstance(self.depth, int) and self.depth >= 1, "depth", "an integer >= 1")
-        need(0.0 < self.gamma <= 1.0, "gamma", "0 < gamma <= 1")
-        need(math.isfinite(self.ucb_c) and self.ucb_c >= 0.0, "ucb_c", "a finite number >= 0")
-        need(self.widening_k > 0.0, "widening_k", "> 0 (math.inf for no limit)")
-        need(0.0 < self.widening_alpha <= 1.0, "widening_alpha", "0 < alpha <= 1")
+        need(number(self.gamma) and 0.0 < self.gamma <= 1.0, "gamma", "0 < gamma <= 1")
+        need(number(self.ucb_c) and self.ucb_c >= 0.0, "ucb_c", "a finite number >= 0")
         need(
-            isinstance(self.max_children, int) and self.max_children >= 1,
-            "max_children",
-            "an integer >= 1",
+            number(self.widening_k, inf=True) and self.widening_k > 0.0,
+            "widening_k",
+            "> 0 (math.inf for no limit)",
         )
-        need(math.isfinite(self.hoo_c) and self.hoo_c >= 0.0, "hoo_c", "a finite number >= 0")
-        need(math.isfinite(self.hoo_v1) and self.hoo_v1 > 0.0, "hoo_v1", "a finite number > 0")
-        need(0.0 < self.hoo_rho < 1.0, "hoo_rho", "0 < rho < 1")
         need(
-            isinstance(self.rollout_hold, int) and self.rollout_hold >= 1,
-            "rollout_hold",
-            "an integer >= 1",
+            number(self.widening_alpha) and 0.0 < self.widening_alpha <= 1.0,
+            "widening_alpha",
+            "0 < alpha <= 1",
         )
-        need(0.0 <= self.rollout_explore <= 1.0, "rollout_explore", "0 <= p <= 1")
+        need(integer(self.max_children, 1), "max_children", "an integer >= 1")
+        need(number(self.hoo_c) and self.hoo_c >= 0.0, "hoo_c", "a finite number >= 0")
+        need(number(self.hoo_v1) and self.hoo_v1 > 0.0, "hoo_v1", "a finite number > 0")
+        need(number(self.hoo_rho) and 0.0 < self.hoo_rho < 1.0, "hoo_rho", "0 < rho < 1")
+        need(integer(self.rollout_hold, 1), "rollout_hold", "an integer >= 1")
         need(
-            math.isfinite(self.state_widening_k) and self.state_widening_k > 0.0,
+            number(self.rollout_explore) and 0.0 <= self.rollout_explore <= 1.0,
+            "rollout_explore",
+            "0 <= p <= 1",
+        )
+        need(self.open_loop in (True, False), "open_loop", "true or false")
+        need(
+            number(self.state_widening_k) and self.state_widening_k > 0.0,
             "state_widening_k",
             "a finite number > 0",
         )
-        need(0.0 < self.state_widening_alpha <= 1.0, "state_widening_alpha", "0 < alpha <= 1")
+        need(
+            number(self.state_widening_alpha) and 0.0 < self.state_widening_alpha <= 1.0,
+            "state_widening_alpha",
+            "0 < alpha <= 1",
+        )
         need(
             self.backup in ("auto", "mean", "max", "bellman"), "backup", "auto, mean, max, bellman"
         )
         need(
-            isinstance(self.max_tree_bytes, int) and self.max_tree_bytes >= 2**20,
+            integer(self.max_tree_bytes, 2**20),
             "max_tree_bytes",
             "an integer >= 1048576 (1 MiB)",
         )

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from ._config import require
+from ._config import integer, number, require
 from ._errors import ConfigError, ModelError, PlannerStateError
 from ._model import CompiledModel, Model
 from ._planner import simulation_limit
@@ -47,20 +47,20 @@ class PSConfig:
 
     def __post_init__(self) -> None:
         need = functools.partial(require, self)
-        need(isinstance(self.depth, int) and self.depth >= 1, "depth", "an integer >= 1")
-        need(0.0 < self.gamma <= 1.0, "gamma", "0 < gamma <= 1")
+        need(integer(self.depth, 1), "depth", "an integer >= 1")
+        need(number(self.gamma) and 0.0 < self.gamma <= 1.0, "gamma", "0 < gamma <= 1")
         need(
-            isinstance(self.tau, int) and 1 <= self.tau <= self.depth,
+            integer(self.tau, 1) and self.tau <= self.depth,
             "tau",
             f"an integer in [1, depth ({self.depth})]",
         )
         need(
-            isinstance(self.knot_steps, int) and 1 <= self.knot_steps <= self.depth,
+            integer(self.knot_steps, 1) and self.knot_steps <= self.depth,
             "knot_steps",
             f"an integer in [1, depth ({self.depth})]",
         )
-        need(isinstance(self.samples, int) and self.samples >= 2, "samples", "an integer >= 2")
-        need(math.isfinite(self.sigma) and self.sigma > 0.0, "sigma", "a finite number > 0")
+        need(integer(self.samples, 2), "samples", "an integer >= 2")
+        need(number(self.sigma) and self.sigma > 0.0, "sigma", "a finite number > 0")
 
 
 @dataclass(frozen=True, slots=True)

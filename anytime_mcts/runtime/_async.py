@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import math
 import multiprocessing
 import signal
@@ -25,7 +26,8 @@ from typing import IO, Any, Literal
 
 from clocks import RealClock, SimulatedClock
 
-from .._errors import AnytimeMCTSError, ConfigError
+from .._config import integer, number, require
+from .._errors import AnytimeMCTSError
 from .._spaces import Discrete
 from ._channel import (
     CMD_RESET,
@@ -136,28 +138,39 @@ class RuntimeConfig:
     max_restarts: int = 3
 
     def __post_init__(self) -> None:
-        if self.clock not in ("sim", "real"):
-            raise ConfigError(f"clock is {self.clock!r}; allowed: sim, real")
-        if self.loop not in ("uvloop", "asyncio"):
-            raise ConfigError(f"loop is {self.loop!r}; allowed: uvloop, asyncio")
-        if self.sims_per_step < 1:
-            raise ConfigError(f"sims_per_step is {self.sims_per_step}; allowed: >= 1")
-        if not self.scale > 0:
-            raise ConfigError(f"scale is {self.scale}; allowed: > 0")
-        if self.period is not None and not self.period > 0:
-            raise ConfigError(f"period is {self.period}; allowed: > 0 seconds")
-        if self.preempt is not None and not (math.isfinite(self.preempt) and self.preempt > 0):
-            raise ConfigError(f"preempt is {self.preempt!r}; allowed: a number > 0, or None")
-        if not (isinstance(self.max_restarts, int) and self.max_restarts >= 0):
-            raise ConfigError(f"max_restarts is {self.max_restarts!r}; allowed: an integer >= 0")
-        if self.max_steps is not None and not (
-            isinstance(self.max_steps, int) and self.max_steps >= 1
-        ):
-            raise ConfigError(f"max_steps is {self.max_steps!r}; allowed: an integer >= 1, or None")
-        if not (callable(self.miss_policy) or self.miss_policy in ("hold", "noop")):
-            raise ConfigError(
-                f"miss_policy is {self.miss_policy!r}; allowed: hold, noop, a function"
-            )
+        need = functools.partial(require, self)
+        need(self.clock in ("sim", "real"), "clock", "sim, real")
+        need(self.loop in ("uvloop", "asyncio"), "loop", "uvloop, asyncio")
+        need(integer(self.sims_per_step, 1), "sims_per_step", "an integer >= 1")
+        need(number(self.scale) and self.scale > 0, "scale", "a number > 0")
+        need(
+            self.period is None or (number(self.period) and self.period > 0),
+            "period",
+            "a number > 0 (seconds), or None",
+        )
+        need(
+            self.margin is None or (number(self.margin) and self.margin >= 0),
+            "margin",
+            "a number >= 0 (seconds), or None",
+        )
+        need(number(self.tolerance) and self.tolerance >= 0, "tolerance", "a number >= 0")
+        need(
+            self.preempt is None or (number(self.preempt) and self.preempt > 0),
+            "preempt",
+            "a number > 0, or None",
+        )
+        need(self.standby in (True, False), "standby", "true or false")
+        need(integer(self.max_restarts, 0), "max_restarts", "an integer >= 0")
+        need(
+            self.max_steps is None or integer(self.max_steps, 1),
+            "max_steps",
+            "an integer >= 1, or None",
+        )
+        need(
+            callable(self.miss_policy) or self.miss_policy in ("hold", "noop"),
+            "miss_policy",
+            "hold, noop, a function",
+        )
 
 
 @dataclass
