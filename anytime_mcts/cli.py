@@ -350,7 +350,11 @@ _NONNEG = _number(float, 0, False)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="anytime-mcts", description=__doc__)
+    parser = _Parser(
+        prog="anytime-mcts",
+        description="Run episodes of a plant planned in real or simulated time, benchmark "
+        "the planner, run the paper's experiments, show the demo.",
+    )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     def planner_options(p: argparse.ArgumentParser) -> None:
