@@ -317,6 +317,9 @@ def test_seqlock_readers_never_see_a_torn_message():
     writer = ctx.Process(target=_hammer, args=(ch.name, stop))
     writer.start()
     try:
+        start = time.monotonic() + 60.0  # the writer's process starts first
+        while ch.read_reply()[0] == 0 and time.monotonic() < start:
+            time.sleep(0.001)
         seen = set()
         deadline = time.monotonic() + 1.0
         while time.monotonic() < deadline:
@@ -349,7 +352,7 @@ def test_states_too_large_for_the_channel_are_refused():
         from anytime_mcts.runtime._channel import Observation
 
         with pytest.raises(ModelError, match="a state of 24 bytes exceeds the channel's 16"):
-            ch.send_observation(Observation(1, 0, 0.0, 0.0, False, 0, 0, 0.0, np.zeros(3)))
+            ch.send_observation(Observation(1, 0, 0.0, False, 0, 0, 0.0, np.zeros(3)))
     finally:
         ch.close()
     assert _Slot.footprint(struct.Struct("<q"), 0) == 64  # slots are cache-line aligned
@@ -395,3 +398,36 @@ def test_real_clock_on_an_emulator_starts_no_simulation_it_cannot_finish():
     with Runtime(plant, planner_spec(cfg), rcfg) as rt:
         (ep,) = rt.run(1, seed=0)
     assert ep.steps == 40 and ep.misses == 0 and ep.corrections == 0
+
+
+def test_a_writer_that_died_mid_write_leaves_no_torn_message_and_no_hang():
+    from anytime_mcts.runtime._channel import Reply
+
+    ch = Channel.create(64)
+    try:
+        ch.send_reply(Reply(1, 1, 5, 1, 7, 5, 3, 0.5, 10, 0.0, 0, 0))
+        ch.reply._seq[0] += np.uint64(1)  # a writer killed between its two sequence writes
+        t0 = time.monotonic()
+        seq, r = ch.read_reply()
+        assert time.monotonic() - t0 < 1.0
+        assert seq == 0 and r.episode == 0  # no message, rather than a hang or a torn one
+        ch.send_reply(Reply(1, 2, 6, 1, 8, 6, 2, 0.25, 11, 0.0, 0, 0))  # a replacement writes
+        seq, r = ch.read_reply()
+        assert seq % 2 == 0 and r.worker == 2 and r.for_step == 6
+    finally:
+        ch.close()
+
+
+def test_a_reader_that_fell_behind_the_ring_catches_up():
+    from anytime_mcts.runtime._channel import Observation
+
+    ch = Channel.create(64)
+    try:
+        for step in range(ch.RING + 10):
+            ch.send_observation(Observation(1, step, 0.0, False, 0, 0, 0.0, np.full(2, step)))
+        assert ch.read_observation(1, ch.RING + 20) is None  # not written yet
+        obs = ch.read_observation(1, 3)  # overwritten long ago
+        assert obs is not None and obs.step == ch.RING + 9
+        assert obs.state.tolist() == [ch.RING + 9] * 2
+    finally:
+        ch.close()

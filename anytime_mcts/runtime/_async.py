@@ -334,7 +334,6 @@ class Runtime:
                 command=command,
                 worker=self.active.id if worker is None else worker,
                 real_clock=self.config.clock == "real",
-                t0=self.clock.now(),
                 sims_per_step=self.config.sims_per_step,
                 step=step,
             )
@@ -342,11 +341,11 @@ class Runtime:
         self.active.wake.release()
 
     def _publish(
-        self, step: int, state: Any, action: float, reward: float, done: bool, edge_id: int,
-        edge_end: int, time: float,
+        self, step: int, state: Any, action: float, done: bool, edge_id: int, edge_end: int,
+        time: float,
     ) -> None:  # fmt: skip
         self.channel.send_observation(
-            Observation(self.episode_id, step, action, reward, done, edge_id, edge_end, time, state)
+            Observation(self.episode_id, step, action, done, edge_id, edge_end, time, state)
         )
         if self.config.clock == "sim" and self.active is not None:
             self.active.wake.release()
@@ -415,7 +414,7 @@ class Runtime:
         )
         state = plant.reset(seed)
         # Time of tick 0: the plant gives the first decision one period while it waits.
-        self._publish(0, state, math.nan, 0.0, False, 0, 0, clock.now() + self.period)
+        self._publish(0, state, math.nan, False, 0, 0, clock.now() + self.period)
         self._control(CMD_RESET, seed, 0)
         first = self._first_decision(0, seed)
         taus: Counter[int] = Counter([first.tau])
@@ -462,7 +461,7 @@ class Runtime:
             done = result.terminated or result.truncated or k == self.config.max_steps
             state_after = plant.state()
             tick = t_start + k * self.period
-            self._publish(k, state_after, action, result.reward, done, edge_id, edge_end, tick)
+            self._publish(k, state_after, action, done, edge_id, edge_end, tick)
             row = StepRow(
                 self.episode_id,
                 tick,
@@ -565,7 +564,7 @@ class Runtime:
         procs = [w for w in (self.active, self.spare) if w is not None]
         with contextlib.suppress(Exception):
             self.channel.send_control(
-                Control(self.episode_id, 0, CMD_STOP, ALL_WORKERS, False, 0.0, 1, 0)
+                Control(self.episode_id, 0, CMD_STOP, ALL_WORKERS, False, 1, 0)
             )
             for w in procs:
                 w.wake.release()

@@ -13,6 +13,7 @@ One owner (the plant side) creates and unlinks the segment; workers attach and n
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import platform
 import struct
 from collections.abc import Callable
@@ -39,10 +40,10 @@ SUPPORTED_MACHINES = ("x86_64", "amd64")  # platform.machine(), lower case
 STATE_VECTOR = 1  # float64 vector
 STATE_BYTES = 2  # opaque bytes (an emulator state)
 
-# episode, seed, command, worker id, clock (0 sim, 1 real), t0 (plant s), sims_per_step, step
-CONTROL = struct.Struct("<qqqqqdqq")
-# episode, step, applied action, reward, done, edge id, edge end, time (plant s), state kind
-OBSERVATION = struct.Struct("<qqddqqqdq")
+# episode, seed, command, worker id, clock (0 sim, 1 real), sims_per_step, step
+CONTROL = struct.Struct("<qqqqqqq")
+# episode, step, applied action, done, edge id, edge end, time (plant s), state kind
+OBSERVATION = struct.Struct("<qqdqqqdq")
 # episode, worker id, for step, kind, decision id, start step, tau, action, sims,
 # publish time (plant s), corrections and pre-emptions so far in the episode
 REPLY = struct.Struct("<qqqqqqqdqdqq")
@@ -53,7 +54,6 @@ class Observation:
     episode: int
     step: int  # base steps since reset; the state is the one after them
     applied_action: float  # action applied on the step that led here (nan at step 0)
-    reward: float
     done: bool
     edge_id: int  # decision in force for the next step
     edge_end: int  # step at which the plant takes its next decision
@@ -84,7 +84,6 @@ class Control:
     command: int
     worker: int
     real_clock: bool
-    t0: float
     sims_per_step: int
     step: int  # the observation to start from (0 at reset, the newest at a takeover)
 
@@ -101,7 +100,6 @@ class _Slot:
         self._f_off = offset + 16
         self._b_off = self._f_off + fields.size
         self._cap = blob_cap
-        self.size = 16 + fields.size + blob_cap
 
     @staticmethod
     def footprint(fields: struct.Struct, blob_cap: int) -> int:
@@ -139,6 +137,10 @@ class _Slot:
             if int(self._seq[0]) == s1:
                 return s1, values, blob
         return 0, self._fields.unpack(bytes(self._fields.size)), b""
+
+
+def _observation(v: tuple[Any, ...], blob: bytes) -> Observation:
+    return Observation(v[0], v[1], v[2], bool(v[3]), v[4], v[5], v[6], decode_state(v[7], blob))
 
 
 def encode_state(state: Any) -> tuple[int, bytes]:
@@ -217,28 +219,16 @@ class Channel:
     # -- typed messages --------------------------------------------------------------------
 
     def send_control(self, c: Control) -> None:
-        self.control.write(
-            (
-                c.episode,
-                c.seed,
-                c.command,
-                c.worker,
-                int(c.real_clock),
-                c.t0,
-                c.sims_per_step,
-                c.step,
-            )
-        )
+        self.control.write(dataclasses.astuple(c))
 
     def read_control(self) -> tuple[int, Control]:
         seq, v, _ = self.control.read()
-        return seq, Control(v[0], v[1], v[2], v[3], bool(v[4]), v[5], v[6], v[7])
+        return seq, Control(v[0], v[1], v[2], v[3], bool(v[4]), v[5], v[6])
 
     def send_observation(self, o: Observation) -> None:
         kind, blob = encode_state(o.state)
         values = (
-            o.episode, o.step, o.applied_action, o.reward, int(o.done), o.edge_id, o.edge_end,
-            o.time, kind,
+            o.episode, o.step, o.applied_action, int(o.done), o.edge_id, o.edge_end, o.time, kind,
         )  # fmt: skip
         self.ring[o.step % self.RING].write(values, blob)
 
@@ -253,9 +243,7 @@ class Channel:
             return None
         if v[1] > step:
             return self._newest(episode)
-        return Observation(
-            v[0], v[1], v[2], v[3], bool(v[4]), v[5], v[6], v[7], decode_state(v[8], blob)
-        )
+        return _observation(v, blob)
 
     def _newest(self, episode: int) -> Observation | None:
         best = None
@@ -266,17 +254,10 @@ class Channel:
         if best is None:
             return None
         v, blob = best
-        return Observation(
-            v[0], v[1], v[2], v[3], bool(v[4]), v[5], v[6], v[7], decode_state(v[8], blob)
-        )
+        return _observation(v, blob)
 
     def send_reply(self, r: Reply) -> None:
-        self.reply.write(
-            (
-                r.episode, r.worker, r.for_step, r.kind, r.decision_id, r.start_step, r.tau,
-                r.action, r.sims, r.time, r.corrections, r.preemptions,
-            )
-        )  # fmt: skip
+        self.reply.write(dataclasses.astuple(r))
 
     def read_reply(self) -> tuple[int, Reply]:
         seq, v, _ = self.reply.read()
