@@ -104,7 +104,8 @@ def make(env_id: str, **options: Any) -> Plant:
     """
     if env_id not in gym.registry:
         known = sorted({*gym.registry.keys(), *_REGISTRY})
-        close = difflib.get_close_matches(env_id, known, n=3, cutoff=0.6)
+        close = difflib.get_close_matches(env_id, known, n=6, cutoff=0.6)
+        close = [c for c in close if buildable(c)][:3]
         hint = f"; did you mean {', '.join(close)}?" if close else ""
         raise ConfigError(f"unknown plant {env_id!r}{hint}")
     atari = env_id.startswith("ALE/")
@@ -133,6 +134,20 @@ def make(env_id: str, **options: Any) -> Plant:
         if "unexpected keyword argument" not in str(err):
             raise
         raise ConfigError(f"{env_id}: {err}") from None
+    except (gym.error.DependencyNotInstalled, ImportError) as err:
+        raise ConfigError(f"{env_id} cannot be made here: {err}") from None
+
+
+def buildable(env_id: str) -> bool:
+    """True when the id's environment can be made here (its optional dependencies, such
+    as MuJoCo or jax, are installed)."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # deprecated ids warn when made
+            gym.make(env_id).close()
+    except Exception:  # a missing dependency raises whatever it raises
+        return False
+    return True
 
 
 def _generic(env_id: str) -> Registration:

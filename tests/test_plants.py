@@ -182,3 +182,15 @@ def test_a_push_kicks_the_state_once_per_episode_and_bad_pushes_are_named():
         plants.make("Pendulum-v1", push={"step": -1, "delta": [0.0, 1.0]})
     with pytest.raises(ConfigError, match="2 finite numbers"):
         plants.make("Pendulum-v1", push={"step": 3, "delta": [1.0]})
+
+
+def test_unknown_plants_suggest_only_what_can_be_made_here():
+    # InvertedPendulum-v5 needs MuJoCo and phys2d/Pendulum-v0 jax, neither installed here.
+    with pytest.raises(
+        ConfigError, match=r"unknown plant 'Pendulum-v0'; did you mean Pendulum-v1"
+    ) as err:
+        plants.make("Pendulum-v0")
+    assert "InvertedPendulum" not in str(err.value) and "phys2d" not in str(err.value)
+    for env_id in ("InvertedPendulum-v5", "phys2d/Pendulum-v0"):
+        with pytest.raises(ConfigError, match=f"{re.escape(env_id)} cannot be made here: "):
+            plants.make(env_id)
