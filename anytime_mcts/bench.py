@@ -143,16 +143,17 @@ def bench_runtime(
     hz: float,
     seconds: float,
     sims_per_step: int = 100,
-    sim_steps: int = 400,
+    sim_steps: int = 2000,
     loop: str = "uvloop",
 ) -> dict[str, Any]:
     """Figures of the asynchronous runtime, all from one run.
 
     Real clock at ``hz`` for ``seconds``: tick lateness against the absolute deadlines and
-    deadline misses, with the worker searching flat out. Simulated clock for ``sim_steps``
-    base steps at ``sims_per_step``: the decision handoff (worker publish to plant read) and
-    the runtime's throughput against the bare planner making the same calls in this process
-    (the inline run's time less its plant steps).
+    deadline misses, with the worker searching flat out. Simulated clock for at least
+    ``sim_steps`` base steps at ``sims_per_step`` (episodes back to back): the handoff of
+    every step's reply (worker publish to plant read), and the runtime's throughput against
+    the bare planner making the same calls in this process (the inline runs' time less their
+    plant steps).
     """
     import io
     import json
@@ -184,7 +185,9 @@ def bench_runtime(
         rt.run(1, 0)  # warm the loop and the worker's caches
         rt.handoffs.clear()
         t0 = clock.now()
-        (ep,) = rt.run(1, 1)
+        episodes: list[Any] = []
+        while sum(e.steps for e in episodes) < sim_steps:
+            episodes += rt.run(1, 1 + len(episodes))
         runtime_s = clock.now() - t0
         handoffs = sorted(rt.handoffs)
     model = plant.model_spec.build()
@@ -199,17 +202,16 @@ def bench_runtime(
     )  # compiles this process's kernels
     timed.spent = 0.0
     t0 = clock.now()
-    bare_ep = run_episode_inline(
-        timed,
-        model,
-        spec.build,
-        sims_per_step=sims_per_step,
-        seed=1,
-        max_steps=sim_steps,
-    )
+    bare = [
+        run_episode_inline(
+            timed, model, spec.build, sims_per_step=sims_per_step, seed=1 + i, max_steps=sim_steps
+        )
+        for i in range(len(episodes))
+    ]
     bare_s = clock.now() - t0 - timed.spent
-    assert (bare_ep.ret, bare_ep.steps) == (ep.ret, ep.steps), "lockstep run differs from inline"
-    sims = (ep.steps + 1) * sims_per_step
+    same = [(e.ret, e.steps) for e in bare] == [(e.ret, e.steps) for e in episodes]
+    assert same, "the lockstep runs differ from the inline ones"
+    sims = sum(e.steps + 1 for e in episodes) * sims_per_step
 
     def q(xs: list[float], p: float) -> float:
         return xs[min(int(p * len(xs)), len(xs) - 1)] if xs else float("nan")
@@ -223,12 +225,14 @@ def bench_runtime(
         "deadline_misses": misses,
         "handoff_p50_us": 1e6 * q(handoffs, 0.50),
         "handoff_p99_us": 1e6 * q(handoffs, 0.99),
+        "handoff_p999_us": 1e6 * q(handoffs, 0.999),
+        "handoff_max_us": 1e6 * handoffs[-1] if handoffs else float("nan"),
         "handoffs": len(handoffs),
         "runtime_sims_per_s": sims / runtime_s,
         "bare_sims_per_s": sims / bare_s,
         "throughput_ratio": bare_s / runtime_s,
         "sims_per_step": sims_per_step,
-        "sim_steps": ep.steps,
+        "sim_steps": sum(e.steps for e in episodes),
         "loop": loop,
     }
 

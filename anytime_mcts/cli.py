@@ -427,7 +427,9 @@ def build_parser() -> argparse.ArgumentParser:
     br.add_argument("--hz", type=_RATE, default=60.0, help="real-clock control rate")
     br.add_argument("--seconds", type=_RATE, default=20.0, help="real-clock run (plant s)")
     br.add_argument("--sims-per-step", type=_COUNT, default=100, help="simulated-clock budget")
-    br.add_argument("--sim-steps", type=_COUNT, default=400, help="simulated-clock base steps")
+    br.add_argument(
+        "--sim-steps", type=_COUNT, default=2000, help="simulated-clock base steps, at least"
+    )
     br.add_argument("--loop", default="uvloop", choices=["uvloop", "asyncio"])
     br.set_defaults(func=cmd_bench_runtime)
 

@@ -207,3 +207,16 @@ def test_bad_options_are_one_config_error_line_before_any_work(capsys, argv, mes
     assert main(["run", "--max-steps", "2", *argv]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f"anytime-mcts: error: {message}"), err
+
+
+def test_bench_runtime_smoke(capsys):
+    out = _run_json(
+        capsys, "bench", "runtime", "--plant", "Pendulum-v1", "--depth", "10", "--hz", "20",
+        "--seconds", "1", "--sims-per-step", "10", "--sim-steps", "250", "--json",
+    )  # fmt: skip
+    assert out["sim_steps"] >= 250 and out["handoffs"] >= 250  # two episodes of 200 steps
+    assert out["ticks"] >= 20 and out["deadline_misses"] >= 0
+    for key in ("handoff_p50_us", "handoff_p99_us", "handoff_p999_us", "handoff_max_us"):
+        assert 0 < out[key] < 1e6
+    assert out["handoff_p50_us"] <= out["handoff_p99_us"] <= out["handoff_max_us"]
+    assert out["throughput_ratio"] > 0
