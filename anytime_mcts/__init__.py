@@ -7,6 +7,7 @@ from ._config import PRESETS, SSPConfig, preset
 from ._errors import AnytimeMCTSError, ConfigError, ModelError, PlannerStateError
 from ._model import ActionNoise, CompiledModel, Model
 from ._planner import Budget, Cell, Decision, Edge, SSPPlanner
+from ._plant import ModelSpec, Plant, StepResult
 from ._ps import PSConfig, PSDecision, PSPlanner
 from ._spaces import ActionSpace, Box, Discrete
 
@@ -25,11 +26,14 @@ __all__ = [
     "Edge",
     "Model",
     "ModelError",
+    "ModelSpec",
     "PSConfig",
     "PSDecision",
     "PSPlanner",
     "PlannerStateError",
+    "Plant",
     "SSPConfig",
     "SSPPlanner",
+    "StepResult",
     "preset",
 ]

@@ -9,8 +9,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from anytime_mcts import Box, ConfigError, Discrete, ModelError
-from anytime_mcts.runtime import ModelSpec, StepResult
+from anytime_mcts import Box, ConfigError, Discrete, ModelError, ModelSpec, StepResult
 
 
 def spaces_of(env_id: str, space: Any) -> Box | Discrete:

@@ -10,8 +10,7 @@ from typing import Any
 
 import gymnasium as gym
 
-from anytime_mcts import ConfigError
-from anytime_mcts.runtime import ModelSpec, Plant
+from anytime_mcts import ConfigError, ModelSpec, Plant
 
 from ._gym import GymPlant, vector_state
 from .atari import AtariPlant

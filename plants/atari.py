@@ -15,8 +15,7 @@ import ale_py
 import gymnasium as gym
 import numpy as np
 
-from anytime_mcts import ConfigError, Discrete, ModelError
-from anytime_mcts.runtime import ModelSpec, StepResult
+from anytime_mcts import ConfigError, Discrete, ModelError, ModelSpec, StepResult
 
 gym.register_envs(ale_py)
 ale_py.ALEInterface.setLoggerMode(ale_py.LoggerMode.Error)  # no banner on every emulator

@@ -76,19 +76,29 @@ def test_mountain_car_state_stays_float32_values():
 
 
 CORE = [p for p in (ROOT / "anytime_mcts").glob("_*.py")]
-FORBIDDEN = {"gymnasium", "ale_py", "multiprocessing", "time", "plants", "asyncio", "threading"}
+FORBIDDEN = {
+    "gymnasium", "ale_py", "multiprocessing", "time", "plants", "asyncio", "threading", "clocks",
+}  # fmt: skip
+# Modules of the package the core must not reach (relative imports), nor anytime_mcts.X.
+OUTER = {"runtime", "cli", "bench", "demo", "experiment"}
 
 
 @pytest.mark.parametrize("path", CORE, ids=lambda p: p.name)
 def test_core_modules_import_nothing_forbidden(path):
     tree = ast.parse(path.read_text())
-    names = set()
+    names, outer = set(), set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             names |= {a.name.split(".")[0] for a in node.names}
+            outer |= {a.name.split(".")[1] for a in node.names if a.name.count(".") >= 1}
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
             names.add(node.module.split(".")[0])
+            if node.module.startswith("anytime_mcts."):
+                outer.add(node.module.split(".")[1])
+        elif isinstance(node, ast.ImportFrom) and node.level == 1:
+            outer |= {node.module.split(".")[0]} if node.module else {a.name for a in node.names}
     assert not names & FORBIDDEN, f"{path.name} imports {names & FORBIDDEN}"
+    assert not outer & OUTER, f"{path.name} imports the package's {outer & OUTER}"
 
 
 def test_importing_the_planner_loads_no_gymnasium():

@@ -1,9 +1,9 @@
 """The runtime around a planner: plants, episodes inline, and the asynchronous plant loop
 with a planner worker process over shared memory."""
 
+from .._plant import ModelSpec, Plant, StepResult
 from ._async import Interrupted, Runtime, RuntimeConfig, WorkerLost, stop_on_signals
 from ._inline import EpisodeResult, PlannerFactory, ci95, run_episode_inline
-from ._plant import ModelSpec, Plant, StepResult
 from ._protocol import AnytimePlanner, DecisionLike, HoldLimited, PlannerSpec, planner_spec
 from ._session import Drift, EdgeWatch, HoldCap, PlannerSession, drift_of
 

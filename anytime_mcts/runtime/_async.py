@@ -28,6 +28,7 @@ from clocks import RealClock, SimulatedClock
 
 from .._config import integer, number, require
 from .._errors import AnytimeMCTSError
+from .._plant import Plant
 from .._spaces import Discrete
 from ._channel import (
     CMD_RESET,
@@ -43,7 +44,6 @@ from ._channel import (
     spin_then_wait,
 )
 from ._inline import EpisodeResult
-from ._plant import Plant
 from ._protocol import PlannerSpec
 from ._session import drift_of
 from ._telemetry import StepRow, Telemetry

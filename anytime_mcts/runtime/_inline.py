@@ -11,7 +11,7 @@ from typing import Any
 
 from .._errors import ConfigError
 from .._model import Model
-from ._plant import Plant
+from .._plant import Plant
 from ._protocol import AnytimePlanner
 from ._session import Drift, Hold, PlannerSession
 

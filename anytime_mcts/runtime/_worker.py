@@ -24,6 +24,7 @@ from typing import Any
 from clocks import RealClock
 
 from .._model import Model
+from .._plant import ModelSpec
 from ._channel import (
     CMD_RESET,
     CMD_STOP,
@@ -37,7 +38,6 @@ from ._channel import (
     Reply,
     spin_then_wait,
 )
-from ._plant import ModelSpec
 from ._protocol import AnytimePlanner, PlannerSpec
 from ._session import Drift, EdgeWatch, Hold, HoldCap, PlannerSession, predict
 

@@ -6,9 +6,9 @@ import importlib
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from .._errors import ConfigError
-from .._model import ActionNoise, Model
-from .._spaces import ActionSpace
+from ._errors import ConfigError
+from ._model import ActionNoise, Model
+from ._spaces import ActionSpace
 
 
 @dataclass(frozen=True, slots=True)
