@@ -259,3 +259,66 @@ class _PythonOnly:
     def __init__(self, model: Model) -> None:
         self.action_space = model.action_space
         self.step = model.step
+
+
+def bench_soak(
+    plant: Plant, config: Any, *, minutes: float, hz: float | None = None
+) -> dict[str, Any]:
+    """Real-clock episodes back to back for ``minutes`` with the worker planning flat out:
+    memory of both processes after the first episode and at the end, tick lateness, misses,
+    restarts and corrections over all episodes, and what is left open at the end (file
+    descriptors of this process, the worker's, and /dev/shm entries of the run)."""
+    import gc
+    import os
+    import pathlib
+
+    import psutil
+
+    from .runtime import Runtime, RuntimeConfig, planner_spec
+
+    def shm() -> set[str]:
+        root = pathlib.Path("/dev/shm")
+        return {p.name for p in root.iterdir()} if root.exists() else set()
+
+    before_shm = shm()
+    me = psutil.Process()
+    fds_before = me.num_fds()
+    rows: list[Any] = []
+    rcfg = RuntimeConfig(clock="real", period=1.0 / hz if hz else None, preempt=plant.preempt)
+    clock = RealClock()
+    episodes: list[Any] = []
+    end = clock.now() + 60.0 * minutes
+    rss: dict[str, list[int]] = {"plant": [], "worker": []}
+    with Runtime(plant, planner_spec(config), rcfg, on_step=lambda row, _: rows.append(row)) as rt:
+        while not episodes or clock.now() < end:
+            episodes += rt.run(1, len(episodes))
+            assert rt.active is not None
+            worker = psutil.Process(rt.active.process.pid)
+            rss["plant"].append(me.memory_info().rss)
+            rss["worker"].append(worker.memory_info().rss)
+        worker_fds = worker.num_fds()
+        restarts = rt.restarts
+    del rt, worker  # what the runtime still holds goes with it
+    gc.collect()
+    late = sorted(r.lateness_ms for r in rows)
+
+    def growth(xs: list[int]) -> float:
+        return (xs[-1] - xs[0]) / xs[0] if len(xs) > 1 else 0.0
+
+    return {
+        "minutes": minutes,
+        "episodes": len(episodes),
+        "steps": len(rows),
+        "tick_lateness_p99_ms": late[min(int(0.99 * len(late)), len(late) - 1)],
+        "tick_lateness_max_ms": late[-1],
+        "misses": sum(e.misses for e in episodes),
+        "restarts": restarts,
+        "corrections": sum(e.corrections for e in episodes),
+        "rss_plant_mb": [round(rss["plant"][0] / 2**20, 1), round(rss["plant"][-1] / 2**20, 1)],
+        "rss_worker_mb": [round(rss["worker"][0] / 2**20, 1), round(rss["worker"][-1] / 2**20, 1)],
+        "rss_growth_after_first_episode": max(growth(rss["plant"]), growth(rss["worker"])),
+        "fds_left": me.num_fds() - fds_before,
+        "worker_fds": worker_fds,
+        "shm_left": sorted(shm() - before_shm),
+        "pid": os.getpid(),
+    }

@@ -267,6 +267,18 @@ def cmd_bench_quality(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_soak(args: argparse.Namespace) -> int:
+    from .bench import bench_soak
+
+    plant = _make_plant(args.plant, args.plant_opt)
+    cfg = planner_config(plant, args.planner, args)
+    result = bench_soak(plant, cfg, minutes=args.minutes, hz=args.hz)
+    result.update(plant=args.plant, planner=args.planner)
+    plant.close()
+    print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
+    return 0
+
+
 def cmd_bench_robustness(args: argparse.Namespace) -> int:
     import pathlib
     import tempfile
@@ -432,6 +444,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     br.add_argument("--loop", default="uvloop", choices=["uvloop", "asyncio"])
     br.set_defaults(func=cmd_bench_runtime)
+
+    bs = bench_sub.add_parser(
+        "soak", help="real-clock episodes back to back: memory, lateness, misses, leaks"
+    )
+    planner_options(bs)
+    bs.add_argument("--minutes", type=_RATE, default=30.0, help="how long (wall minutes)")
+    bs.add_argument("--hz", type=_RATE, help="control rate (default: the plant's own)")
+    bs.set_defaults(func=cmd_bench_soak)
 
     bq = bench_sub.add_parser("quality", help="returns of the planners, simulated clock")
     bq.add_argument("--plants", nargs="+", default=["Pendulum-v1", "MountainCarContinuous-v0"])

@@ -220,3 +220,14 @@ def test_bench_runtime_smoke(capsys):
         assert 0 < out[key] < 1e6
     assert out["handoff_p50_us"] <= out["handoff_p99_us"] <= out["handoff_max_us"]
     assert out["throughput_ratio"] > 0
+
+
+def test_bench_soak_smoke(capsys):
+    out = _run_json(
+        capsys, "bench", "soak", "--plant", "Pendulum-v1", "--depth", "10", "--minutes", "0.05",
+        "--json",
+    )  # fmt: skip
+    assert out["episodes"] >= 1 and out["steps"] >= 200
+    assert out["restarts"] == 0 and out["shm_left"] == [] and out["fds_left"] <= 0
+    assert len(out["rss_worker_mb"]) == 2 and out["rss_worker_mb"][0] > 10
+    assert out["tick_lateness_max_ms"] >= out["tick_lateness_p99_ms"] >= 0

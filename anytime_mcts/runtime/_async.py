@@ -289,6 +289,7 @@ class Runtime:
         assert dead is not None
         dead.process.join(timeout=1.0)
         tb = dead.error()
+        dead.errors.close()
         self.restarts += 1
         self._episode_restarts += 1
         self.telemetry.event(
@@ -573,6 +574,7 @@ class Runtime:
             if w.process.is_alive():
                 w.process.kill()
                 w.process.join(timeout=0.5)
+            w.errors.close()
         self.telemetry.flush()
         self.channel.close()
 
