@@ -69,10 +69,10 @@ def run_demo(args: argparse.Namespace) -> int:
     frames: list[Any] = []
     total = 0.0
     live: Live | None = None
-    note, label, note_until, cuts = "", "", 0, 0
+    note, label, note_until, cuts, corrections = "", "", 0, 0, 0
 
     def on_step(row: StepRow, state: Any) -> None:
-        nonlocal total, note, label, note_until, cuts
+        nonlocal total, note, label, note_until, cuts, corrections
         total += row.reward
         theta = math.remainder(float(state[0]), 2 * math.pi)
         event = short = ""
@@ -81,6 +81,12 @@ def run_demo(args: argparse.Namespace) -> int:
         if row.preemptions > cuts:
             cuts = row.preemptions
             event, short = f"edge cut, re-decided at step {row.step}", "edge cut, re-decided"
+        elif row.corrections > corrections and push is not None and row.step > PUSH_STEP + 1:
+            # The edge in force ended with the push: nothing to cut, the next decision was
+            # searched from the pushed state.
+            event = f"re-decided from the pushed state at step {row.step}"
+            short = "re-decided from the push"
+        corrections = max(corrections, row.corrections)
         if event:
             note, label, note_until = event, short, row.step + 15
             if live is None:

@@ -382,10 +382,13 @@ def test_the_demo_runs_without_a_terminal(tmp_path):
     assert sum('"step"' in line for line in lines) == 200
     summary = json.loads(lines[-1])["summary"]
     assert summary["misses"] == 0
-    # The documented push lands after step 120 and the runtime cuts the edge at once.
+    # The documented push lands after step 120. The runtime cuts the edge in force at once,
+    # or, when that edge ends with the push anyway, decides from the pushed state.
     assert "step 121  push at step 121: +4 rad/s" in proc.stdout
-    assert re.search(r"edge cut, re-decided at step 12[2-4]", proc.stdout), proc.stdout
-    assert summary["preemptions"] >= 1 and summary["corrections"] >= 1
+    cut = re.search(r"edge cut, re-decided at step 12[2-4]", proc.stdout)
+    redecided = re.search(r"re-decided from the pushed state at step 12[2-4]", proc.stdout)
+    assert cut or redecided, proc.stdout
+    assert summary["corrections"] >= 1 and (summary["preemptions"] >= 1 or not cut)
 
 
 def test_real_clock_on_an_emulator_starts_no_simulation_it_cannot_finish():

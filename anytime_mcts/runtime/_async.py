@@ -543,7 +543,8 @@ class Runtime:
                 for sig in STOP_SIGNALS:
                     loop.remove_signal_handler(sig)
                     # The caller's handlers again (asyncio would leave the defaults).
-                    signal.signal(sig, previous[sig])
+                    if previous[sig] is not None:  # None: set outside Python, left alone
+                        signal.signal(sig, previous[sig])
 
         try:
             if self.config.loop == "uvloop":
