@@ -183,8 +183,7 @@ class SSPPlanner:
                 self._state_dim,
             )
         T.set_root(self._tree, state)
-        self._sims_since_root = 0
-        self._no_room_at_root = int(self._require_tree().meta_i[T.M_NO_ROOM])
+        self._new_root()
 
     def correct(self, state: Any) -> None:
         """The plant is not where the tree predicted: search from ``state`` (a rebuild that
@@ -195,8 +194,7 @@ class SSPPlanner:
             tree.states[tree.root] = state
             return
         T.set_root(tree, state, keep_plan=True)
-        self._sims_since_root = 0
-        self._no_room_at_root = int(self._require_tree().meta_i[T.M_NO_ROOM])
+        self._new_root()
 
     def improve(self, simulations: int | None = None, budget: Budget | None = None) -> int:
         """Run up to ``simulations`` simulations, stopping early when ``budget`` is exhausted.
@@ -281,8 +279,7 @@ class SSPPlanner:
                     return False
                 tree.states[child] = observed_state
         T.compact(tree, child)
-        self._sims_since_root = 0
-        self._no_room_at_root = int(self._require_tree().meta_i[T.M_NO_ROOM])
+        self._new_root()
         return True
 
     def predicted_state(self, decision: Decision) -> Any:
@@ -360,6 +357,11 @@ class SSPPlanner:
         return out
 
     # -- internals -------------------------------------------------------------------------
+
+    def _new_root(self) -> None:
+        """Counters of the search from the current root start again."""
+        self._sims_since_root = 0
+        self._no_room_at_root = int(self._require_tree().meta_i[T.M_NO_ROOM])
 
     def _require_tree(self) -> T.Tree:
         if self._tree is None:
@@ -455,10 +457,8 @@ class SSPPlanner:
         action = self._action_out(tree.node_f[node, T.N_ACTION])
         if new:
             _remove_node(tree, node)
-        where = f"from state {_show(state)} with action {action!r}" if new else (
-            f"from state {_show(state)}"
-        )  # fmt: skip
-        raise ModelError(f"the model failed: {what} {where}")
+        given = f" with action {action!r}" if new else ""
+        raise ModelError(f"the model failed: {what} from state {_show(state)}{given}")
 
     def _simulate_python(self, tree: T.Tree, n: int) -> None:
         hold = getattr(self.model, "hold", None) or functools.partial(

@@ -373,7 +373,7 @@ def backup(path, length, value, path_r, path_n, node_i, node_f, kids, meta_f, pa
             meta_f[MF_Q_MIN] = g
         if g > meta_f[MF_Q_MAX]:
             meta_f[MF_Q_MAX] = g
-        if mode == BACKUP_BELLMAN:
+        if mode == BACKUP_BELLMAN and k > 1:  # the root's value is not backed up further
             parent = node_i[node, N_PARENT]
             best = -np.inf
             for j in range(node_i[parent, N_CHILDREN]):

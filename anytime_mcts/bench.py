@@ -269,7 +269,6 @@ def bench_soak(
     restarts and corrections over all episodes, and what is left open at the end (file
     descriptors of this process, the worker's, and /dev/shm entries of the run)."""
     import gc
-    import os
     import pathlib
 
     import psutil
@@ -320,5 +319,4 @@ def bench_soak(
         "fds_left": me.num_fds() - fds_before,
         "worker_fds": worker_fds,
         "shm_left": sorted(shm() - before_shm),
-        "pid": os.getpid(),
     }

@@ -237,25 +237,20 @@ class Worker:
                     watched, edge_start = obs.edge_id, obs.step
                     reroot = True
                     self.corrections += 1
-                    exec_action, exec_end, last = obs.applied_action, obs.edge_end, obs
-                    if pending is not None and obs.edge_id == pending[0]:
-                        pending = None
-                    if obs.done:
-                        return
-                    continue
-                if obs.edge_id != watched:  # an edge began with the step that led here
-                    watch.start(last.state, obs.applied_action)
-                    watched, edge_start = obs.edge_id, last.step
-                    if not cut:
-                        cap.completed()
-                    cut = False
-                # A miss policy may have applied another action than the edge's.
-                corrected, drifted = watch.step(obs.state, obs.applied_action)
-                if corrected:
-                    reroot = True
-                    self.corrections += 1
-                    # Cut the edge only if it has steps left after this observation.
-                    preempt = drifted and obs.step < obs.edge_end
+                else:
+                    if obs.edge_id != watched:  # an edge began with the step that led here
+                        watch.start(last.state, obs.applied_action)
+                        watched, edge_start = obs.edge_id, last.step
+                        if not cut:
+                            cap.completed()
+                        cut = False
+                    # A miss policy may have applied another action than the edge's.
+                    corrected, drifted = watch.step(obs.state, obs.applied_action)
+                    if corrected:
+                        reroot = True
+                        self.corrections += 1
+                        # Cut the edge only if it has steps left after this observation.
+                        preempt = drifted and obs.step < obs.edge_end
                 if pending is not None and obs.edge_id == pending[0]:
                     if obs.edge_end != target:  # the plant started it late
                         reroot = True
