@@ -19,6 +19,7 @@ from ._search import (
     BAD_ROLLOUT,
     BAD_TRANSITION,
     backup,
+    compiled_entry,
     descend,
     hold_steps,
     mean_return,
@@ -168,6 +169,7 @@ class SSPPlanner:
         # Simulations per kernel call: compiled ones are microseconds, Python ones may be
         # milliseconds (an emulator), and a budget is checked between calls.
         self._chunk = 64 if self._kernel is not None else 1
+        self._entry: Any = None  # simulate_compiled's compiled entry for this tree's types
 
     # -- the anytime API -------------------------------------------------------------------
 
@@ -421,7 +423,7 @@ class SSPPlanner:
         )
 
     def _simulate_compiled(self, tree: T.Tree, n: int) -> None:
-        bad, node = simulate_compiled(
+        args = (
             self._kernel,
             n,
             tree.node_i,
@@ -443,6 +445,9 @@ class SSPPlanner:
             tree.path_r,
             tree.path_n,
         )
+        if self._entry is None:  # the tree's arrays keep their types when they grow
+            self._entry = compiled_entry(simulate_compiled, args)
+        bad, node = self._entry(*args)
         if bad != BAD_NONE:
             new = bad == BAD_TRANSITION or bad == BAD_ROLLOUT + 1
             what = "an edge" if bad == BAD_TRANSITION else "a rollout"

@@ -20,7 +20,7 @@ from ._config import integer, number, require
 from ._errors import ConfigError, ModelError, PlannerStateError
 from ._model import CompiledModel, Model
 from ._planner import simulation_limit
-from ._search import run_actions
+from ._search import compiled_entry, run_actions
 from ._spaces import Box, Discrete
 
 
@@ -85,6 +85,7 @@ class PSPlanner:
             raise ConfigError(f"action_space must be a Box or Discrete, got {space!r}")
         self._space = space
         self._kernel = model.step_kernel if isinstance(model, CompiledModel) else None
+        self._entry: Any = None  # run_actions' compiled entry for the kernel
         self._rng = np.random.default_rng(seed)
         self._knots = -(-cfg.depth // cfg.knot_steps)
         self._nominal = self._random_plan()
@@ -187,7 +188,10 @@ class PSPlanner:
         if self._kernel is not None:
             # The nominal model: Predictive Sampling compares candidates on one deterministic
             # rollout each (a model's action_noise is not applied).
-            value, _, _ = run_actions(self._kernel, self._root.copy(), actions, cfg.gamma)
+            args = (self._kernel, self._root.copy(), actions, float(cfg.gamma))
+            if self._entry is None:
+                self._entry = compiled_entry(run_actions, args)
+            value, _, _ = self._entry(*args)
             return float(value)
         state, total, disc = self._root, 0.0, 1.0
         discrete = isinstance(self._space, Discrete)

@@ -527,6 +527,18 @@ def _fresh_rewards(
         meta_i[M_STEPS] += ran
 
 
+def compiled_entry(kernel, args):
+    """The compiled function that ``kernel(*args)`` dispatches to, to call directly.
+
+    numba's dispatch types every argument on every call, and a jitted function passed as an
+    argument (a model's step) costs it about 5 us (numba issue #2952): a few percent of a
+    64-simulation chunk, more than a Predictive Sampling rollout. Callers look the entry up
+    once and pass arguments of the same types ever after (arrays of the same dtype, rank
+    and layout).
+    """
+    return kernel.compile(tuple(kernel.typeof_pyval(a) for a in args))
+
+
 BAD_NONE = 0
 BAD_TRANSITION = 1  # the new edge's reward or state is not finite (the node is new)
 BAD_ROLLOUT = 2  # the rollout's return or end state is not finite (+1: the leaf is new)
