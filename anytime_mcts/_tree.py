@@ -312,6 +312,14 @@ def compact(tree: Tree, new_root: int) -> None:
     else:
         tree.states[:kn] = tree.states[keep_n]
     tree.meta_i[M_NODES], tree.meta_i[M_CELLS], tree.meta_i[M_ROOT] = kn, kc, 0
+    # The value range of the normalization starts again from the kept edges' values: the
+    # old root's returns (a swing-up's -500 once the pendulum is up) would compress every
+    # difference the new root's search sees.
+    values = tree.node_f[1:kn, N_VALUE][tree.node_i[1:kn, N_VISITS] > 0]
+    if values.size:
+        tree.meta_f[MF_Q_MIN], tree.meta_f[MF_Q_MAX] = values.min(), values.max()
+    else:
+        tree.meta_f[MF_Q_MIN], tree.meta_f[MF_Q_MAX] = np.inf, -np.inf
 
 
 def tree_bytes(tree: Tree) -> int:

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from conftest import BanditModel, HoldModel
 
+import plants
 from anytime_mcts import (
     Box,
     ConfigError,
@@ -135,6 +136,25 @@ def test_advance_keeps_the_subtree_and_rebuilds_on_mismatch(peak_model):
     assert not planner.advance(d2, observed_state=np.array([123.0]))
     assert planner._tree.num_nodes == 1
     np.testing.assert_array_equal(planner.root_state, [123.0])
+
+
+def test_the_value_range_starts_again_from_the_kept_subtree():
+    """The normalization's min-max range after an advance is the kept edges' values, not
+    the old root's returns, which would compress the differences the new search sees."""
+    model = plants.pendulum_model()
+    planner = SSPPlanner(model, SSPConfig(depth=50, tau_max=10), seed=0)
+    planner.reset(np.array([math.pi, 0.0]))  # hanging: the old root's returns span hundreds
+    planner.improve(2000)
+    tree = planner._tree
+    old_lo, old_hi = tree.meta_f[T.MF_Q_MIN], tree.meta_f[T.MF_Q_MAX]
+    planner.advance(planner.decide())
+    n = tree.num_nodes
+    visited = tree.node_i[1:n, T.N_VISITS] > 0
+    values = tree.node_f[1:n, T.N_VALUE][visited]
+    assert values.size > 0
+    assert tree.meta_f[T.MF_Q_MIN] == values.min()
+    assert tree.meta_f[T.MF_Q_MAX] == values.max()
+    assert tree.meta_f[T.MF_Q_MAX] - tree.meta_f[T.MF_Q_MIN] < old_hi - old_lo
 
 
 def test_plain_python_model_runs_the_same_search():
