@@ -240,30 +240,91 @@ def init_node(node_i, node_f, node, parent, action, tau, time):
 
 
 @numba.njit(cache=True, nogil=True)
-def _compaction_maps(node_i, cell_i, num_nodes, num_cells, root):
-    """Old-to-new id maps (-1 = dropped) keeping ``root``'s live subtree and its HOO cells."""
+def _kept(node_i, kids, cell_i, root, num_nodes, num_cells):
+    """The old ids of ``root``'s live subtree and of its HOO cells, each in increasing order,
+    with old-to-new maps (-1: dropped). The walk visits only what is kept (live children,
+    their sampled outcomes, each kept node's HOO tree); the maps are two fills."""
+    order = np.empty(num_nodes, np.int64)
+    order[0] = root
+    size, k = 1, 0
+    while k < size:
+        node = order[k]
+        k += 1
+        for j in range(node_i[node, N_CHILDREN]):
+            outcome = kids[node, j]
+            while outcome != NO_NODE:
+                order[size] = outcome
+                size += 1
+                outcome = node_i[outcome, N_NEXT_OUTCOME]
+    nodes = np.sort(order[:size])
+    cells = np.empty(num_cells, np.int64)
+    n_cells = 0
+    for node in nodes:
+        if node_i[node, N_HOO_ROOT] == NO_CELL:
+            continue
+        start = n_cells
+        cells[n_cells] = node_i[node, N_HOO_ROOT]
+        n_cells += 1
+        while start < n_cells:
+            c = cells[start]
+            start += 1
+            first = cell_i[c, C_FIRST_CHILD]
+            for j in range(cell_i[c, C_NUM_CHILDREN]):
+                cells[n_cells] = first + j
+                n_cells += 1
+    cells = np.sort(cells[:n_cells])
     node_map = np.full(num_nodes, -1, np.int64)
-    node_map[root] = 0
-    kept = 1
-    for i in range(root + 1, num_nodes):
-        p = node_i[i, N_PARENT]
-        if p >= root and node_map[p] >= 0 and node_i[i, N_PRUNED] == 0:
-            node_map[i] = kept
-            kept += 1
+    node_map[nodes] = np.arange(size)
     cell_map = np.full(num_cells, -1, np.int64)
-    kept_c = 0
-    for c in range(num_cells):
-        if node_map[cell_i[c, C_OWNER]] >= 0:
-            cell_map[c] = kept_c
-            kept_c += 1
-    return node_map, cell_map
+    cell_map[cells] = np.arange(n_cells)
+    return nodes, cells, node_map, cell_map
+
+
+@numba.njit(cache=True, nogil=True)
+def _move(
+    node_i, node_f, kids, cell_i, cell_f, states, move_states, nodes, cells, node_map, cell_map
+):
+    """Move the kept rows to the front with their ids renumbered (new ids never exceed old
+    ones, so the rows move in place in increasing order); ``states`` too if
+    ``move_states`` (a 2-D array; the planner's Python driver keeps a list)."""
+    for new in range(nodes.shape[0]):
+        old = nodes[new]
+        for f in range(node_i.shape[1]):
+            node_i[new, f] = node_i[old, f]
+        for f in range(node_f.shape[1]):
+            node_f[new, f] = node_f[old, f]
+        for f in (N_PARENT, N_PRIMARY, N_NEXT_OUTCOME):
+            if node_i[new, f] >= 0:
+                node_i[new, f] = node_map[node_i[new, f]]
+        for f in (N_HOO_ROOT, N_HOO_CELL):
+            if node_i[new, f] >= 0:
+                node_i[new, f] = cell_map[node_i[new, f]]
+        live = node_i[new, N_CHILDREN]
+        for j in range(kids.shape[1]):
+            # Slots past a node's live children hold stale ids (pruned, or from a reset).
+            kids[new, j] = node_map[kids[old, j]] if j < live else NO_NODE
+        if move_states:
+            for f in range(states.shape[1]):
+                states[new, f] = states[old, f]
+    for new in range(cells.shape[0]):
+        old = cells[new]
+        for f in range(cell_i.shape[1]):
+            cell_i[new, f] = cell_i[old, f]
+        for f in range(cell_f.shape[1]):
+            cell_f[new, f] = cell_f[old, f]
+        if cell_i[new, C_FIRST_CHILD] >= 0 and cell_i[new, C_NUM_CHILDREN] > 0:
+            cell_i[new, C_FIRST_CHILD] = cell_map[cell_i[new, C_FIRST_CHILD]]
+        if cell_i[new, C_EDGE] >= 0:
+            cell_i[new, C_EDGE] = node_map[cell_i[new, C_EDGE]]
+        cell_i[new, C_OWNER] = node_map[cell_i[new, C_OWNER]]
 
 
 def compact(tree: Tree, new_root: int) -> None:
     """Keep only ``new_root`` (renumbered 0) and its live subtree, in place.
 
-    Kept rows move to the front of the same arrays (new ids never exceed old ones), so the
-    cost is that of the subtree and the capacity stays for the next search.
+    Kept rows move to the front of the same arrays, so the capacity stays for the next
+    search, and the cost is that of the kept part: the worker does this between two
+    deadlines, however big the discarded tree was.
     """
     n, c = tree.num_nodes, tree.num_cells
     # The incumbent plan starts at the new root's time; its return is measured anew.
@@ -272,45 +333,22 @@ def compact(tree: Tree, new_root: int) -> None:
     tree.plan[:left] = tree.plan[shift : shift + left]
     tree.meta_i[M_PLAN_LEN] = left
     tree.meta_f[MF_PLAN_VALUE] = -np.inf
-    node_map, cell_map = _compaction_maps(tree.node_i, tree.cell_i, n, c, new_root)
-    keep_n = np.flatnonzero(node_map >= 0)
-    keep_c = np.flatnonzero(cell_map >= 0)
-    kn, kc = len(keep_n), len(keep_c)
-
-    def remap(ids: np.ndarray, mapping: np.ndarray) -> np.ndarray:
-        # Index -1 (no node, no cell) reads the appended -1.
-        return np.append(mapping, -1)[ids]
-
-    node_i = tree.node_i[keep_n]
-    node_i[:, N_PARENT] = remap(node_i[:, N_PARENT], node_map)
-    node_i[:, N_HOO_ROOT] = remap(node_i[:, N_HOO_ROOT], cell_map)
-    node_i[:, N_HOO_CELL] = remap(node_i[:, N_HOO_CELL], cell_map)
-    node_i[:, N_PRIMARY] = remap(node_i[:, N_PRIMARY], node_map)
-    node_i[:, N_NEXT_OUTCOME] = remap(node_i[:, N_NEXT_OUTCOME], node_map)
-    node_i[0, N_PARENT] = NO_NODE
-    node_i[0, N_HOO_CELL] = NO_CELL
-    node_i[0, N_PRIMARY] = 0
-    node_i[0, N_NEXT_OUTCOME] = NO_NODE
-    node_i[0, N_OUTCOMES] = 1
-    # Slots past a node's live children hold stale ids (pruned, or from before a reset).
-    kids = tree.kids[keep_n]
-    live = np.arange(kids.shape[1])[None, :] < node_i[:, N_CHILDREN][:, None]
-    kids = remap(np.where(live, kids, NO_NODE), node_map)
-    cell_i = tree.cell_i[keep_c]
-    cell_i[:, C_FIRST_CHILD] = remap(cell_i[:, C_FIRST_CHILD], cell_map)
-    cell_i[:, C_EDGE] = remap(cell_i[:, C_EDGE], node_map)
-    cell_i[:, C_OWNER] = node_map[cell_i[:, C_OWNER]]
-    tree.node_i[:kn] = node_i
-    tree.node_f[:kn] = tree.node_f[keep_n]
-    tree.kids[:kn] = kids
-    tree.cell_i[:kc] = cell_i
-    tree.cell_f[:kc] = tree.cell_f[keep_c]
-    if isinstance(tree.states, list):
-        kept = [tree.states[i] for i in keep_n]
+    nodes, cells, node_map, cell_map = _kept(tree.node_i, tree.kids, tree.cell_i, new_root, n, c)
+    listed = isinstance(tree.states, list)
+    states = np.zeros((1, 1)) if listed else tree.states
+    _move(tree.node_i, tree.node_f, tree.kids, tree.cell_i, tree.cell_f, states, not listed,
+          nodes, cells, node_map, cell_map)  # fmt: skip
+    kn, kc = len(nodes), len(cells)
+    ni = tree.node_i
+    ni[0, N_PARENT] = NO_NODE
+    ni[0, N_HOO_CELL] = NO_CELL
+    ni[0, N_PRIMARY] = 0
+    ni[0, N_NEXT_OUTCOME] = NO_NODE
+    ni[0, N_OUTCOMES] = 1
+    if listed:
+        kept = [tree.states[i] for i in nodes.tolist()]
         tree.states[:kn] = kept
         tree.states[kn:n] = [None] * (n - kn)  # let go of the dropped states
-    else:
-        tree.states[:kn] = tree.states[keep_n]
     tree.meta_i[M_NODES], tree.meta_i[M_CELLS], tree.meta_i[M_ROOT] = kn, kc, 0
     # The value range of the normalization starts again from the kept edges' values: the
     # old root's returns (a swing-up's -500 once the pendulum is up) would compress every

@@ -166,10 +166,11 @@ def bench_runtime(
     loop_name = cast(Literal["uvloop", "asyncio"], loop)
     real = RuntimeConfig(clock="real", loop=loop_name, period=1.0 / hz, standby=False)
     with Runtime(plant, spec, real, stream) as rt:
-        done, misses, seed = 0, 0, 0
+        done, misses, seed, stall = 0, 0, 0, 0.0
         while done < steps:
             (ep,) = rt.run(1, seed)
             done, misses, seed = done + ep.steps, misses + ep.misses, seed + 1
+            stall = max(stall, ep.worst_stall_ms or 0.0)
     rows = [json.loads(line) for line in stream.getvalue().splitlines()]
     lateness = sorted(r["lateness_ms"] for r in rows if "lateness_ms" in r)
 
@@ -223,6 +224,8 @@ def bench_runtime(
         "tick_lateness_p99_ms": q(lateness, 0.99),
         "tick_lateness_max_ms": lateness[-1] if lateness else float("nan"),
         "deadline_misses": misses,
+        "worker_stall_max_ms": stall,
+        "worker_stall_period_fraction": stall / (1e3 / hz),
         "handoff_p50_us": 1e6 * q(handoffs, 0.50),
         "handoff_p99_us": 1e6 * q(handoffs, 0.99),
         "handoff_p999_us": 1e6 * q(handoffs, 0.999),
@@ -311,6 +314,7 @@ def bench_soak(
         "tick_lateness_p99_ms": late[min(int(0.99 * len(late)), len(late) - 1)],
         "tick_lateness_max_ms": late[-1],
         "misses": sum(e.misses for e in episodes),
+        "worker_stall_max_ms": max(e.worst_stall_ms or 0.0 for e in episodes),
         "restarts": restarts,
         "corrections": sum(e.corrections for e in episodes),
         "rss_plant_mb": [round(rss["plant"][0] / 2**20, 1), round(rss["plant"][-1] / 2**20, 1)],

@@ -220,6 +220,10 @@ def test_bench_runtime_smoke(capsys):
         assert 0 < out[key] < 1e6
     assert out["handoff_p50_us"] <= out["handoff_p99_us"] <= out["handoff_max_us"]
     assert out["throughput_ratio"] > 0
+    # The worker's worst stall covers at least one chunk of simulations (a real gap between
+    # two budget checks), and it is reported against the period.
+    assert 0 < out["worker_stall_max_ms"] < 1e4
+    assert out["worker_stall_period_fraction"] == out["worker_stall_max_ms"] / 50.0
 
 
 def test_bench_soak_smoke(capsys):
@@ -231,3 +235,4 @@ def test_bench_soak_smoke(capsys):
     assert out["restarts"] == 0 and out["shm_left"] == [] and out["fds_left"] <= 0
     assert len(out["rss_worker_mb"]) == 2 and out["rss_worker_mb"][0] > 10
     assert out["tick_lateness_max_ms"] >= out["tick_lateness_p99_ms"] >= 0
+    assert out["worker_stall_max_ms"] > 0

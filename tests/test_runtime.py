@@ -324,7 +324,7 @@ def test_seqlock_readers_never_see_a_torn_message():
         deadline = time.monotonic() + 1.0
         while time.monotonic() < deadline:
             _, r = ch.read_reply()
-            assert r.for_step == r.start_step == r.tau == r.sims, r
+            assert r.for_step == r.start_step == r.tau == r.sims == r.stall_ms, r
             assert r.action == float(r.tau) and r.corrections == r.preemptions == r.tau
             seen.add(r.tau)
         assert len(seen) > 100  # the writer really raced the reader
@@ -341,7 +341,7 @@ def _hammer(name: str, stop) -> None:
     i = 0
     while not stop.is_set():
         i += 1
-        ch.send_reply(Reply(1, 1, i, 1, i, i, i, float(i), i, 0.0, i, i))
+        ch.send_reply(Reply(1, 1, i, 1, i, i, i, float(i), i, 0.0, i, i, float(i)))
     ch.close()
 
 
@@ -408,15 +408,21 @@ def test_a_writer_that_died_mid_write_leaves_no_torn_message_and_no_hang():
 
     ch = Channel.create(64)
     try:
-        ch.send_reply(Reply(1, 1, 5, 1, 7, 5, 3, 0.5, 10, 0.0, 0, 0))
+        ch.send_reply(Reply(1, 1, 5, 1, 7, 5, 3, 0.5, 10, 0.0, 0, 0, 0.0))
         ch.reply._seq[0] += np.uint64(1)  # a writer killed between its two sequence writes
         t0 = time.monotonic()
         seq, r = ch.read_reply()
         assert time.monotonic() - t0 < 1.0
         assert seq == 0 and r.episode == 0  # no message, rather than a hang or a torn one
-        ch.send_reply(Reply(1, 2, 6, 1, 8, 6, 2, 0.25, 11, 0.0, 0, 0))  # a replacement writes
+        ch.send_reply(Reply(1, 2, 6, 1, 8, 6, 2, 0.25, 11, 0.0, 0, 0, 0.0))  # a replacement writes
         seq, r = ch.read_reply()
         assert seq % 2 == 0 and r.worker == 2 and r.for_step == 6
+        # The plant resets the slot of a worker it found dead: the odd word is gone at once.
+        ch.reply._seq[0] += np.uint64(1)
+        ch.clear_reply()
+        assert ch.reply.seq % 2 == 0
+        seq, r = ch.read_reply()
+        assert seq == ch.reply.seq and r.episode == 0 and r.worker == 0
     finally:
         ch.close()
 

@@ -12,6 +12,7 @@ from conftest import BanditModel, HoldModel
 
 import plants
 from anytime_mcts import (
+    ActionNoise,
     Box,
     ConfigError,
     ModelError,
@@ -155,6 +156,70 @@ def test_the_value_range_starts_again_from_the_kept_subtree():
     assert tree.meta_f[T.MF_Q_MIN] == values.min()
     assert tree.meta_f[T.MF_Q_MAX] == values.max()
     assert tree.meta_f[T.MF_Q_MAX] - tree.meta_f[T.MF_Q_MIN] < old_hi - old_lo
+
+
+def _compact_by_scan(tree: T.Tree, root: int) -> dict[str, np.ndarray]:
+    """The kept rows after compaction, by the obvious scan over every id (the reference for
+    :func:`T.compact`, which walks only the kept subtree)."""
+    ni, n, c = tree.node_i, tree.num_nodes, tree.num_cells
+    node_map = np.full(n, -1)
+    node_map[root] = 0
+    for i in range(root + 1, n):
+        p = ni[i, T.N_PARENT]
+        if p >= root and node_map[p] >= 0 and ni[i, T.N_PRUNED] == 0:
+            node_map[i] = node_map.max() + 1
+    keep_n = np.flatnonzero(node_map >= 0)
+    keep_c = np.flatnonzero(node_map[tree.cell_i[:c, T.C_OWNER]] >= 0)
+    cell_map = np.full(c, -1)
+    cell_map[keep_c] = np.arange(len(keep_c))
+
+    def remap(ids, mapping):
+        return np.where(ids >= 0, np.append(mapping, -1)[ids], ids)
+
+    node_i = ni[keep_n].copy()
+    for f in (T.N_PARENT, T.N_PRIMARY, T.N_NEXT_OUTCOME):
+        node_i[:, f] = remap(node_i[:, f], node_map)
+    for f in (T.N_HOO_ROOT, T.N_HOO_CELL):
+        node_i[:, f] = remap(node_i[:, f], cell_map)
+    node_i[0, [T.N_PARENT, T.N_HOO_CELL, T.N_PRIMARY, T.N_NEXT_OUTCOME, T.N_OUTCOMES]] = (
+        T.NO_NODE, T.NO_CELL, 0, T.NO_NODE, 1,
+    )  # fmt: skip
+    kids = tree.kids[keep_n]
+    live = np.arange(kids.shape[1])[None, :] < node_i[:, T.N_CHILDREN][:, None]
+    kids = np.where(live, remap(kids, node_map), T.NO_NODE)
+    cell_i = tree.cell_i[keep_c].copy()
+    split = cell_i[:, T.C_NUM_CHILDREN] > 0
+    cell_i[split, T.C_FIRST_CHILD] = cell_map[cell_i[split, T.C_FIRST_CHILD]]
+    cell_i[:, T.C_EDGE] = remap(cell_i[:, T.C_EDGE], node_map)
+    cell_i[:, T.C_OWNER] = node_map[cell_i[:, T.C_OWNER]]
+    return {
+        "node_i": node_i, "node_f": tree.node_f[keep_n].copy(), "kids": kids,
+        "cell_i": cell_i, "cell_f": tree.cell_f[keep_c].copy(),
+        "states": tree.states[keep_n].copy(),
+    }  # fmt: skip
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.5])
+def test_compaction_keeps_exactly_the_live_subtree(noise):
+    """Compaction walks only the kept subtree (its cost does not grow with what is dropped)
+    and keeps what a scan of every id keeps: nodes, sampled outcomes, HOO cells, renumbered
+    in the same order."""
+    model = plants.pendulum_model()
+    if noise:
+        model = ActionNoise(model, noise)
+    planner = SSPPlanner(model, SSPConfig(depth=30, tau_max=6, max_children=4), seed=3)
+    planner.reset(np.array([2.0, 0.5]))
+    for _ in range(3):
+        planner.improve(3000)
+        tree = planner._tree
+        d = planner.decide()
+        want = _compact_by_scan(tree, d.node)
+        planner.advance(d)
+        kn, kc = tree.num_nodes, tree.num_cells
+        assert kn == len(want["node_i"]) > 1 and kc == len(want["cell_i"]) > 0
+        for name, rows in want.items():
+            got = getattr(tree, name)[: len(rows)]
+            np.testing.assert_array_equal(got, rows, err_msg=name)
 
 
 def test_plain_python_model_runs_the_same_search():

@@ -288,6 +288,8 @@ class Runtime:
         dead = self.active
         assert dead is not None
         dead.process.join(timeout=1.0)
+        if not dead.process.is_alive():  # its reply slot is the plant's to reset now
+            self.channel.clear_reply()
         tb = dead.error()
         dead.errors.close()
         self.restarts += 1
@@ -427,6 +429,7 @@ class Runtime:
             first.sims,
         )
         decisions, misses, corrections, preemptions, total = 1, 0, 0, 0, 0.0
+        stall = first.stall_ms
         t_start = clock.now()
         k = 0
         takeover = False  # a new worker is starting: it takes over once ready
@@ -443,6 +446,8 @@ class Runtime:
                     )
                     takeover = False
                 r = self._newest_decision(edge_id)
+                if r is not None:
+                    stall = max(stall, r.stall_ms)
                 # A decision starts at the end of the edge in force, or earlier when the
                 # worker cut the edge for it (it names the tick it is meant to start at).
                 if r is not None and (k == edge_end or r.start_step == k):
@@ -484,6 +489,7 @@ class Runtime:
                 return EpisodeResult(
                     seed, total, k, decisions, dict(taus), corrections, misses,
                     result.terminated, restarts=self.restarts, preemptions=preemptions,
+                    worst_stall_ms=stall if real else None,
                 )  # fmt: skip
             if isinstance(clock, SimulatedClock):
                 r = self._wait_reply(k)

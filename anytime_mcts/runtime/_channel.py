@@ -45,8 +45,9 @@ CONTROL = struct.Struct("<qqqqqqq")
 # episode, step, applied action, done, edge id, edge end, time (plant s), state kind
 OBSERVATION = struct.Struct("<qqdqqqdq")
 # episode, worker id, for step, kind, decision id, start step, tau, action, sims,
-# publish time (plant s), corrections and pre-emptions so far in the episode
-REPLY = struct.Struct("<qqqqqqqdqdqq")
+# publish time (plant s), corrections and pre-emptions so far in the episode, the worker's
+# worst stall so far in the episode (ms)
+REPLY = struct.Struct("<qqqqqqqdqdqqd")
 
 
 @dataclass(frozen=True, slots=True)
@@ -75,6 +76,7 @@ class Reply:
     time: float
     corrections: int
     preemptions: int
+    stall_ms: float  # real clock: the longest gap between two budget checks (0: sim clock)
 
 
 @dataclass(frozen=True, slots=True)
@@ -258,6 +260,12 @@ class Channel:
 
     def send_reply(self, r: Reply) -> None:
         self.reply.write(dataclasses.astuple(r))
+
+    def clear_reply(self) -> None:
+        """Overwrite the reply slot with a blank message (episode 0 matches none), half-written
+        ones included. The plant's process does it once the worker that wrote there is dead,
+        so that its reads neither spin on an odd sequence word nor see its last message."""
+        self.reply.write((0,) * len(dataclasses.fields(Reply)))
 
     def read_reply(self) -> tuple[int, Reply]:
         seq, v, _ = self.reply.read()

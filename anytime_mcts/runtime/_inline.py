@@ -30,6 +30,9 @@ class EpisodeResult:
     terminated: bool  # the plant reported termination (MountainCar: the goal)
     restarts: int = 0  # worker restarts during the run, up to the end of this episode
     preemptions: int = 0  # edges cut because the plant drifted from the plan
+    # Real clock: the worker's longest gap between two budget checks in the episode (ms of
+    # plant time), as far as its decisions reported it; None in the simulated clock.
+    worst_stall_ms: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -42,6 +45,7 @@ class EpisodeResult:
             "misses": self.misses,
             "preemptions": self.preemptions,
             "restarts": self.restarts,
+            "worst_stall_ms": self.worst_stall_ms,
             "terminated": self.terminated,
         }
 

@@ -77,13 +77,27 @@ class WorkerConfig:
 
 
 class _Deadline:
-    """Budget: stop at a plant time."""
+    """Budget: stop at a plant time (``deadline``, set before every search slice).
 
-    def __init__(self, clock: RealClock, deadline: float) -> None:
-        self.clock, self.deadline = clock, deadline
+    It also keeps the worker's worst stall: the longest gap between two of its checks,
+    which covers one chunk of simulations and everything the worker does between two
+    slices (reading observations, re-rooting, deciding, compacting, growing the tree).
+    """
+
+    def __init__(self, clock: RealClock) -> None:
+        self.clock, self.deadline = clock, 0.0
+        self.last = clock.now()
+        self.stall = 0.0
+
+    def restart(self) -> None:
+        """Start measuring stalls anew (an episode begins)."""
+        self.last, self.stall = self.clock.now(), 0.0
 
     def exhausted(self, simulations: int) -> bool:
-        return self.clock.expired(self.deadline)
+        now = self.clock.now()
+        self.stall = max(self.stall, now - self.last)
+        self.last = now
+        return now >= self.deadline
 
 
 class _Superseded(Exception):
@@ -102,6 +116,7 @@ class Worker:
         self.corrections = 0  # in the episode in hand
         self.preemptions = 0  # in the episode in hand
         self.rate = 0.0  # simulations per plant second, measured while searching
+        self.budget = _Deadline(self.clock)  # the real clock's, with the worst stall
         self._parent = os.getppid()
 
     def alive(self) -> bool:
@@ -120,6 +135,7 @@ class Worker:
             if ctl.command == CMD_STOP:
                 return
             if ctl.command in (CMD_RESET, CMD_TAKEOVER):
+                self.budget.restart()
                 try:
                     if ctl.real_clock:
                         self._episode_real(ctl)
@@ -170,6 +186,7 @@ class Worker:
                 time=self.clock.now(),
                 corrections=self.corrections,
                 preemptions=self.preemptions,
+                stall_ms=1e3 * self.budget.stall,
             )
         )
         self.to_plant.release()
@@ -223,6 +240,8 @@ class Worker:
             target = max(exec_end, last.step + 1)
             planner.reset(predict(model, last.state, exec_action, target - last.step))
         sims = 0
+        budget = self.budget
+        budget.restart()  # the waits before the first search are not stalls
 
         while True:
             if not self.alive():
@@ -294,7 +313,8 @@ class Worker:
             t0 = clock.now()
             lead = 1.0 / self.rate if self.rate > 0.0 else 0.0  # one simulation's time
             slice_end = min(deadline - lead, t0 + 0.002 * cfg.scale)
-            n = planner.improve(budget=_Deadline(clock, slice_end))
+            budget.deadline = slice_end
+            n = planner.improve(budget=budget)
             sims += n
             if n:  # a moving average: one fast slice (a terminal root) must not dominate
                 rate = n / max(clock.now() - t0, 1e-6)
