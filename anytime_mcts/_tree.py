@@ -242,8 +242,8 @@ def init_node(node_i, node_f, node, parent, action, tau, time):
 @numba.njit(cache=True, nogil=True)
 def _kept(node_i, kids, cell_i, root, num_nodes, num_cells):
     """The old ids of ``root``'s live subtree and of its HOO cells, each in increasing order,
-    with old-to-new maps (-1: dropped). The walk visits only what is kept (live children,
-    their sampled outcomes, each kept node's HOO tree); the maps are two fills."""
+    with old-to-new maps that hold the kept ids only. The walk visits only what is kept (live
+    children, their sampled outcomes, each kept node's HOO tree)."""
     order = np.empty(num_nodes, np.int64)
     order[0] = root
     size, k = 1, 0
@@ -273,9 +273,12 @@ def _kept(node_i, kids, cell_i, root, num_nodes, num_cells):
                 cells[n_cells] = first + j
                 n_cells += 1
     cells = np.sort(cells[:n_cells])
-    node_map = np.full(num_nodes, -1, np.int64)
+    # Only kept ids are ever looked up (a kept node's parent, primary, outcomes, children,
+    # cells and its cells' edges are kept too; the new root's parent fields are reset), so
+    # the maps are not filled: a fill would cost as much as the dropped tree.
+    node_map = np.empty(num_nodes, np.int64)
     node_map[nodes] = np.arange(size)
-    cell_map = np.full(num_cells, -1, np.int64)
+    cell_map = np.empty(num_cells, np.int64)
     cell_map[cells] = np.arange(n_cells)
     return nodes, cells, node_map, cell_map
 

@@ -233,13 +233,26 @@ class Worker:
         cap, edge_start, cut = HoldCap(planner), last.step, False
         exec_action, exec_end = last.applied_action, last.edge_end
         pending: tuple[int, Any, int] | None = None  # (decision id, action, tau) not started
+        sims = 0
         if ctl.command == CMD_RESET:
             target = ctl.step  # the plant waits for the first decision
             planner.reset(last.state)
+            if reserve is not None:
+                # While the plant waits: room for the longest hold's search and a kept
+                # subtree, so that the arrays do not grow (a copy of the whole tree, 0.3 s
+                # at 300k nodes) between two deadlines. The first episode measures the
+                # search rate first, on its own first search (20 ms of it: an estimate
+                # about a third low, hence the factor 3 where 1.5 would do).
+                if self.rate == 0.0:
+                    t0 = clock.now()
+                    self.budget.deadline = t0 + 0.02 * cfg.scale
+                    sims = planner.improve(budget=self.budget)
+                    self.rate = sims / max(clock.now() - t0, 1e-6)
+                longest = getattr(planner, "tau_limit", 1) * cfg.period
+                reserve(int(1.25 * min(3.0 * self.rate * longest, MAX_RESERVE)) + 64)
         else:
             target = max(exec_end, last.step + 1)
             planner.reset(predict(model, last.state, exec_action, target - last.step))
-        sims = 0
         budget = self.budget
         budget.restart()  # the waits before the first search are not stalls
 
@@ -353,6 +366,8 @@ def worker_main(
         warm = cfg.planner.build(worker.model, 0)
         warm.reset(warm_state)
         warm.improve(1)
+        if warm.can_decide:  # compiles (or loads) the re-rooting kernels too
+            warm.advance(warm.decide())
         ready.set()
         worker.run()
     except (KeyboardInterrupt, SystemExit):
