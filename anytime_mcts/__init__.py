@@ -4,7 +4,13 @@ The public API is what ``__all__`` lists; modules starting with ``_`` are intern
 """
 
 from ._config import PRESETS, SSPConfig, preset
-from ._errors import AnytimeMCTSError, ConfigError, ModelError, PlannerStateError
+from ._errors import (
+    AnytimeMCTSError,
+    ConfigError,
+    ModelError,
+    PlannerStateError,
+    TelemetryError,
+)
 from ._model import ActionNoise, CompiledModel, Model
 from ._planner import Budget, Cell, Decision, Edge, SSPPlanner
 from ._plant import ModelSpec, Plant, StepResult
@@ -35,5 +41,6 @@ __all__ = [
     "SSPConfig",
     "SSPPlanner",
     "StepResult",
+    "TelemetryError",
     "preset",
 ]

@@ -15,3 +15,7 @@ class ModelError(AnytimeMCTSError, ValueError):
 
 class PlannerStateError(AnytimeMCTSError, RuntimeError):
     """A planner call was made in the wrong order (for example decide before reset)."""
+
+
+class TelemetryError(AnytimeMCTSError, RuntimeError):
+    """The telemetry file refused a write (a full disk, a closed pipe): the run stops."""

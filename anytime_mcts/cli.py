@@ -13,7 +13,7 @@ import warnings
 from typing import IO, Any
 
 from ._config import PRESETS, SSPConfig, preset
-from ._errors import AnytimeMCTSError, ConfigError
+from ._errors import AnytimeMCTSError, ConfigError, TelemetryError
 from ._ps import PSConfig
 from .runtime import (
     EpisodeResult,
@@ -112,6 +112,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     preempt = preempt_threshold(plant, args.preempt)
     if args.mode == "inline" and args.clock != "sim":
         raise ConfigError("--mode inline runs the simulated clock only; use --mode async")
+    if args.mode == "inline" and args.telemetry:
+        raise ConfigError("--telemetry is written by the async runtime; use --mode async")
 
     def report(k: int, ep: EpisodeResult) -> None:
         if not args.json:
@@ -516,6 +518,9 @@ def main(argv: list[str] | None = None) -> int:
     except WorkerLost as err:  # the planner or model failed in the worker: show where
         if err.worker_traceback:
             print(err.worker_traceback.rstrip(), file=sys.stderr)
+        print(f"anytime-mcts: error: {err}", file=sys.stderr)
+        return 1
+    except TelemetryError as err:  # not a usage error: the file stopped taking writes
         print(f"anytime-mcts: error: {err}", file=sys.stderr)
         return 1
     except AnytimeMCTSError as err:

@@ -127,6 +127,17 @@ def test_unknown_plant_names_close_matches(capsys):
     assert "did you mean" in capsys.readouterr().err
 
 
+def test_inline_runs_refuse_a_telemetry_file_they_would_not_write(capsys, tmp_path):
+    out = tmp_path / "t.jsonl"
+    argv = ["run", "--plant", "Pendulum-v1", "--mode", "inline", "--telemetry", str(out)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        "anytime-mcts: error: --telemetry is written by the async runtime; use --mode async"
+    ]
+    assert not out.exists()
+
+
 def test_plant_rejects_actions_outside_its_space_and_steps_after_the_end():
     plant = plants.make("Pendulum-v1")
     plant.reset(0)

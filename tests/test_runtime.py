@@ -308,6 +308,31 @@ def test_a_signal_while_starting_is_one_line_and_leaves_nothing(tmp_path, sig):
     assert _shm_names() <= before
 
 
+@pytest.mark.skipif(not pathlib.Path("/dev/full").exists(), reason="needs Linux's /dev/full")
+def test_a_full_disk_under_the_telemetry_is_one_line_at_the_first_step_and_leaves_nothing():
+    """/dev/full refuses every write with ENOSPC, as a full disk does."""
+    import psutil
+
+    before = _shm_names()
+    proc = _cli(
+        "run", "--plant", "Pendulum-v1", "--clock", "sim", "--sims-per-step", "10",
+        "--max-steps", "150", "--episodes", "50", "--telemetry", "/dev/full",
+    )  # fmt: skip
+    end = time.monotonic() + 60
+    while time.monotonic() < end and not psutil.Process(proc.pid).children():
+        time.sleep(0.02)
+    children = psutil.Process(proc.pid).children(recursive=True)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 1
+    assert err.strip().splitlines() == [
+        "anytime-mcts: error: telemetry '/dev/full': No space left on device; the run stopped"
+    ]
+    assert "episode 1/50" not in out  # found at the first step, not after an episode
+    _, alive = psutil.wait_procs(children, timeout=5.0)
+    assert not [p for p in alive if _status(p) not in (psutil.STATUS_ZOMBIE, None)]
+    assert _shm_names() <= before
+
+
 def test_seqlock_readers_never_see_a_torn_message():
     import multiprocessing
 

@@ -582,8 +582,10 @@ class Runtime:
                 w.process.kill()
                 w.process.join(timeout=0.5)
             w.errors.close()
-        self.telemetry.flush()
-        self.channel.close()
+        try:
+            self.telemetry.flush()
+        finally:
+            self.channel.close()
 
     def __enter__(self) -> Runtime:
         return self

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 from dataclasses import asdict, dataclass
 from typing import IO, Any
+
+from .._errors import TelemetryError
 
 
 @dataclass(frozen=True, slots=True)
@@ -27,28 +30,48 @@ class StepRow:
 
 
 class Telemetry:
-    """Writes rows as JSON lines to ``stream`` (None: keeps only the counters)."""
+    """Writes rows as JSON lines to ``stream`` (None: keeps only the counters).
+
+    The first line is flushed at once, so that a file that cannot be written (a full disk)
+    is found at the first step rather than at the end. A refused write closes the stream
+    and raises :class:`TelemetryError` naming the file; nothing more is written.
+    """
 
     def __init__(self, stream: IO[str] | None) -> None:
         self.stream = stream
+        self._flushed = False
 
     def row(self, row: StepRow) -> None:
-        if self.stream is not None:
-            self.stream.write(json.dumps(asdict(row)) + "\n")
+        self._write(json.dumps(asdict(row)))
 
     def event(self, kind: str, **fields: Any) -> None:
-        if self.stream is not None:
-            self.stream.write(json.dumps({"event": kind, **fields}) + "\n")
+        self._write(json.dumps({"event": kind, **fields}))
 
     def summary(self, **fields: Any) -> None:
-        if self.stream is not None:
-            clean = {
-                k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                for k, v in fields.items()
-            }
-            self.stream.write(json.dumps({"summary": clean}) + "\n")
-            self.stream.flush()
+        clean = {
+            k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+            for k, v in fields.items()
+        }
+        self._write(json.dumps({"summary": clean}), flush=True)
 
     def flush(self) -> None:
-        if self.stream is not None:
-            self.stream.flush()
+        self._write("", flush=True)
+
+    def _write(self, line: str, flush: bool = False) -> None:
+        stream = self.stream
+        if stream is None:
+            return
+        try:
+            if line:
+                stream.write(line + "\n")
+            if flush or not self._flushed:
+                stream.flush()
+                self._flushed = True
+        except OSError as err:
+            self.stream = None
+            with contextlib.suppress(OSError):
+                stream.close()  # closes the file even though its last flush fails
+            name = getattr(stream, "name", "the telemetry stream")
+            raise TelemetryError(
+                f"telemetry {name!r}: {err.strerror or err}; the run stopped"
+            ) from None
