@@ -46,7 +46,7 @@ TIMING = {"seconds", "seconds_per_step"}  # the only columns that differ between
 
 
 @dataclass(frozen=True, slots=True)
-class Cell:
+class SweepCell:
     """One episode of a sweep.
 
     ``env`` is the gymnasium id; ``label`` names the plant variant in the results (default:
@@ -89,9 +89,9 @@ class Preset:
     overrides: dict[str, Any] = field(default_factory=dict)
     description: str = ""
 
-    def cells(self, experiment: str) -> list[Cell]:
+    def cells(self, experiment: str) -> list[SweepCell]:
         return [
-            Cell(
+            SweepCell(
                 experiment,
                 env,
                 planner,
@@ -112,7 +112,7 @@ CONTINUOUS_ENVS = ("Pendulum-v1", "MountainCarContinuous-v0")
 ATARI_GAMES = ("Asterix", "BeamRider", "Freeway", "Seaquest", "SpaceInvaders")
 ATARI_ENVS = tuple(f"ALE/{g}-v5" for g in ATARI_GAMES)
 
-PRESETS: dict[str, dict[str, Preset]] = {
+SWEEP_PRESETS: dict[str, dict[str, Preset]] = {
     "continuous": {
         "smoke": Preset(
             CONTINUOUS_ENVS,
@@ -204,7 +204,7 @@ ROBUST_PRESETS: dict[str, tuple[int, int, int, int, int | None, int]] = {
 }
 
 
-def robustness_cells(name: str) -> list[Cell]:
+def robustness_cells(name: str) -> list[SweepCell]:
     """The model-error panel: every plant variant x planner x clock."""
     if name not in ROBUST_PRESETS:
         raise ConfigError(f"unknown preset robustness/{name}; allowed: smoke, here")
@@ -226,14 +226,14 @@ def robustness_cells(name: str) -> list[Cell]:
                     plant_options["model_noise"] = True
                 overrides = {**base, **over} if preset_name != "ps" else over
                 cells += [
-                    Cell("robustness", env, planner, budget if clock == "sim" else 0, seed,
+                    SweepCell("robustness", env, planner, budget if clock == "sim" else 0, seed,
                          max_steps, plant_options, overrides, label, preset_name, clock)
                     for seed in range(n)
                 ]  # fmt: skip
     return cells
 
 
-def preset(experiment: str, name: str) -> Preset:
+def sweep_preset(experiment: str, name: str) -> Preset:
     if experiment == "robustness":
         robustness_cells(name)  # validates the name
         envs = tuple(dict.fromkeys(label for label, *_ in ROBUST_PLANTS))
@@ -246,17 +246,16 @@ def preset(experiment: str, name: str) -> Preset:
             f"{ROBUST_PRESETS[name][1]} real-clock episodes per row",
         )
     try:
-        return PRESETS[experiment][name]
+        return SWEEP_PRESETS[experiment][name]
     except KeyError:
-        raise ConfigError(
-            f"unknown preset {experiment}/{name}; allowed: {', '.join(PRESETS.get(experiment, {}))}"
-        ) from None
+        known = ", ".join(SWEEP_PRESETS.get(experiment, {}))
+        raise ConfigError(f"unknown preset {experiment}/{name}; allowed: {known}") from None
 
 
 # -- one cell ------------------------------------------------------------------------------
 
 
-def cell_config(plant: Any, cell: Cell) -> Any:
+def cell_config(plant: Any, cell: SweepCell) -> Any:
     """The planner configuration of ``cell`` on ``plant``."""
     from .cli import planner_config
 
@@ -269,7 +268,7 @@ def cell_config(plant: Any, cell: Cell) -> Any:
     return dataclasses.replace(cfg, **overrides) if overrides else cfg
 
 
-def run_cell(cell: Cell, progress: Any = None) -> dict[str, Any]:
+def run_cell(cell: SweepCell, progress: Any = None) -> dict[str, Any]:
     """Run one cell in this process; ``progress.put((key, steps))`` reports as it goes."""
     import plants
 
@@ -378,7 +377,7 @@ def _typed(row: dict[str, str]) -> dict[str, Any]:
 
 
 def run_local(
-    cells: list[Cell],
+    cells: list[SweepCell],
     workers: int,
     on_result: Callable[[dict[str, Any]], None],
     on_progress: Callable[[tuple[Any, int, int]], None],
@@ -424,12 +423,12 @@ def _pool_worker(progress: Any) -> None:
     _PROGRESS = progress
 
 
-def _run_pooled(cell: Cell) -> dict[str, Any]:
+def _run_pooled(cell: SweepCell) -> dict[str, Any]:
     return run_cell(cell, _PROGRESS)
 
 
 def run_ray(
-    cells: list[Cell],
+    cells: list[SweepCell],
     address: str | None,
     on_result: Callable[[dict[str, Any]], None],
     on_progress: Callable[[tuple[Any, int, int]], None],
@@ -479,7 +478,7 @@ def sweep(
     ``clocks`` limits the robustness panel to some clocks this time (resume for the rest)."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    spec = preset(experiment, preset_name)
+    spec = sweep_preset(experiment, preset_name)
     robust = experiment == "robustness"
     out.mkdir(parents=True, exist_ok=True)
     results = ResultsFile(out / f"{experiment}.csv", ROBUST_COLUMNS if robust else None)

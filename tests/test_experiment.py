@@ -15,12 +15,12 @@ import time
 import pytest
 
 from anytime_mcts.cli import main
-from anytime_mcts.experiment import ResultsFile, comparable, preset, sweep
+from anytime_mcts.experiment import ResultsFile, comparable, sweep, sweep_preset
 
 
 def test_continuous_smoke_writes_csv_plots_and_summary(tmp_path):
     rows = sweep("continuous", "smoke", tmp_path, workers=2, show_progress=False)
-    spec = preset("continuous", "smoke")
+    spec = sweep_preset("continuous", "smoke")
     assert len(rows) == len(spec.cells("continuous")) == 12
     with open(tmp_path / "continuous.csv") as f:
         on_disk = list(csv.DictReader(f))
