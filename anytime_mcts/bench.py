@@ -271,6 +271,7 @@ def bench_soak(
     memory of both processes after the first episode and at the end, tick lateness, misses,
     restarts and corrections over all episodes, and what is left open at the end (file
     descriptors of this process, the worker's, and /dev/shm entries of the run)."""
+    import array
     import gc
     import pathlib
 
@@ -285,13 +286,19 @@ def bench_soak(
     before_shm = shm()
     me = psutil.Process()
     fds_before = me.num_fds()
-    rows: list[Any] = []
+    # Only the lateness of each step is kept (8 bytes each): the 36,000 step records of a
+    # 30-minute soak would grow this process by about 9 MB themselves.
+    lateness = array.array("d")
     rcfg = RuntimeConfig(clock="real", period=1.0 / hz if hz else None, preempt=plant.preempt)
     clock = RealClock()
     episodes: list[Any] = []
     end = clock.now() + 60.0 * minutes
     rss: dict[str, list[int]] = {"plant": [], "worker": []}
-    with Runtime(plant, planner_spec(config), rcfg, on_step=lambda row, _: rows.append(row)) as rt:
+
+    def keep(row: Any, _: Any) -> None:
+        lateness.append(row.lateness_ms)
+
+    with Runtime(plant, planner_spec(config), rcfg, on_step=keep) as rt:
         while not episodes or clock.now() < end:
             episodes += rt.run(1, len(episodes))
             assert rt.active is not None
@@ -302,7 +309,7 @@ def bench_soak(
         restarts = rt.restarts
     del rt, worker  # what the runtime still holds goes with it
     gc.collect()
-    late = sorted(r.lateness_ms for r in rows)
+    late = sorted(lateness)
 
     def growth(xs: list[int]) -> float:
         return (xs[-1] - xs[0]) / xs[0] if len(xs) > 1 else 0.0
@@ -310,7 +317,7 @@ def bench_soak(
     return {
         "minutes": minutes,
         "episodes": len(episodes),
-        "steps": len(rows),
+        "steps": len(late),
         "tick_lateness_p99_ms": late[min(int(0.99 * len(late)), len(late) - 1)],
         "tick_lateness_max_ms": late[-1],
         "misses": sum(e.misses for e in episodes),

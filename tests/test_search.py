@@ -222,6 +222,28 @@ def test_compaction_keeps_exactly_the_live_subtree(noise):
             np.testing.assert_array_equal(got, rows, err_msg=name)
 
 
+def test_a_reserved_search_does_not_grow_the_tree(peak_model):
+    """SSPPlanner is a runtime.Reserving planner: after reserve(n), n simulations run in the
+    arrays already there (the real-clock worker counts on it between two deadlines)."""
+    from anytime_mcts import PSConfig, PSPlanner
+    from anytime_mcts.runtime import Reserving
+
+    planner = SSPPlanner(peak_model, SSPConfig(depth=20, tau_max=4), seed=0)
+    assert isinstance(planner, Reserving) and planner.tau_limit == 4
+    assert not isinstance(PSPlanner(peak_model, PSConfig(depth=5)), Reserving)
+    planner.reset(np.zeros(1))
+    planner.reserve(5000)
+    arrays = (planner._tree.node_i, planner._tree.cell_i, planner._tree.states)
+    planner.improve(5000)
+    assert planner._tree.num_nodes > 1000
+    assert all(
+        a is b
+        for a, b in zip(
+            arrays, (planner._tree.node_i, planner._tree.cell_i, planner._tree.states), strict=True
+        )
+    )
+
+
 def test_plain_python_model_runs_the_same_search():
     class PyPeak:
         from anytime_mcts import Box

@@ -4,7 +4,14 @@ with a planner worker process over shared memory."""
 from .._plant import ModelSpec, Plant, StepResult
 from ._async import Interrupted, Runtime, RuntimeConfig, WorkerLost, stop_on_signals
 from ._inline import EpisodeResult, PlannerFactory, ci95, run_episode_inline
-from ._protocol import AnytimePlanner, DecisionLike, HoldLimited, PlannerSpec, planner_spec
+from ._protocol import (
+    AnytimePlanner,
+    DecisionLike,
+    HoldLimited,
+    PlannerSpec,
+    Reserving,
+    planner_spec,
+)
 from ._session import Drift, EdgeWatch, HoldCap, PlannerSession, drift_of
 
 __all__ = [
@@ -21,6 +28,7 @@ __all__ = [
     "PlannerSession",
     "PlannerSpec",
     "Plant",
+    "Reserving",
     "Runtime",
     "RuntimeConfig",
     "StepResult",

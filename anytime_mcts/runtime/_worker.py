@@ -38,7 +38,7 @@ from ._channel import (
     Reply,
     spin_then_wait,
 )
-from ._protocol import AnytimePlanner, PlannerSpec
+from ._protocol import AnytimePlanner, PlannerSpec, Reserving
 from ._session import Drift, EdgeWatch, Hold, HoldCap, PlannerSession, predict
 
 ALL_WORKERS = -1
@@ -227,7 +227,7 @@ class Worker:
         last = self._observation(ctl, ctl.step, wait=True)
         assert last is not None
         planner = self._planner(ctl)
-        reserve = getattr(planner, "reserve", None)
+        reserve = planner.reserve if isinstance(planner, Reserving) else None
         self.corrections = self.preemptions = 0
         watch, watched = EdgeWatch(model, cfg.tolerance, cfg.drift, at=last.state), last.edge_id
         cap, edge_start, cut = HoldCap(planner), last.step, False
@@ -248,7 +248,8 @@ class Worker:
                     self.budget.deadline = t0 + 0.02 * cfg.scale
                     sims = planner.improve(budget=self.budget)
                     self.rate = sims / max(clock.now() - t0, 1e-6)
-                longest = getattr(planner, "tau_limit", 1) * cfg.period
+                assert isinstance(planner, Reserving)
+                longest = planner.tau_limit * cfg.period
                 reserve(int(1.25 * min(3.0 * self.rate * longest, MAX_RESERVE)) + 64)
         else:
             target = max(exec_end, last.step + 1)
