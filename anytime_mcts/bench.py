@@ -272,6 +272,7 @@ def bench_soak(
     restarts and corrections over all episodes, and what is left open at the end (file
     descriptors of this process, the worker's, and /dev/shm entries of the run)."""
     import array
+    import dataclasses
     import gc
     import pathlib
 
@@ -283,13 +284,20 @@ def bench_soak(
         root = pathlib.Path("/dev/shm")
         return {p.name for p in root.iterdir()} if root.exists() else set()
 
+    rcfg = RuntimeConfig(clock="real", period=1.0 / hz if hz else None, preempt=plant.preempt)
+    # The first runtime of a process opens pipes that live as long as the process
+    # (multiprocessing's resource tracker, libuv's signal pipe): run one step before counting.
+    warm = dataclasses.replace(rcfg, standby=False, max_steps=1)
+    with Runtime(plant, planner_spec(config), warm) as first:
+        first.run(1, 0)
+    del first  # its worker's process handles go with it
+    gc.collect()
     before_shm = shm()
     me = psutil.Process()
     fds_before = me.num_fds()
     # Only the lateness of each step is kept (8 bytes each): the 36,000 step records of a
     # 30-minute soak would grow this process by about 9 MB themselves.
     lateness = array.array("d")
-    rcfg = RuntimeConfig(clock="real", period=1.0 / hz if hz else None, preempt=plant.preempt)
     clock = RealClock()
     episodes: list[Any] = []
     end = clock.now() + 60.0 * minutes
