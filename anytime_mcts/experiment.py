@@ -529,8 +529,11 @@ def sweep(
                 for c in real:
                     on_result(run_cell(c))
             except Interrupted as stop:
+                # Counted in the file: the signal may have come between a row's write and
+                # its append to ``rows``.
+                kept = len(results.done())
                 stop.args = (
-                    f"{stop.args[0]}; {len(rows)} finished cells kept in {results.path} "
+                    f"{stop.args[0]}; {kept} finished cells kept in {results.path} "
                     "(run the same command again to go on)",
                 )
                 raise
