@@ -42,6 +42,7 @@ from ._tree import (
     Q_N_ACTIONS,
     Q_TAU_MAX,
     Q_TAU_MIN,
+    hoo_cells,
 )
 
 
@@ -116,16 +117,7 @@ def refresh(root, node_i, node_f, cell_i, cell_f, meta_f, params_f, scratch):
     rho = params_f[P_HOO_RHO]
     n_total = cell_i[root, C_PULLS]
     log_n = math.log(max(n_total, 1))
-    scratch[0] = root
-    size = 1
-    k = 0
-    while k < size:
-        c = scratch[k]
-        k += 1
-        first = cell_i[c, C_FIRST_CHILD]
-        for j in range(cell_i[c, C_NUM_CHILDREN]):
-            scratch[size] = first + j
-            size += 1
+    size = hoo_cells(cell_i, root, scratch, 0)
     for k in range(size - 1, -1, -1):
         c = scratch[k]
         n = cell_i[c, C_PULLS]

@@ -240,6 +240,23 @@ def init_node(node_i, node_f, node, parent, action, tau, time):
 
 
 @numba.njit(cache=True, nogil=True)
+def hoo_cells(cell_i, root, out, size):
+    """Append the cells of the HOO tree under ``root`` to ``out[size:]``, parents before
+    children (breadth first); returns the new size."""
+    k = size
+    out[size] = root
+    size += 1
+    while k < size:
+        c = out[k]
+        k += 1
+        first = cell_i[c, C_FIRST_CHILD]
+        for j in range(cell_i[c, C_NUM_CHILDREN]):
+            out[size] = first + j
+            size += 1
+    return size
+
+
+@numba.njit(cache=True, nogil=True)
 def _kept(node_i, kids, cell_i, root, num_nodes, num_cells):
     """The old ids of ``root``'s live subtree and of its HOO cells, each in increasing order,
     with old-to-new maps that hold the kept ids only. The walk visits only what is kept (live
@@ -260,18 +277,8 @@ def _kept(node_i, kids, cell_i, root, num_nodes, num_cells):
     cells = np.empty(num_cells, np.int64)
     n_cells = 0
     for node in nodes:
-        if node_i[node, N_HOO_ROOT] == NO_CELL:
-            continue
-        start = n_cells
-        cells[n_cells] = node_i[node, N_HOO_ROOT]
-        n_cells += 1
-        while start < n_cells:
-            c = cells[start]
-            start += 1
-            first = cell_i[c, C_FIRST_CHILD]
-            for j in range(cell_i[c, C_NUM_CHILDREN]):
-                cells[n_cells] = first + j
-                n_cells += 1
+        if node_i[node, N_HOO_ROOT] != NO_CELL:
+            n_cells = hoo_cells(cell_i, node_i[node, N_HOO_ROOT], cells, n_cells)
     cells = np.sort(cells[:n_cells])
     # Only kept ids are ever looked up (a kept node's parent, primary, outcomes, children,
     # cells and its cells' edges are kept too; the new root's parent fields are reset), so
