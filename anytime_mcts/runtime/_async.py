@@ -18,6 +18,7 @@ import math
 import multiprocessing
 import signal
 import threading
+import time
 import warnings
 from collections import Counter
 from collections.abc import Callable, Iterator
@@ -433,6 +434,7 @@ class Runtime:
         t_start = clock.now()
         k = 0
         takeover = False  # a new worker is starting: it takes over once ready
+        next_yield = time.monotonic()
         while True:
             lateness = await clock.sleep_until(t_start + k * self.period)
             if real:
@@ -507,8 +509,9 @@ class Runtime:
                     edge_end = k + r.tau
                     decisions += 1
                     taus[r.tau] += 1
-                if k % 16 == 0:
-                    await asyncio.sleep(0)  # lockstep never sleeps: let signal handlers run
+                if time.monotonic() > next_yield:  # lockstep never sleeps: let signal
+                    await asyncio.sleep(0)  # handlers run at least every 20 ms
+                    next_yield = time.monotonic() + 0.02
 
     def _first_decision(self, step: int, seed: int) -> Reply:
         """The plant waits for the decision that starts at ``step``."""

@@ -361,6 +361,7 @@ def worker_main(
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the plant's process stops the workers
     _die_with_parent()
     worker = None
+    code = 0
     try:
         worker = Worker(cfg, to_worker, to_plant)
         warm = cfg.planner.build(worker.model, 0)
@@ -377,7 +378,13 @@ def worker_main(
             errors.send(traceback.format_exc())
         except OSError:  # the plant's process is gone
             traceback.print_exc(file=sys.stderr)
-        raise SystemExit(1) from None
+        code = 1
     finally:
         if worker is not None:
             worker.channel.close()
+    # Exit without the interpreter's teardown, which spends a few hundred milliseconds
+    # freeing numba's and the tree's objects while the plant's process waits to stop.
+    # What this process holds is released above (the shared memory) or by the kernel.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
