@@ -75,6 +75,25 @@ def stop_on_signals() -> Iterator[None]:
             signal.signal(sig, handler)
 
 
+@contextlib.contextmanager
+def _stop_signals_held() -> Iterator[None]:
+    """A stop signal that arrives inside is delivered when the block ends: a worker whose
+    start is cut between its exec and the parent's write of its arguments reads an empty
+    pipe and prints a traceback of its own."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    previous = {sig: signal.signal(sig, lambda s, _: caught.append(s)) for sig in STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        if caught:
+            signal.raise_signal(caught[0])
+
+
 def _last_line(text: str) -> str:
     """The last line of a traceback: the exception and its message."""
     lines = [line for line in text.strip().splitlines() if line.strip()]
@@ -266,8 +285,17 @@ class Runtime:
             name=f"anytime-mcts-worker-{wid}",
             daemon=True,
         )
-        proc.start()
-        errors_in.close()
+        try:
+            with _stop_signals_held():
+                proc.start()
+        except BaseException:  # a signal held during the start: nobody else knows of it
+            if proc.pid is not None:
+                proc.kill()
+                proc.join()
+            errors.close()
+            raise
+        finally:
+            errors_in.close()
         return _WorkerProc(wid, proc, ready, wake, errors)
 
     def _await_ready(self, w: _WorkerProc) -> None:
