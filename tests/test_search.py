@@ -199,6 +199,14 @@ def _compact_by_scan(tree: T.Tree, root: int) -> dict[str, np.ndarray]:
     }  # fmt: skip
 
 
+@pytest.mark.parametrize("bound", [1, 2, 2048, 2049, 300_000, 1 << 23])
+def test_the_compaction_sorts_ids_as_numpy_does(bound):
+    rng = np.random.default_rng(bound)
+    for n in (0, 1, min(bound, 5), min(bound, 20_000)):
+        ids = rng.choice(bound, n, replace=False).astype(np.int64)
+        assert np.array_equal(T._sorted_ids(ids, bound), np.sort(ids))
+
+
 @pytest.mark.parametrize("noise", [0.0, 0.5])
 def test_compaction_keeps_exactly_the_live_subtree(noise):
     """Compaction walks only the kept subtree (its cost does not grow with what is dropped)
