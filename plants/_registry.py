@@ -14,6 +14,7 @@ from anytime_mcts import ConfigError, ModelSpec, Plant
 
 from ._gym import GymPlant, vector_state
 from .atari import AtariPlant
+from .mujoco import MujocoPlant, check_actions, is_mujoco, mujoco_state, require_mujoco
 
 
 class SlowModelWarning(UserWarning):
@@ -85,6 +86,28 @@ _REGISTRY["MountainCarContinuous-v0"] = Registration(
 )
 
 
+_NEVER = 1e300  # a drift scale that makes a dimension not count
+
+# MuJoCo (the mujoco extra): a control period is the environment's dt (frame skip x
+# timestep); a hold of up to 5 periods, a horizon of about a second.
+_REGISTRY["InvertedPendulum-v5"] = Registration(
+    ModelSpec("plants.mujoco:mujoco_model", {"env_id": "InvertedPendulum-v5"}),
+    state=mujoco_state,
+    tau_range=(1, 5),
+    planning={"depth": 50, "gamma": 0.99},
+    # (time, cart, pole angle, their velocities, the solver's warm start): the rail, the
+    # angle that ends the episode, a velocity range; time and warm start do not count.
+    drift_scale=(_NEVER, 2.0, 0.4, 10.0, 10.0, _NEVER, _NEVER),
+    preempt=0.01,
+)
+_REGISTRY["InvertedDoublePendulum-v5"] = Registration(
+    ModelSpec("plants.mujoco:mujoco_model", {"env_id": "InvertedDoublePendulum-v5"}),
+    state=mujoco_state,
+    tau_range=(1, 5),
+    planning={"depth": 20, "gamma": 0.99},
+)
+
+
 GYM_OPTIONS = ("max_episode_steps", "actuator_noise", "model_noise", "params", "push")
 ATARI_OPTIONS = ("frame_skip", "sticky", "max_frames", "full_action_space")
 
@@ -117,8 +140,17 @@ def make(env_id: str, **options: Any) -> Plant:
     try:
         if atari:
             return AtariPlant(env_id, **options)
-        reg = _REGISTRY.get(env_id) or _generic(env_id)
-        return GymPlant(
+        if is_mujoco(env_id):
+            require_mujoco(env_id)
+            check_actions(env_id)
+            reg = _REGISTRY.get(env_id) or Registration(
+                ModelSpec("plants.mujoco:mujoco_model", {"env_id": env_id}), state=mujoco_state
+            )
+            plant_class: type[GymPlant] = MujocoPlant
+        else:
+            reg = _REGISTRY.get(env_id) or _generic(env_id)
+            plant_class = GymPlant
+        return plant_class(
             env_id,
             reg.model,
             reg.state,

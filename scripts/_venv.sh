@@ -10,7 +10,7 @@ fi
 stamp=.venv/.installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
     .venv/bin/python -m pip install --quiet --upgrade pip
-    .venv/bin/python -m pip install --quiet -e ".[test,ray]"
+    .venv/bin/python -m pip install --quiet -e ".[test,ray,mujoco]"
     touch "$stamp"
 fi
 export PATH="$root/.venv/bin:$PATH"

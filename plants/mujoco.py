@@ -1,0 +1,304 @@
+"""gymnasium's MuJoCo environments as plants, and planning models on MuJoCo's own state API.
+
+The state is MuJoCo's full physics state and the solver's warm start (``mj_getState`` with
+``mjSTATE_FULLPHYSICS | mjSTATE_WARMSTART``: time, qpos, qvel, act, plugin state,
+qacc_warmstart) as a float64 vector, so a model in another process rebuilds the plant's
+physics from it exactly.
+
+Two models:
+
+:class:`MujocoModel` steps a private copy of the environment from that state: one
+``mj_step`` call per base step, with the reward and termination of gymnasium's source
+(written out for the ids in :data:`NATIVE`, the environment's own ``step`` for the others).
+
+MuJoCo is an optional dependency: ``pip install 'anytime-mcts[mujoco]'``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any, ClassVar, cast
+
+import gymnasium as gym
+import numpy as np
+
+from anytime_mcts import ConfigError, ModelError
+
+from ._gym import GymPlant, as_vector, spaces_of
+
+try:
+    import mujoco
+except ImportError:  # the extra is not installed: make() says which one to install
+    mujoco = None
+
+INSTALL_HINT = "MuJoCo plants need the mujoco extra: pip install 'anytime-mcts[mujoco]'"
+
+
+def require_mujoco(env_id: str) -> None:
+    if mujoco is None:
+        raise ConfigError(f"{env_id}: {INSTALL_HINT}")
+
+
+def is_mujoco(env_id: str) -> bool:
+    """True for ids whose environment is one of gymnasium's MuJoCo environments."""
+    spec = gym.registry.get(env_id)
+    entry = getattr(spec, "entry_point", "")
+    return isinstance(entry, str) and entry.startswith("gymnasium.envs.mujoco")
+
+
+def _full() -> int:
+    # The constraint solver starts from the last step's accelerations (the warm start), so
+    # two datas with equal physics states but different histories can step apart by a few
+    # ulps once a joint limit is active: the warm start is part of the state.
+    return int(mujoco.mjtState.mjSTATE_FULLPHYSICS) | int(mujoco.mjtState.mjSTATE_WARMSTART)
+
+
+def full_state(model: Any, data: Any) -> np.ndarray:
+    """MuJoCo's full physics state and warm start of ``data`` as a new float64 vector."""
+    out = np.empty(mujoco.mj_stateSize(model, _full()))
+    mujoco.mj_getState(model, data, out, _full())
+    return out
+
+
+# -- reward and termination, from gymnasium's source ----------------------------------------
+
+
+def _inverted_pendulum(env: Any, data: Any) -> Callable[[], tuple[float, bool]]:
+    # inverted_pendulum_v5.py: obs = (qpos, qvel); terminated = not all finite or
+    # |obs[1]| > 0.2; reward = int(not terminated)
+    qpos, qvel = data.qpos, data.qvel  # views into the data, read after every mj_step
+
+    def terms() -> tuple[float, bool]:
+        obs = qpos.tolist() + qvel.tolist()
+        terminated = not all(map(math.isfinite, obs)) or abs(obs[1]) > 0.2
+        return float(not terminated), terminated
+
+    return terms
+
+
+def _inverted_double_pendulum(env: Any, data: Any) -> Callable[[], tuple[float, bool]]:
+    # inverted_double_pendulum_v5.py: x, _, y = site_xpos[0] (after mj_step with RK4: the
+    # kinematics of its last stage, which only the data holds); terminated = y <= 1;
+    # reward = healthy_reward * alive - (0.01 x^2 + (y - 2)^2) - (1e-3 v1^2 + 5e-3 v2^2).
+    # Python floats square with the C library's pow, as NumPy's float64 scalars do.
+    site, qvel, healthy = data.site_xpos, data.qvel, env._healthy_reward
+
+    def terms() -> tuple[float, bool]:
+        x, _, y = site[0].tolist()
+        _, v1, v2 = qvel.tolist()
+        terminated = y <= 1
+        dist_penalty = 0.01 * x**2 + (y - 2) ** 2
+        vel_penalty = 1e-3 * v1**2 + 5e-3 * v2**2
+        alive_bonus = healthy * int(not terminated)
+        return alive_bonus - dist_penalty - vel_penalty, terminated
+
+    return terms
+
+
+NATIVE: dict[str, Callable[[Any, Any], Callable[[], tuple[float, bool]]]] = {
+    "InvertedPendulum-v5": _inverted_pendulum,
+    "InvertedDoublePendulum-v5": _inverted_double_pendulum,
+}
+"""Ids whose reward and termination are written out here (read from gymnasium's source),
+so a base step is one ``mj_step`` call and a few reads; others call the environment's
+``step``."""
+
+
+# -- the model -------------------------------------------------------------------------------
+
+
+class MujocoModel:
+    """Planning model of a MuJoCo id on a private copy of the environment (nominal
+    parameters).
+
+    A base step is what the environment's ``step`` does: ``ctrl`` set to the action (in the
+    action space's dtype, as the plant sends it), ``mj_step`` for the frame skip, then the
+    reward and termination, written out here for the ids in :data:`NATIVE` and the
+    environment's own ``step`` for the others. ``hold`` and ``rollout`` load the state once
+    and step on from there, so a planner's edge or rollout costs one ``mj_setState`` and, per
+    base step, one call into MuJoCo (``nstep`` = the frame skip): no Python per physics step.
+    """
+
+    def __init__(self, env_id: str) -> None:
+        require_mujoco(env_id)
+        self.env_id = env_id
+        self._env: Any = cast(Any, gym.make(env_id).unwrapped)
+        self._env.reset(seed=0)
+        self.action_space = spaces_of(env_id, self._env.action_space)
+        self._dtype = self._env.action_space.dtype
+        self.frame_skip = int(self._env.frame_skip)
+        self._model, self._data = self._env.model, self._env.data
+        self._size = int(mujoco.mj_stateSize(self._model, _full()))
+        native = NATIVE.get(env_id)
+        self._terms = None if native is None else native(self._env, self._data)
+        self._ctrl = self._data.ctrl
+        self._raw_data: list[Any] | None = None  # raw_frames' own
+
+    @property
+    def state_size(self) -> int:
+        return self._size
+
+    def _load(self, state: Any) -> None:
+        s = as_vector(state, (self._size,), self.env_id)
+        mujoco.mj_setState(self._model, self._data, s, _full())
+
+    def _control(self, action: Any) -> float:
+        a = float(np.asarray(action).reshape(-1)[0]) if np.ndim(action) else float(action)
+        if not np.isfinite(a):
+            raise ModelError(f"{self.env_id} action must be finite, got {action!r}")
+        return float(self._dtype.type(a))  # what the plant sends env.step
+
+    def _base_step(self, ctrl: float) -> tuple[float, bool]:
+        if self._terms is None:
+            _, reward, terminated, _, _ = self._env.step(np.array([ctrl], self._dtype))
+            return float(reward), bool(terminated)
+        self._ctrl[0] = ctrl
+        mujoco.mj_step(self._model, self._data, self.frame_skip)
+        return self._terms()
+
+    def step(self, state: Any, action: Any) -> tuple[np.ndarray, float, bool]:
+        self._load(state)
+        reward, terminated = self._base_step(self._control(action))
+        return full_state(self._model, self._data), reward, terminated
+
+    def hold(
+        self, state: Any, action: Any, steps: int, gamma: float
+    ) -> tuple[np.ndarray, float, int, bool]:
+        """Apply ``action`` for ``steps`` base steps, stopping at termination: (state,
+        discounted reward, steps run, terminated)."""
+        self._load(state)
+        ctrl = self._control(action)
+        total, disc = 0.0, 1.0
+        for t in range(steps):
+            r, done = self._base_step(ctrl)
+            total += disc * r
+            disc *= gamma
+            if done:
+                return full_state(self._model, self._data), total, t + 1, True
+        return full_state(self._model, self._data), total, steps, False
+
+    def rollout(
+        self, state: Any, actions: np.ndarray, hold: int, steps: int, gamma: float
+    ) -> tuple[float, int]:
+        """Apply ``actions`` in turn, each for ``hold`` base steps, ``steps`` in all or until
+        termination: (discounted return, steps run)."""
+        self._load(state)
+        total, disc, ran = 0.0, 1.0, 0
+        for a in np.asarray(actions, dtype=np.float64).tolist():
+            ctrl = self._control(a)
+            for _ in range(min(hold, steps - ran)):
+                r, done = self._base_step(ctrl)
+                total += disc * r
+                disc *= gamma
+                ran += 1
+                if done:
+                    return total, ran
+            if ran >= steps:
+                break
+        return total, ran
+
+    def raw_frames(self, frames: int, seed: int = 0) -> int:
+        """Run ``frames`` physics steps in one ``mujoco.rollout`` call (one thread, random
+        controls from the reset state, no rewards, no Python per step): the benchmark's
+        reference rate, MuJoCo's own C loop. Returns the steps run."""
+        from mujoco import rollout
+
+        physics = int(mujoco.mjtState.mjSTATE_FULLPHYSICS)  # rollout's state: no warm start
+        s = np.empty(mujoco.mj_stateSize(self._model, physics))
+        mujoco.mj_getState(self._model, self._data, s, physics)
+        low, high = float(self._env.action_space.low[0]), float(self._env.action_space.high[0])
+        controls = np.random.default_rng(seed).uniform(low, high, (1, frames, 1))
+        if self._raw_data is None:
+            self._raw_data = [mujoco.MjData(self._model)]
+        rollout.rollout(self._model, self._raw_data, s[None, :], controls)
+        return frames
+
+
+def mujoco_model(env_id: str) -> MujocoModel:
+    """The planning model of a MuJoCo id."""
+    return MujocoModel(env_id)
+
+
+# -- the plant -------------------------------------------------------------------------------
+
+
+class MujocoPlant(GymPlant):
+    """A gymnasium MuJoCo environment as a plant; its state is MuJoCo's full physics state.
+
+    ``params`` set fields of the environment's ``MjModel`` by name, ``"<field>:<name>"`` for
+    the per-body and per-joint fields below (e.g. ``{"body_mass:pole": 6.0}``,
+    ``{"dof_damping:hinge": 0.5}``), so the plant differs from the nominal model."""
+
+    FIELDS: ClassVar[dict[str, str]] = {
+        "body_mass": "body",
+        "dof_damping": "joint",
+        "dof_armature": "joint",
+    }
+
+    @property
+    def frame_skip(self) -> int:
+        """Physics steps per base step (gymnasium's frame skip)."""
+        return int(cast(Any, self.env.unwrapped).frame_skip)
+
+    def _set_params(self, params: dict[str, float]) -> None:
+        if not isinstance(params, dict) or not all(
+            isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v)
+            for v in params.values()
+        ):
+            raise ConfigError(
+                f"params is {params!r}; allowed: a JSON object of names and finite numbers, "
+                'e.g. {"body_mass:pole": 6.0}'
+            )
+        model = cast(Any, self.env.unwrapped).model
+        settable = self._settable(model)
+        for key, value in params.items():
+            if key not in settable:
+                raise ConfigError(
+                    f"{self.env_id} has no parameter {key!r}; settable: {', '.join(settable)}"
+                )
+            field, index = settable[key]
+            getattr(model, field)[index] = float(value)
+
+    @classmethod
+    def _settable(cls, model: Any) -> dict[str, tuple[str, int]]:
+        out: dict[str, tuple[str, int]] = {}
+        for field, kind in cls.FIELDS.items():
+            if kind == "body":
+                for b in range(1, model.nbody):  # body 0 is the world
+                    out[f"{field}:{model.body(b).name}"] = (field, b)
+            else:
+                for j in range(model.njnt):
+                    out[f"{field}:{model.joint(j).name}"] = (field, int(model.jnt_dofadr[j]))
+        return out
+
+
+def mujoco_state(unwrapped: Any) -> np.ndarray:
+    """The plant's state: MuJoCo's full physics state of the environment's data."""
+    return full_state(unwrapped.model, unwrapped.data)
+
+
+def check_actions(env_id: str) -> None:
+    """MuJoCo ids with more than one actuator need vector actions, which the planner does
+    not search yet: one line that says so."""
+    probe: Any = gym.make(env_id).unwrapped
+    try:
+        space = probe.action_space
+        if not (isinstance(space, gym.spaces.Box) and space.shape == (1,)):
+            raise ConfigError(
+                f"{env_id} has {space.shape[0]} actuators (action space {space}); the planner "
+                "searches one continuous action (a Box of shape (1,)) or a Discrete set"
+            )
+    finally:
+        probe.close()
+
+
+__all__ = [
+    "INSTALL_HINT",
+    "MujocoModel",
+    "MujocoPlant",
+    "full_state",
+    "is_mujoco",
+    "mujoco_model",
+    "mujoco_state",
+]

@@ -1,0 +1,136 @@
+"""gymnasium's MuJoCo environments as plants and their planning models (the mujoco extra)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+from contracts import ModelContract, PlantContract, _random_actions
+
+import plants
+import plants.mujoco as pm
+from anytime_mcts import ConfigError, preset
+from anytime_mcts.runtime import drift_of, planner_spec, run_episode_inline
+
+pytestmark = pytest.mark.filterwarnings("ignore:.*settotalmass:DeprecationWarning")
+
+
+class TestInvertedPendulum(PlantContract, ModelContract):
+    env_id = "InvertedPendulum-v5"
+    steps = 1000
+
+
+class TestInvertedDoublePendulum(PlantContract, ModelContract):
+    env_id = "InvertedDoublePendulum-v5"
+    steps = 1000
+
+
+def _env_steps(plant: Any, state: np.ndarray, actions: list[float], gamma: float):
+    """The plant's own env.step from ``state``, one base step per action: (states,
+    discounted return, steps run, terminated)."""
+    u = plant.env.unwrapped
+    pm.mujoco.mj_setState(u.model, u.data, state, pm._full())
+    total, disc, states = 0.0, 1.0, []
+    for t, a in enumerate(actions):
+        _, r, terminated, _, _ = u.step(np.array([a], np.float32))
+        total += disc * r
+        disc *= gamma
+        states.append(pm.full_state(u.model, u.data))
+        if terminated:
+            return states, total, t + 1, True
+    return states, total, len(actions), False
+
+
+@pytest.mark.parametrize("env_id", ["InvertedPendulum-v5", "InvertedDoublePendulum-v5"])
+@pytest.mark.parametrize("generic", [False, True])
+def test_hold_and_rollout_are_the_environments_steps(env_id, generic, monkeypatch):
+    """``generic``: the reward written out here is taken away, so the model calls the
+    environment's own step (the path of every other MuJoCo id)."""
+    if generic:
+        monkeypatch.setattr(pm, "NATIVE", {})
+    plant = plants.make(env_id)
+    model = plant.model_spec.build()
+    assert (model._terms is None) == generic
+    rng = np.random.default_rng(0)
+    for seed in range(20):
+        start = plant.reset(seed)
+        a = float(np.float32(rng.uniform(-1, 1)))
+        k = int(rng.integers(1, 8))
+        state, total, ran, done = model.hold(start, a, k, 0.97)
+        states, want, want_ran, want_done = _env_steps(plant, start, [a] * k, 0.97)
+        assert (ran, done) == (want_ran, want_done)
+        assert total == want and state.tobytes() == states[-1].tobytes()
+        actions = [float(np.float32(x)) for x in rng.uniform(-1, 1, 30)]
+        got = model.rollout(start, np.array(actions), 1, 30, 0.97)
+        _, want, want_ran, _ = _env_steps(plant, start, actions, 0.97)
+        assert got == (want, want_ran)
+    plant.close()
+
+
+def test_the_state_carries_the_solvers_warm_start():
+    """Two datas with one physics state and different histories step apart once a joint
+    limit binds, unless the warm start travels with the state."""
+    plant = plants.make("InvertedPendulum-v5")
+    model = plant.model_spec.build()
+    state = plant.reset(0)
+    u = plant.env.unwrapped
+    size = pm.mujoco.mj_stateSize(u.model, pm.mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    assert state.shape == (size + u.model.nv,)
+    for _ in range(60):  # push the cart into the end of its rail
+        state, _, _ = model.step(state, 3.0)
+    assert np.any(state[size:] != 0.0)  # the solver ran: its warm start is in the state
+
+
+def test_multi_actuator_ids_and_a_missing_extra_are_one_line(monkeypatch):
+    with pytest.raises(ConfigError, match=r"^Reacher-v5 has 2 actuators .*one continuous action"):
+        plants.make("Reacher-v5")
+    with pytest.raises(ConfigError, match=r"^HalfCheetah-v5 has 6 actuators"):
+        plants.make("HalfCheetah-v5")
+    monkeypatch.setattr(pm, "mujoco", None)
+    with pytest.raises(
+        ConfigError, match=r"^InvertedPendulum-v5: .*pip install 'anytime-mcts\[mujoco\]'$"
+    ):
+        plants.make("InvertedPendulum-v5")
+
+
+def test_params_set_the_plants_physics_only():
+    plant = plants.make("InvertedPendulum-v5", params={"body_mass:pole": 20.0})
+    assert not plant.exact
+    model = plant.model_spec.build()
+    state = plant.reset(3)
+    predicted, _, _ = model.step(state, 1.0)
+    plant.step(1.0)
+    assert not np.array_equal(predicted, plant.state())  # the model keeps the nominal mass
+    with pytest.raises(ConfigError, match=r"has no parameter 'mass'; settable: body_mass:cart"):
+        plants.make("InvertedPendulum-v5", params={"mass": 2.0})
+    with pytest.raises(ConfigError, match=r"push is .* for a plant with a state vector"):
+        plants.make("InvertedPendulum-v5", push={"step": 3, "delta": [0.0, 1.0]})
+
+
+def test_actuator_noise_reaches_the_plant():
+    noisy = plants.make("InvertedPendulum-v5", actuator_noise=0.5)
+    exact = plants.make("InvertedPendulum-v5")
+    assert not noisy.exact
+    noisy.reset(1), exact.reset(1)
+    for a in _random_actions(exact.action_space, 3, 0):
+        noisy.step(a), exact.step(a)
+    assert not np.array_equal(noisy.state(), exact.state())
+
+
+@pytest.mark.parametrize(
+    "options", [{}, {"params": {"body_mass:pole": 6.0}}, {"actuator_noise": 0.3}]
+)
+def test_ssp_keeps_the_pendulum_up_on_the_exact_and_on_a_mismatched_plant(options):
+    """A random policy drops it within about ten steps; the planner holds it for 150 on
+    the exact plant, on one whose pole is 20% heavier than the model's (5 kg nominal),
+    and under actuator noise."""
+    plant = plants.make("InvertedPendulum-v5", **options)
+    cfg = preset("ssp", **plant.planning, tau_min=plant.tau_range[0], tau_max=plant.tau_range[1])
+    model = plant.model_spec.build()
+    result = run_episode_inline(
+        plant, model, planner_spec(cfg).build, sims_per_step=300, seed=2, max_steps=150,
+        drift=drift_of(plant, plant.preempt),
+    )  # fmt: skip
+    assert result.steps == 150 and not result.terminated, result
+    assert (result.corrections == 0) == (options == {})
