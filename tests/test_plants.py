@@ -184,13 +184,17 @@ def test_a_push_kicks_the_state_once_per_episode_and_bad_pushes_are_named():
         plants.make("Pendulum-v1", push={"step": 3, "delta": [1.0]})
 
 
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # the v4 ids are out of date
 def test_unknown_plants_suggest_only_what_can_be_made_here():
-    # InvertedPendulum-v5 needs MuJoCo and phys2d/Pendulum-v0 jax, neither installed here.
+    # phys2d/Pendulum-v0 needs jax, which is not installed here; the MuJoCo ids are (the
+    # mujoco extra).
     with pytest.raises(
         ConfigError, match=r"unknown plant 'Pendulum-v0'; did you mean Pendulum-v1"
     ) as err:
         plants.make("Pendulum-v0")
-    assert "InvertedPendulum" not in str(err.value) and "phys2d" not in str(err.value)
-    for env_id in ("InvertedPendulum-v5", "phys2d/Pendulum-v0"):
-        with pytest.raises(ConfigError, match=f"{re.escape(env_id)} cannot be made here: "):
-            plants.make(env_id)
+    suggested = str(err.value).split("did you mean ")[1].rstrip("?").split(", ")
+    assert "phys2d/Pendulum-v0" not in suggested and "InvertedPendulum-v5" in suggested
+    for env_id in suggested:
+        plants.make(env_id).close()
+    with pytest.raises(ConfigError, match="phys2d/Pendulum-v0 cannot be made here: "):
+        plants.make("phys2d/Pendulum-v0")
