@@ -317,6 +317,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         executor=args.executor,
         workers=args.workers,
         ray_address=args.ray_address,
+        ray_runtime_env=args.ray_runtime_env,
         show_progress=not args.quiet,
         clocks=("sim", "real") if args.clock == "both" else (args.clock,),
     )
@@ -480,6 +481,13 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--out", required=True, help="folder for CSV, PNG and summary (resumable)")
     exp.add_argument("--executor", default="local", choices=["local", "ray"])
     exp.add_argument("--ray-address", help="an existing Ray cluster (default: start one)")
+    exp.add_argument(
+        "--ray-runtime-env",
+        metavar="JSON|none",
+        help="what the cluster's nodes get (with --ray-address): by default a wheel of this "
+        "installed project, whose pip install brings its dependencies; a JSON object updates "
+        "that runtime_env (a key set to null drops it); none sends nothing",
+    )
     exp.add_argument("--workers", type=_COUNT, help="local pool size (default: all cores)")
     exp.add_argument("--quiet", action="store_true", help="no progress bars")
     exp.add_argument(

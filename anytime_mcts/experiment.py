@@ -427,37 +427,168 @@ def _run_pooled(cell: SweepCell) -> dict[str, Any]:
     return run_cell(cell, _PROGRESS)
 
 
+SHIPPED_PACKAGES = ("anytime_mcts", "plants", "clocks")
+
+
+def project_wheel(folder: pathlib.Path) -> pathlib.Path:
+    """A wheel of the installed project (PEP 427) written into ``folder``: the packages as
+    they are installed here and the distribution's own metadata, whose ``Requires-Dist``
+    lists the runtime dependencies. Installed on a node (Ray installs a ``py_modules``
+    wheel with ``pip install --target``, no virtualenv needed), it brings them along."""
+    import base64
+    import hashlib
+    import importlib
+    import importlib.metadata as md
+    import zipfile
+
+    dist = md.distribution("anytime-mcts")
+    metadata = dist.read_text("METADATA") or dist.read_text("PKG-INFO")
+    if not metadata:
+        raise ConfigError("the anytime-mcts distribution has no metadata to ship; reinstall it")
+    name, version = "anytime_mcts", dist.version
+    info = f"{name}-{version}.dist-info"
+    files: dict[str, bytes] = {}
+    for package in SHIPPED_PACKAGES:
+        root = pathlib.Path(importlib.import_module(package).__file__ or "").parent
+        for path in sorted(root.rglob("*")):
+            if path.is_file() and "__pycache__" not in path.parts and path.suffix != ".pyc":
+                files[f"{package}/{path.relative_to(root).as_posix()}"] = path.read_bytes()
+    files[f"{info}/METADATA"] = metadata.encode()
+    files[f"{info}/WHEEL"] = (
+        b"Wheel-Version: 1.0\nGenerator: anytime-mcts\nRoot-Is-Purelib: true\nTag: py3-none-any\n"
+    )
+    record = []
+    for arc, data in files.items():
+        digest = base64.urlsafe_b64encode(hashlib.sha256(data).digest()).rstrip(b"=").decode()
+        record.append(f"{arc},sha256={digest},{len(data)}")
+    record.append(f"{info}/RECORD,,")
+    files[f"{info}/RECORD"] = ("\n".join(record) + "\n").encode()
+    out = folder / f"{name}-{version}-py3-none-any.whl"
+    with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as whl:
+        for arc, data in files.items():
+            whl.writestr(arc, data)
+    return out
+
+
+def ray_runtime_env(option: str | None, folder: pathlib.Path) -> dict[str, Any] | None:
+    """The ``runtime_env`` that ships the project to a cluster's nodes.
+
+    ``option`` None: the default, a wheel of the installed project as ``py_modules``.
+    ``"none"``: nothing (the nodes have the project installed). A JSON object: the default
+    updated with its keys, a key set to null dropped (``{"py_modules": null, "conda":
+    "myenv"}`` replaces the wheel by a conda environment; ``{"env_vars": {...}}`` adds to it).
+    """
+    if option is not None and option.strip().lower() == "none":
+        return None
+    env: dict[str, Any] = {"py_modules": [str(project_wheel(folder))]}
+    if option is None:
+        return env
+    try:
+        extra = json.loads(option)
+    except json.JSONDecodeError as err:
+        raise ConfigError(
+            f"--ray-runtime-env is {option!r} ({err.msg}); allowed: none or a JSON object, "
+            'e.g. \'{"conda": "myenv", "py_modules": null}\''
+        ) from None
+    if not isinstance(extra, dict):
+        raise ConfigError(f"--ray-runtime-env is {option!r}; allowed: none or a JSON object")
+    env.update(extra)
+    return {k: v for k, v in env.items() if v is not None} or None
+
+
+def _check_reachable(address: str) -> None:
+    """A cluster address that nothing answers on is one line at once (Ray itself retries
+    for minutes)."""
+    import socket
+
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit() or "://" in address:
+        return  # "auto", "ray://...": Ray's to resolve
+    try:
+        socket.create_connection((host, int(port)), timeout=5.0).close()
+    except OSError as err:
+        raise ConfigError(
+            f"no Ray cluster answers at {address} ({err.strerror or err}); start its head "
+            "with: ray start --head --port=" + port
+        ) from None
+
+
+def _ray_error(err: BaseException, address: str | None) -> ConfigError:
+    """One line for what went wrong on the cluster, and the flag that helps."""
+    text = str(err).strip()
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    last = lines[-1] if lines else type(err).__name__
+    where = f"the Ray cluster at {address}" if address else "Ray"
+    if "Version mismatch" in text or "version mismatch" in text:
+        found = " ".join(lines[:3])
+        return ConfigError(
+            f"{where} runs another Ray or Python than this driver ({found[:200]}); start the "
+            "cluster with the driver's versions"
+        )
+    if "virtualenv" in text:
+        return ConfigError(
+            f"{where} cannot build the project's environment: {last}; install ray[default] "
+            "on the nodes, or pass --ray-runtime-env none where anytime-mcts is installed"
+        )
+    if "ModuleNotFoundError" in text or "No module named" in text:
+        missing = next((line for line in reversed(lines) if "No module named" in line), last)
+        return ConfigError(
+            f"a node of {where} lacks a dependency ({missing}); drop --ray-runtime-env none "
+            "to ship the project, or install it on the nodes"
+        )
+    return ConfigError(f"{where} failed: {last}")
+
+
 def run_ray(
     cells: list[SweepCell],
     address: str | None,
     on_result: Callable[[dict[str, Any]], None],
     on_progress: Callable[[tuple[Any, int, int]], None],
+    runtime_env: str | None = None,
 ) -> None:
-    """Cells as Ray tasks on a local instance started for the run, or on ``address``."""
+    """Cells as Ray tasks on a local instance started for the run, or on the cluster at
+    ``address``, whose nodes get the project through ``runtime_env`` (see
+    :func:`ray_runtime_env`; a local instance uses this machine's environment as it is)."""
+    import tempfile
+
     try:
         import ray
         from ray.util.queue import Empty, Queue
     except ImportError:
         raise ConfigError("--executor ray needs Ray: pip install '.[ray]'") from None
     started = not ray.is_initialized()
-    if started:
-        ray.init(address=address, include_dashboard=False, log_to_driver=False)
-    try:
-        progress = Queue()
-        task = ray.remote(run_cell)
-        pending = [task.remote(c, progress) for c in cells]
-        while pending:
-            finished, pending = ray.wait(pending, num_returns=1, timeout=0.2)
-            while True:
-                try:
-                    on_progress(progress.get_nowait())
-                except Empty:
-                    break
-            for ref in finished:
-                on_result(ray.get(ref))
-    finally:
+    with tempfile.TemporaryDirectory(prefix="anytime-mcts-ship-") as folder:
+        env = ray_runtime_env(runtime_env, pathlib.Path(folder)) if address else None
+        if started and address:
+            _check_reachable(address)
         if started:
-            ray.shutdown()
+            try:
+                ray.init(
+                    address=address, include_dashboard=False, log_to_driver=False,
+                    runtime_env=env,
+                )  # fmt: skip
+            except (ConnectionError, RuntimeError) as err:
+                raise _ray_error(err, address) from None
+        try:
+            progress = Queue()
+            task = ray.remote(run_cell)
+            pending = [task.remote(c, progress) for c in cells]
+            while pending:
+                finished, pending = ray.wait(pending, num_returns=1, timeout=0.2)
+                while True:
+                    try:
+                        on_progress(progress.get_nowait())
+                    except Empty:
+                        break
+                for ref in finished:
+                    try:
+                        row = ray.get(ref)
+                    except (ray.exceptions.RayError, ImportError) as err:
+                        raise _ray_error(err, address) from None
+                    on_result(row)
+        finally:
+            if started:
+                ray.shutdown()
 
 
 # -- the sweep -----------------------------------------------------------------------------
@@ -471,6 +602,7 @@ def sweep(
     executor: str = "local",
     workers: int | None = None,
     ray_address: str | None = None,
+    ray_runtime_env: str | None = None,
     show_progress: bool = True,
     clocks: tuple[str, ...] = ("sim", "real"),
 ) -> list[dict[str, Any]]:
@@ -523,7 +655,7 @@ def sweep(
         with stop_on_signals():
             try:
                 if todo and executor == "ray":
-                    run_ray(todo, ray_address, on_result, on_progress)
+                    run_ray(todo, ray_address, on_result, on_progress, ray_runtime_env)
                 elif todo:
                     run_local(todo, workers or os.cpu_count() or 1, on_result, on_progress)
                 for c in real:

@@ -89,7 +89,7 @@ _REGISTRY["MountainCarContinuous-v0"] = Registration(
 _NEVER = 1e300  # a drift scale that makes a dimension not count
 
 # MuJoCo (the mujoco extra): a control period is the environment's dt (frame skip x
-# timestep); a hold of up to 5 periods, a horizon of about a second.
+# timestep).
 _REGISTRY["InvertedPendulum-v5"] = Registration(
     ModelSpec("plants.mujoco:mujoco_model", {"env_id": "InvertedPendulum-v5"}),
     state=mujoco_state,
@@ -103,7 +103,7 @@ _REGISTRY["InvertedPendulum-v5"] = Registration(
 _REGISTRY["InvertedDoublePendulum-v5"] = Registration(
     ModelSpec("plants.mujoco:mujoco_model", {"env_id": "InvertedDoublePendulum-v5"}),
     state=mujoco_state,
-    tau_range=(1, 5),
+    tau_range=(1, 2),  # 300 sims/step, 2 seeds: tau <= 2 held it 156 and 209 steps, <= 5 64 and 26
     planning={"depth": 20, "gamma": 0.99},
 )
 

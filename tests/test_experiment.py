@@ -131,3 +131,127 @@ def _shm_names() -> set[str]:
     return {
         p.name for p in pathlib.Path("/dev/shm").iterdir() if p.name.startswith(("psm_", "sem.mp-"))
     }
+
+
+# -- a real Ray cluster whose nodes do not have the project ----------------------------------
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture(scope="module")
+def bare_ray_head():
+    """A Ray head started from a virtualenv of its own with only Ray (the driver's version)
+    installed, from the package index this project installs from; stopped, and its files
+    removed, whatever happens."""
+    import shutil
+    import tempfile
+
+    import psutil
+    import ray
+
+    home = pathlib.Path(tempfile.mkdtemp(prefix="anytime-mcts-bare-ray-"))
+    temp_dir = home / "t"  # Ray's sockets live here: the path stays short
+    venv = home / "venv"
+    made = subprocess.run([sys.executable, "-m", "venv", str(venv)], capture_output=True)
+    pip = subprocess.run(
+        [str(venv / "bin/python"), "-m", "pip", "install", "-q", f"ray=={ray.__version__}"],
+        capture_output=True,
+        text=True,
+    )
+    if made.returncode or pip.returncode:
+        shutil.rmtree(home, ignore_errors=True)
+        pytest.skip(f"no virtualenv with ray=={ray.__version__} here: {pip.stderr[-300:]}")
+    port = _free_port()
+    head = subprocess.Popen(
+        [str(venv / "bin/ray"), "start", "--head", "--block", f"--port={port}",
+         f"--temp-dir={temp_dir}", "--include-dashboard=false", "--disable-usage-stats",
+         "--num-cpus=2"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+
+    def mine() -> list[psutil.Process]:
+        found = []
+        for p in psutil.process_iter(["cmdline"]):
+            with contextlib.suppress(psutil.Error):
+                if any(str(home) in part for part in p.info["cmdline"] or []):
+                    found.append(p)
+        return found
+
+    try:
+        end = time.monotonic() + 120
+        while not any("raylet" in " ".join(p.cmdline()) for p in mine()):
+            assert head.poll() is None and time.monotonic() < end, "the Ray head did not start"
+            time.sleep(0.5)
+        yield f"127.0.0.1:{port}", venv
+    finally:
+        head.terminate()
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            head.wait(timeout=30)
+        left = mine()
+        for p in left:
+            with contextlib.suppress(psutil.Error):
+                p.kill()
+        psutil.wait_procs(left, timeout=10)
+        shutil.rmtree(home, ignore_errors=True)
+
+
+def test_a_cluster_without_the_project_gets_it_shipped_and_gives_the_pools_rows(
+    tmp_path, bare_ray_head
+):
+    address, venv = bare_ray_head
+    probe = subprocess.run(
+        [str(venv / "bin/python"), "-c", "import numba"], capture_output=True, text=True
+    )
+    assert "No module named 'numba'" in probe.stderr  # the nodes have only Ray
+    local = sweep("continuous", "smoke", tmp_path / "local", workers=2, show_progress=False)
+    remote = sweep(
+        "continuous", "smoke", tmp_path / "ray", executor="ray", ray_address=address,
+        show_progress=False,
+    )  # fmt: skip
+    assert comparable(remote) == comparable(local)
+    # Resume across executors: half the rows kept, the rest from the other executor.
+    for first, then in (("ray", "local"), ("local", "ray")):
+        path = tmp_path / first / "continuous.csv"
+        lines = path.read_text().splitlines(keepends=True)
+        path.write_text("".join(lines[:7]))
+        kw = {"executor": "ray", "ray_address": address} if then == "ray" else {"workers": 2}
+        rows = sweep("continuous", "smoke", tmp_path / first, show_progress=False, **kw)
+        assert path.read_text().splitlines(keepends=True)[:7] == lines[:7]
+        assert comparable(rows) == comparable(local)
+
+
+def test_a_cluster_without_the_project_and_nothing_shipped_is_one_line(
+    tmp_path, bare_ray_head, capsys
+):
+    address, _ = bare_ray_head
+    argv = ["experiment", "continuous", "--preset", "smoke", "--executor", "ray",
+            "--ray-address", address, "--ray-runtime-env", "none", "--quiet",
+            "--out", str(tmp_path)]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith(f"anytime-mcts: error: a node of the Ray cluster at {address} lacks a")
+    assert "No module named" in err and "--ray-runtime-env none" in err
+    argv[argv.index("none")] = "[1]"
+    assert main(argv) == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        "anytime-mcts: error: --ray-runtime-env is '[1]'; allowed: none or a JSON object"
+    )
+
+
+def test_an_address_where_no_cluster_answers_is_one_line_at_once(tmp_path, capsys):
+    port = _free_port()
+    t0 = time.monotonic()
+    argv = ["experiment", "continuous", "--preset", "smoke", "--executor", "ray",
+            "--ray-address", f"127.0.0.1:{port}", "--quiet", "--out", str(tmp_path)]  # fmt: skip
+    code = main(argv)
+    assert code == 2 and time.monotonic() - t0 < 10
+    assert capsys.readouterr().err.strip() == (
+        f"anytime-mcts: error: no Ray cluster answers at 127.0.0.1:{port} (Connection refused); "
+        f"start its head with: ray start --head --port={port}"
+    )
