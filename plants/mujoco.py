@@ -17,6 +17,7 @@ MuJoCo is an optional dependency: ``pip install 'anytime-mcts[mujoco]'``.
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable
 from typing import Any, ClassVar, cast
 
@@ -31,6 +32,20 @@ try:
     import mujoco
 except ImportError:  # the extra is not installed: make() says which one to install
     mujoco = None
+
+
+class MujocoWarning(UserWarning):
+    """A warning of MuJoCo's own (e.g. a deprecated attribute in an environment's XML)."""
+
+
+def _warn(message: str) -> None:
+    warnings.warn(f"MuJoCo: {message.strip()}", MujocoWarning, stacklevel=2)
+
+
+if mujoco is not None:
+    # MuJoCo's default handler prints and appends to MUJOCO_LOG.TXT in the working
+    # directory: a file left behind in the user's folder. Its warnings become Python's.
+    mujoco.set_mju_user_warning(_warn)
 
 INSTALL_HINT = "MuJoCo plants need the mujoco extra: pip install 'anytime-mcts[mujoco]'"
 
@@ -281,7 +296,9 @@ def mujoco_state(unwrapped: Any) -> np.ndarray:
 def check_actions(env_id: str) -> None:
     """MuJoCo ids with more than one actuator need vector actions, which the planner does
     not search yet: one line that says so."""
-    probe: Any = gym.make(env_id).unwrapped
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MujocoWarning)  # the id's XML: shown if it is made
+        probe: Any = gym.make(env_id).unwrapped
     try:
         space = probe.action_space
         if not (isinstance(space, gym.spaces.Box) and space.shape == (1,)):
@@ -297,6 +314,7 @@ __all__ = [
     "INSTALL_HINT",
     "MujocoModel",
     "MujocoPlant",
+    "MujocoWarning",
     "full_state",
     "is_mujoco",
     "mujoco_model",

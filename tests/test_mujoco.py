@@ -13,8 +13,6 @@ import plants.mujoco as pm
 from anytime_mcts import ConfigError, preset
 from anytime_mcts.runtime import drift_of, planner_spec, run_episode_inline
 
-pytestmark = pytest.mark.filterwarnings("ignore:.*settotalmass:DeprecationWarning")
-
 
 class TestInvertedPendulum(PlantContract, ModelContract):
     env_id = "InvertedPendulum-v5"
@@ -134,3 +132,12 @@ def test_ssp_keeps_the_pendulum_up_on_the_exact_and_on_a_mismatched_plant(option
     )  # fmt: skip
     assert result.steps == 150 and not result.terminated, result
     assert (result.corrections == 0) == (options == {})
+
+
+def test_mujocos_warnings_are_pythons_and_leave_no_log_file(tmp_path, monkeypatch):
+    import gymnasium as gym
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.warns(pm.MujocoWarning, match="MuJoCo: compiler attribute 'settotalmass'"):
+        gym.make("HalfCheetah-v5").close()  # its XML uses a deprecated attribute
+    assert list(tmp_path.iterdir()) == []  # MuJoCo's own handler appends to MUJOCO_LOG.TXT
