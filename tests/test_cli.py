@@ -11,7 +11,7 @@ import pytest
 
 import plants
 from anytime_mcts import ConfigError, ModelError
-from anytime_mcts.cli import main
+from anytime_mcts.app.cli import main
 
 
 def _run_json(capsys, *argv):
@@ -59,7 +59,7 @@ def test_run_in_a_fresh_process_gives_the_same_output():
     argv = [
         sys.executable,
         "-m",
-        "anytime_mcts.cli",
+        "anytime_mcts.app.cli",
         "run",
         "--plant",
         "MountainCarContinuous-v0",

@@ -14,8 +14,8 @@ import time
 
 import pytest
 
-from anytime_mcts.cli import main
-from anytime_mcts.experiment import ResultsFile, comparable, sweep, sweep_preset
+from anytime_mcts.app.cli import main
+from anytime_mcts.app.experiment import ResultsFile, comparable, sweep, sweep_preset
 
 
 def test_continuous_smoke_writes_csv_plots_and_summary(tmp_path):
@@ -63,7 +63,7 @@ def test_ray_gives_the_results_of_the_local_pool(tmp_path):
 
 
 def test_robustness_smoke_covers_both_clocks_every_planner_and_resumes(tmp_path):
-    from anytime_mcts.experiment import ROBUST_PLANNERS, ROBUST_PLANTS, robustness_table
+    from anytime_mcts.app.experiment import ROBUST_PLANNERS, ROBUST_PLANTS, robustness_table
 
     rows = sweep("robustness", "smoke", tmp_path, workers=2, show_progress=False)
     planners = {p for p, *_ in ROBUST_PLANNERS}
@@ -99,7 +99,7 @@ def test_a_signal_stops_a_sweep_keeps_its_rows_and_leaves_nothing_running(tmp_pa
     before = _shm_names()
     out = tmp_path / "out"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "anytime_mcts.cli", "experiment", "robustness", "--preset",
+        [sys.executable, "-m", "anytime_mcts.app.cli", "experiment", "robustness", "--preset",
          "smoke", "--out", str(out), "--workers", "2", "--quiet", "--clock", "sim"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip

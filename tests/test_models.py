@@ -80,7 +80,7 @@ FORBIDDEN = {
     "gymnasium", "ale_py", "multiprocessing", "time", "plants", "asyncio", "threading", "clocks",
 }  # fmt: skip
 # Modules of the package the core must not reach (relative imports), nor anytime_mcts.X.
-OUTER = {"runtime", "cli", "bench", "demo", "experiment"}
+OUTER = {"runtime", "app"}
 
 
 @pytest.mark.parametrize("path", CORE, ids=lambda p: p.name)
@@ -101,10 +101,24 @@ def test_core_modules_import_nothing_forbidden(path):
     assert not outer & OUTER, f"{path.name} imports the package's {outer & OUTER}"
 
 
+@pytest.mark.parametrize(
+    "path", sorted((ROOT / "anytime_mcts" / "runtime").glob("*.py")), ids=lambda p: p.name
+)
+def test_the_runtime_imports_neither_the_app_nor_the_plants(path):
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom):
+            module = node.module or ""
+            assert not (node.level == 2 and module.split(".")[0] == "app"), path.name
+            assert not (node.level == 0 and module.split(".")[0] == "plants"), path.name
+        elif isinstance(node, ast.Import):
+            assert not any(a.name.split(".")[0] == "plants" for a in node.names), path.name
+
+
 def test_importing_the_planner_loads_no_gymnasium():
     code = (
         "import sys, anytime_mcts, anytime_mcts.runtime;"
-        "bad = [m for m in ('gymnasium', 'ale_py', 'plants') if m in sys.modules];"
+        "bad = [m for m in ('gymnasium', 'ale_py', 'plants', 'anytime_mcts.app', 'mujoco')"
+        " if m in sys.modules];"
         "print(bad); sys.exit(1 if bad else 0)"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)

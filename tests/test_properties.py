@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 import plants
 from anytime_mcts import ConfigError, PSConfig, SSPConfig
-from anytime_mcts.cli import build_parser
+from anytime_mcts.app.cli import build_parser
 from anytime_mcts.runtime import RuntimeConfig
 
 NUMBERS = st.one_of(

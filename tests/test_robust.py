@@ -14,7 +14,7 @@ from contracts import PlannerContract
 
 import plants
 from anytime_mcts import ActionNoise, ConfigError, PSConfig, PSPlanner, SSPPlanner, preset
-from anytime_mcts.cli import planner_config
+from anytime_mcts.app.compose import planner_config
 from anytime_mcts.runtime import (
     Drift,
     HoldCap,

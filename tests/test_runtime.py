@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import plants
-from anytime_mcts.cli import planner_config
+from anytime_mcts.app.compose import planner_config
 from anytime_mcts.runtime import (
     PlannerSpec,
     Runtime,
@@ -182,7 +182,7 @@ def _children(pid: int) -> list[int]:
 
 def _cli(*args: str, **kw) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "anytime_mcts.cli", *args],
+        [sys.executable, "-m", "anytime_mcts.app.cli", *args],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw,
     )  # fmt: skip
 
@@ -394,7 +394,7 @@ def test_runtime_config_validation():
 
 def test_the_demo_runs_without_a_terminal(tmp_path):
     proc = subprocess.run(
-        [sys.executable, "-m", "anytime_mcts.cli", "demo", "--out", str(tmp_path)],
+        [sys.executable, "-m", "anytime_mcts.app.cli", "demo", "--out", str(tmp_path)],
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr

@@ -7,10 +7,11 @@ from typing import Any, Literal, cast
 
 from clocks import RealClock
 
-from ._config import SSPConfig
-from ._model import CompiledModel, Model
-from ._planner import SSPPlanner
-from .runtime import Plant, ci95, planner_spec, run_episode_inline
+from .._config import SSPConfig
+from .._model import CompiledModel, Model
+from .._planner import SSPPlanner
+from ..runtime import Plant, ci95, planner_spec, run_episode_inline
+from .compose import planner_config
 
 
 def bench_planner(
@@ -100,8 +101,6 @@ def bench_quality(
     """Mean return (95% CI) and goal rate of each planner on each plant, simulated clock."""
     import plants
 
-    from .cli import planner_config
-
     rows = []
     for env_id in plant_ids:
         plant = plants.make(env_id)
@@ -158,7 +157,7 @@ def bench_runtime(
     import io
     import json
 
-    from .runtime import Runtime, RuntimeConfig, planner_spec
+    from ..runtime import Runtime, RuntimeConfig, planner_spec
 
     spec = planner_spec(config)
     stream = io.StringIO()
@@ -278,7 +277,7 @@ def bench_soak(
 
     import psutil
 
-    from .runtime import Runtime, RuntimeConfig, planner_spec
+    from ..runtime import Runtime, RuntimeConfig, planner_spec
 
     def shm() -> set[str]:
         root = pathlib.Path("/dev/shm")

@@ -12,13 +12,12 @@ import sys
 import warnings
 from typing import IO, Any
 
-from ._config import PRESETS, SSPConfig, preset
-from ._errors import AnytimeMCTSError, ConfigError, TelemetryError
-from ._ps import PSConfig
-from .runtime import (
+from .._config import SSPConfig
+from .._errors import AnytimeMCTSError, ConfigError, TelemetryError
+from .._ps import PSConfig
+from ..runtime import (
     EpisodeResult,
     Interrupted,
-    Plant,
     Runtime,
     RuntimeConfig,
     WorkerLost,
@@ -28,86 +27,11 @@ from .runtime import (
     run_episode_inline,
     stop_on_signals,
 )
-
-PLANNERS = (*sorted(PRESETS), "ps")
-
-
-def planner_config(
-    plant: Plant, name: str, args: argparse.Namespace | None = None
-) -> SSPConfig | PSConfig:
-    """The planner ``name`` fitted to ``plant``: an SSP-MCTS preset with the plant's planning
-    defaults and its tau range for the variants that choose tau, or Predictive Sampling
-    (``ps``) over the plant's horizon; then any command-line overrides."""
-    overrides: dict[str, Any] = {}
-    if args is not None:
-        for key in ("depth", "tau_min", "tau_max", "gamma", "ucb_c"):
-            value = getattr(args, key, None)
-            if value is not None:
-                overrides[key] = value
-    if name == "ps":
-        ps: dict[str, Any] = {k: v for k, v in plant.planning.items() if k in ("depth", "gamma")}
-        for key in ("depth", "gamma"):
-            if key in overrides:
-                ps[key] = overrides.pop(key)
-        if "tau_max" in overrides:
-            ps["tau"] = overrides.pop("tau_max")
-        overrides.pop("tau_min", None)
-        if overrides:
-            raise ConfigError(f"ps takes --depth, --gamma, --tau-max; not {sorted(overrides)}")
-        return PSConfig(**ps)
-    base = preset(name)
-    fields = dict(plant.planning)
-    if base.tau_max > 1:
-        fields["tau_min"], fields["tau_max"] = plant.tau_range
-    fields.update(overrides)
-    if base.tau_max == 1:
-        fields.pop("tau_min", None)
-        fields.pop("tau_max", None)
-    return base.replace(**fields)
-
-
-def _make_plant(env_id: str, options: list[str] | None = None) -> Plant:
-    import plants  # the CLI composes plants and planner; the core never imports plants
-
-    return plants.make(env_id, **_plant_options(options or []))
-
-
-def _plant_options(items: list[str]) -> dict[str, Any]:
-    """``KEY=VALUE`` pairs; values are JSON (numbers, true/false, objects) or else strings."""
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, raw = item.partition("=")
-        if not sep or not key:
-            raise ConfigError(f"plant option {item!r} is not KEY=VALUE")
-        try:
-            out[key] = json.loads(raw)
-        except json.JSONDecodeError:
-            out[key] = raw
-    return out
-
-
-def preempt_threshold(plant: Plant, text: str) -> float | None:
-    """``--preempt``: ``auto`` (the plant's default), ``off``, or a threshold > 0."""
-    if text == "auto":
-        return plant.preempt
-    if text == "off":
-        return None
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value > 0.0):
-        raise ConfigError(f"--preempt is {text!r}; allowed: auto, off, or a number > 0")
-    if plant.drift_scale is None:
-        raise ConfigError(
-            f"--preempt {text}: {plant.env_id} has no drift scale (its states have no "
-            "distance); allowed: auto, off"
-        )
-    return value
+from .compose import PLANNERS, make_plant, planner_config, preempt_threshold, ssp_config
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    plant = _make_plant(args.plant, args.plant_opt)
+    plant = make_plant(args.plant, args.plant_opt)
     cfg = planner_config(plant, args.planner, args)
     preempt = preempt_threshold(plant, args.preempt)
     if args.mode == "inline" and args.clock != "sim":
@@ -201,18 +125,10 @@ def _config_json(cfg: SSPConfig | PSConfig) -> dict[str, Any]:
     return dataclasses.asdict(cfg)
 
 
-def ssp_config(plant: Plant, name: str, args: argparse.Namespace | None = None) -> SSPConfig:
-    """:func:`planner_config` for the commands that measure SSP-MCTS itself."""
-    cfg = planner_config(plant, name, args)
-    if not isinstance(cfg, SSPConfig):
-        raise ConfigError(f"planner {name!r} is not SSP-MCTS; allowed: {', '.join(PRESETS)}")
-    return cfg
-
-
 def cmd_bench(args: argparse.Namespace) -> int:
     from .bench import bench_planner
 
-    plant = _make_plant(args.plant, args.plant_opt)
+    plant = make_plant(args.plant, args.plant_opt)
     cfg = ssp_config(plant, args.planner, args)
     result = bench_planner(
         plant,
@@ -234,7 +150,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 def cmd_bench_runtime(args: argparse.Namespace) -> int:
     from .bench import bench_runtime
 
-    plant = _make_plant(args.plant, args.plant_opt)
+    plant = make_plant(args.plant, args.plant_opt)
     cfg = ssp_config(plant, args.planner, args)
     result = bench_runtime(
         plant, cfg, hz=args.hz, seconds=args.seconds, sims_per_step=args.sims_per_step,
@@ -272,7 +188,7 @@ def cmd_bench_quality(args: argparse.Namespace) -> int:
 def cmd_bench_soak(args: argparse.Namespace) -> int:
     from .bench import bench_soak
 
-    plant = _make_plant(args.plant, args.plant_opt)
+    plant = make_plant(args.plant, args.plant_opt)
     cfg = planner_config(plant, args.planner, args)
     result = bench_soak(plant, cfg, minutes=args.minutes, hz=args.hz)
     result.update(plant=args.plant, planner=args.planner)

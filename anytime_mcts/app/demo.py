@@ -12,8 +12,9 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
-from .runtime import Runtime, RuntimeConfig, planner_spec
-from .runtime._telemetry import StepRow
+from ..runtime import Runtime, RuntimeConfig, planner_spec
+from ..runtime._telemetry import StepRow
+from .compose import ssp_config
 
 # The documented push: right after base step 120 the angular velocity gets +4 rad/s.
 PUSH_STEP = 120
@@ -57,8 +58,6 @@ def draw_pendulum(theta: float, torque: float, size: int = 160, note: str = "") 
 
 def run_demo(args: argparse.Namespace) -> int:
     import plants
-
-    from .cli import ssp_config
 
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -23,8 +23,9 @@ from typing import Any
 
 from clocks import RealClock
 
-from ._errors import ConfigError
-from .runtime import Interrupted, ci95, planner_spec, run_episode_inline, stop_on_signals
+from .._errors import ConfigError
+from ..runtime import Interrupted, ci95, planner_spec, run_episode_inline, stop_on_signals
+from .compose import planner_config
 
 COLUMNS = [
     "experiment",
@@ -257,7 +258,6 @@ def sweep_preset(experiment: str, name: str) -> Preset:
 
 def cell_config(plant: Any, cell: SweepCell) -> Any:
     """The planner configuration of ``cell`` on ``plant``."""
-    from .cli import planner_config
 
     cfg = planner_config(plant, cell.preset or cell.planner)
     overrides = dict(cell.overrides)
@@ -272,7 +272,7 @@ def run_cell(cell: SweepCell, progress: Any = None) -> dict[str, Any]:
     """Run one cell in this process; ``progress.put((key, steps))`` reports as it goes."""
     import plants
 
-    from .runtime import drift_of
+    from ..runtime import drift_of
 
     plant = plants.make(cell.env, **cell.plant_options)
     cfg = cell_config(plant, cell)
@@ -285,7 +285,7 @@ def run_cell(cell: SweepCell, progress: Any = None) -> dict[str, Any]:
     clock = RealClock()
     t0 = clock.now()
     if cell.clock == "real":
-        from .runtime import Runtime, RuntimeConfig
+        from ..runtime import Runtime, RuntimeConfig
 
         rcfg = RuntimeConfig(
             clock="real", max_steps=cell.max_steps, preempt=plant.preempt, standby=False
@@ -416,7 +416,7 @@ _PROGRESS: Any = None  # a pool process's progress queue
 
 def _pool_worker(progress: Any) -> None:
     global _PROGRESS
-    from .runtime._worker import _die_with_parent
+    from ..runtime._worker import _die_with_parent
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with_parent()
