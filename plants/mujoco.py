@@ -293,6 +293,60 @@ def mujoco_state(unwrapped: Any) -> np.ndarray:
     return full_state(unwrapped.model, unwrapped.data)
 
 
+_RENDER = """
+import sys, numpy as np, gymnasium as gym, mujoco
+from PIL import Image
+env_id, states, gif, width, height, fps = sys.argv[1:7]
+env = gym.make(env_id, render_mode="rgb_array", width=int(width), height=int(height))
+env.reset(seed=0)
+u = env.unwrapped
+spec = int(mujoco.mjtState.mjSTATE_FULLPHYSICS) | int(mujoco.mjtState.mjSTATE_WARMSTART)
+frames = []
+for s in np.load(states):
+    mujoco.mj_setState(u.model, u.data, s, spec)
+    mujoco.mj_forward(u.model, u.data)
+    frames.append(Image.fromarray(env.render()).quantize(64))
+env.close()
+frames[0].save(gif, save_all=True, append_images=frames[1:], duration=round(1000 / float(fps)),
+               loop=0)
+"""
+
+
+def render_gif(
+    env_id: str, states: list[np.ndarray], gif: str, fps: float, size: tuple[int, int] = (240, 180)
+) -> None:
+    """Render ``states`` with gymnasium's camera for ``env_id`` to an animated GIF, offscreen.
+
+    It runs in a child process whose OpenGL is MuJoCo's EGL (with Mesa's software renderer
+    where there is no GPU), so that the caller's process keeps no GL context.
+
+    Raises:
+        RuntimeError: This machine cannot render offscreen; the message is one line.
+    """
+    import os
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="anytime-mcts-render-") as folder:
+        path = os.path.join(folder, "states.npy")
+        np.save(path, np.stack(states))
+        env = dict(os.environ, MUJOCO_GL="egl", PYOPENGL_PLATFORM="egl")
+        args = [env_id, path, gif, str(size[0]), str(size[1]), str(fps)]
+        try:
+            proc = subprocess.run(
+                [sys.executable, "-c", _RENDER, *args], env=env, capture_output=True,
+                text=True, timeout=600,
+            )  # fmt: skip
+        except subprocess.TimeoutExpired:
+            raise RuntimeError("MuJoCo's offscreen renderer took over 10 minutes") from None
+    if proc.returncode != 0 or not os.path.exists(gif):
+        lines = [line.strip() for line in proc.stderr.splitlines() if line.strip()]
+        raise RuntimeError(
+            f"this machine cannot render MuJoCo offscreen (EGL): {lines[-1] if lines else '?'}"
+        )
+
+
 def check_actions(env_id: str) -> None:
     """MuJoCo ids with more than one actuator need vector actions, which the planner does
     not search yet: one line that says so."""
@@ -319,4 +373,5 @@ __all__ = [
     "is_mujoco",
     "mujoco_model",
     "mujoco_state",
+    "render_gif",
 ]

@@ -465,3 +465,27 @@ def test_a_reader_that_fell_behind_the_ring_catches_up():
         assert obs.state.tolist() == [ch.RING + 9] * 2
     finally:
         ch.close()
+
+
+def test_the_mujoco_demo_plans_in_real_time_and_renders_a_gif(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "anytime_mcts.app.cli", "demo", "--plant", "InvertedPendulum-v5",
+         "--max-steps", "60", "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.splitlines()[-1] == "return 60.00 over 60 steps"  # +1 a step, upright
+    from PIL import Image
+
+    with Image.open(tmp_path / "InvertedPendulum-v5.gif") as gif:  # Mesa's EGL renders here
+        assert gif.n_frames == 60 and gif.size == (240, 180)
+    summary = json.loads((tmp_path / "telemetry.jsonl").read_text().splitlines()[-1])["summary"]
+    assert summary["misses"] == 0
+    bad = subprocess.run(
+        [sys.executable, "-m", "anytime_mcts.app.cli", "demo", "--plant", "CartPole-v1"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert bad.returncode == 2 and bad.stderr.strip() == (
+        "anytime-mcts: error: demo --plant is 'CartPole-v1'; allowed: Pendulum-v1 or a MuJoCo id "
+        "(InvertedPendulum-v5, InvertedDoublePendulum-v5)"
+    )

@@ -415,7 +415,16 @@ def build_parser() -> argparse.ArgumentParser:
     exp.set_defaults(func=cmd_experiment)
 
     demo = sub.add_parser("demo", help="Pendulum-v1 planned by SSP-MCTS in real time")
+    demo.add_argument(
+        "--plant",
+        default="Pendulum-v1",
+        help="Pendulum-v1 (with a push), or a MuJoCo id such as InvertedDoublePendulum-v5",
+    )
     demo.add_argument("--seed", type=_SEED, default=0)
+    demo.add_argument(
+        "--max-steps", type=_COUNT, default=None,
+        help="MuJoCo: end the episode after this many base steps (default: its time limit)",
+    )  # fmt: skip
     demo.add_argument("--out", default="out/demo", help="folder for the GIF and telemetry")
     demo.add_argument(
         "--no-push", action="store_true", help="no push mid-episode (default: one at step 121)"

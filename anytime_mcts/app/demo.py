@@ -1,5 +1,6 @@
 """``scripts/demo``: Pendulum-v1 swung up by SSP-MCTS in real time, with a live view, a GIF
-of the episode and the telemetry file."""
+of the episode and the telemetry file; ``--plant`` a MuJoCo id for the same on MuJoCo (the
+GIF from MuJoCo's offscreen renderer)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
+from .._errors import ConfigError
 from ..runtime import Runtime, RuntimeConfig, planner_spec
 from ..runtime._telemetry import StepRow
 from .compose import ssp_config
@@ -56,8 +58,100 @@ def draw_pendulum(theta: float, torque: float, size: int = 160, note: str = "") 
     return img
 
 
+def _mujoco_view(env_id: str, hz: float, row: StepRow, total: float) -> Table:
+    table = Table(title=f"anytime-mcts: {env_id}, SSP-MCTS, real time ({hz:g} Hz)")
+    for name in (
+        "step", "action", "tau", "sims/decision", "misses", "corrections", "pre-emptions",
+        "return",
+    ):  # fmt: skip
+        table.add_column(name, justify="right")
+    table.add_row(
+        str(row.step), f"{row.action:+.2f}", str(row.tau), str(row.sims), str(row.misses),
+        str(row.corrections), str(row.preemptions), f"{total:.1f}",
+    )  # fmt: skip
+    return table
+
+
+def run_mujoco_demo(args: argparse.Namespace) -> int:
+    """A MuJoCo plant planned in real time: the live view, the telemetry, and a GIF rendered
+    offscreen afterwards (or one line saying why this machine cannot)."""
+    import plants
+    from plants.mujoco import render_gif
+
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    console = Console(highlight=False)
+    plant = plants.make(args.plant)
+    cfg = ssp_config(plant, "ssp")
+    hz = 1.0 / plant.control_period
+    states: list[Any] = []
+    total = 0.0
+    live: Live | None = None
+
+    def on_step(row: StepRow, state: Any) -> None:
+        nonlocal total
+        total += row.reward
+        states.append(state)
+        if live is not None:
+            live.update(_mujoco_view(args.plant, hz, row, total))
+        elif row.step % 50 == 0:
+            console.print(
+                f"step {row.step:4d}  action {row.action:+.2f}  tau {row.tau:2d}  sims "
+                f"{row.sims:6d}  misses {row.misses}  return {total:.1f}"
+            )
+
+    console.print(
+        f"[bold]anytime-mcts demo[/]: {args.plant} at {hz:g} Hz, SSP-MCTS (tau in "
+        f"[{cfg.tau_min}, {cfg.tau_max}] steps, depth {cfg.depth} steps) planning in a worker "
+        f"process, seed {args.seed}; starting the worker..."
+    )
+    telemetry = out / "telemetry.jsonl"
+    with open(telemetry, "w") as stream:
+        rcfg = RuntimeConfig(
+            clock="real", standby=False, preempt=plant.preempt, max_steps=args.max_steps
+        )
+        with Runtime(plant, planner_spec(cfg), rcfg, stream, on_step=on_step) as runtime:
+            if console.is_terminal:
+                live = Live(console=console, refresh_per_second=10, transient=False)
+                live.start()
+            try:
+                (result,) = runtime.run(1, args.seed)
+            finally:
+                if live is not None:
+                    live.stop()
+            runtime.telemetry.summary(
+                mean_return=result.ret, misses=result.misses, corrections=result.corrections,
+                preemptions=result.preemptions, restarts=result.restarts,
+            )  # fmt: skip
+    plant.close()
+    console.print(
+        f"decisions {result.decisions}, misses {result.misses}, corrections "
+        f"{result.corrections}, pre-emptions {result.preemptions}"
+    )
+    gif = out / f"{args.plant.split('/')[-1]}.gif"
+    try:
+        render_gif(args.plant, states, str(gif), fps=hz)
+        console.print(f"wrote {gif} (one frame per step) and {telemetry}")
+    except RuntimeError as err:
+        console.print(f"no GIF: {err}; wrote {telemetry}")
+    console.print(f"[bold]return {result.ret:.2f}[/] over {result.steps} steps")
+    return 0
+
+
 def run_demo(args: argparse.Namespace) -> int:
     import plants
+
+    if args.plant != "Pendulum-v1":
+        from plants.mujoco import is_mujoco
+
+        if not is_mujoco(args.plant):
+            raise ConfigError(
+                f"demo --plant is {args.plant!r}; allowed: Pendulum-v1 or a MuJoCo id "
+                "(InvertedPendulum-v5, InvertedDoublePendulum-v5)"
+            )
+        if args.no_push:
+            raise ConfigError("--no-push is for Pendulum-v1's push; the MuJoCo demo has none")
+        return run_mujoco_demo(args)
 
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
