@@ -77,7 +77,7 @@ class Decision:
 
     Attributes:
         action: Box value (float) or action index (int).
-        tau: Hold (base steps).
+        tau: Missed (base steps).
         value: Mean discounted return of the edge (reward units).
         visits: Simulations through the chosen edge.
         root_visits: Simulations through the root, reused ones included.

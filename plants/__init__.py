@@ -4,15 +4,15 @@ from ._gym import GymPlant
 from ._registry import Registration, SlowModelWarning, make, register
 from .atari import AtariModel, AtariPlant
 from .classic import mountain_car_model, pendulum_model, pendulum_model_python
-from .generic import StateCodecModel
+from .generic import GymStepModel
 
 __all__ = [
     "AtariModel",
     "AtariPlant",
     "GymPlant",
+    "GymStepModel",
     "Registration",
     "SlowModelWarning",
-    "StateCodecModel",
     "make",
     "mountain_car_model",
     "pendulum_model",

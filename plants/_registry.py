@@ -201,4 +201,4 @@ def _generic(env_id: str) -> Registration:
             SlowModelWarning,
             stacklevel=3,
         )
-    return Registration(ModelSpec("plants.generic:state_codec_model", {"env_id": env_id}))
+    return Registration(ModelSpec("plants.generic:gym_step_model", {"env_id": env_id}))

@@ -26,7 +26,7 @@ DEFAULT_MAX_FRAMES = 18_000  # five minutes of play
 DEFAULT_STICKY = 0.25  # as in the v5 environments
 
 
-def encode_state(ale: Any) -> bytes:
+def save_state(ale: Any) -> bytes:
     """The emulator's current state as a model state."""
     payload = ale.cloneState().serialize()
     return bytes(payload) + zlib.crc32(payload).to_bytes(4, "little")
@@ -102,7 +102,7 @@ class AtariModel:
         """Apply ``action`` for ``steps`` base steps: one restore and one clone in all."""
         _load_state(self.ale, state)
         total, ran, done = self._act(action, steps, gamma)
-        return encode_state(self.ale), total, ran, done
+        return save_state(self.ale), total, ran, done
 
     def rollout(
         self, state: Any, actions: np.ndarray, hold: int, steps: int, gamma: float
@@ -223,7 +223,7 @@ class AtariPlant:
         return StepResult(float(reward), bool(terminated), bool(truncated))
 
     def state(self) -> bytes:
-        return encode_state(self.env.unwrapped.ale)
+        return save_state(self.env.unwrapped.ale)
 
     def close(self) -> None:
         self.env.close()

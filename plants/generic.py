@@ -17,7 +17,7 @@ from anytime_mcts import Box
 from ._gym import as_vector, spaces_of
 
 
-class StateCodecModel:
+class GymStepModel:
     """Planning model of ``env_id`` through its state vector (deterministic environments)."""
 
     def __init__(self, env_id: str) -> None:
@@ -42,5 +42,5 @@ class StateCodecModel:
         return np.array(env.state, dtype=np.float64), float(reward), bool(terminated)
 
 
-def state_codec_model(env_id: str) -> StateCodecModel:
-    return StateCodecModel(env_id)
+def gym_step_model(env_id: str) -> GymStepModel:
+    return GymStepModel(env_id)

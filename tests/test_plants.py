@@ -154,14 +154,14 @@ def test_generic_model_warns_once_and_the_fast_models_stay_default():
 def test_a_user_registers_a_model_in_a_few_lines():
     plants.register(
         "CartPole-v1",
-        "plants.generic:state_codec_model",
+        "plants.generic:gym_step_model",
         tau_range=(1, 4),
         planning={"depth": 30},
     )
     try:
         plant = plants.make("CartPole-v1")
         assert plant.tau_range == (1, 4) and plant.planning == {"depth": 30}
-        assert plant.model_spec.factory == "plants.generic:state_codec_model"
+        assert plant.model_spec.factory == "plants.generic:gym_step_model"
     finally:
         plants._registry._REGISTRY.pop("CartPole-v1")
 

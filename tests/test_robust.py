@@ -335,5 +335,5 @@ def test_stochastic_model_plans_deterministically_in_the_runtime():
         )
         for _ in range(2)
     ]
-    assert runs[0].ret == runs[1].ret
+    assert runs[0].total_return == runs[1].total_return
     assert runs[0].misses == 0 and runs[0].decisions >= 60 // cfg.tau_max

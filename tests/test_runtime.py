@@ -59,8 +59,8 @@ def test_simulated_clock_run_is_the_inline_run_bit_for_bit(loop, options):
     assert name not in _shm_names()
     for run in runs:
         for a, b in zip(run, inline, strict=True):
-            assert (a.ret, a.steps, a.decisions, a.tau_hist) == (
-                b.ret,
+            assert (a.total_return, a.steps, a.decisions, a.tau_hist) == (
+                b.total_return,
                 b.steps,
                 b.decisions,
                 b.tau_hist,

@@ -118,7 +118,7 @@ def bench_quality(
                 )
                 for k in range(episodes)
             ]
-            returns = [r.ret for r in results]
+            returns = [r.total_return for r in results]
             rows.append(
                 {
                     "plant": env_id,
@@ -209,7 +209,9 @@ def bench_runtime(
         for i in range(len(episodes))
     ]
     bare_s = clock.now() - t0 - timed.spent
-    same = [(e.ret, e.steps) for e in bare] == [(e.ret, e.steps) for e in episodes]
+    same = [(e.total_return, e.steps) for e in bare] == [
+        (e.total_return, e.steps) for e in episodes
+    ]
     assert same, "the lockstep runs differ from the inline ones"
     sims = sum(e.steps + 1 for e in episodes) * sims_per_step
 

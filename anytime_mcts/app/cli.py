@@ -42,7 +42,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     def report(k: int, ep: EpisodeResult) -> None:
         if not args.json:
             print(
-                f"episode {k + 1}/{args.episodes} seed={ep.seed} return={ep.ret:.2f} "
+                f"episode {k + 1}/{args.episodes} seed={ep.seed} return={ep.total_return:.2f} "
                 f"steps={ep.steps} decisions={ep.decisions} misses={ep.misses} "
                 f"corrections={ep.corrections} preemptions={ep.preemptions} "
                 f"restarts={ep.restarts}",
@@ -110,7 +110,7 @@ def _open_telemetry(path: str) -> IO[str]:
 
 
 def _summary(episodes: list[EpisodeResult]) -> dict[str, Any]:
-    returns = [e.ret for e in episodes]
+    returns = [e.total_return for e in episodes]
     return {
         "mean_return": statistics.fmean(returns) if returns else math.nan,
         "ci95": ci95(returns) if returns else math.nan,

@@ -120,8 +120,9 @@ def run_mujoco_demo(args: argparse.Namespace) -> int:
                 if live is not None:
                     live.stop()
             runtime.telemetry.summary(
-                mean_return=result.ret, misses=result.misses, corrections=result.corrections,
-                preemptions=result.preemptions, restarts=result.restarts,
+                mean_return=result.total_return, misses=result.misses,
+                corrections=result.corrections, preemptions=result.preemptions,
+                restarts=result.restarts,
             )  # fmt: skip
     plant.close()
     console.print(
@@ -134,7 +135,7 @@ def run_mujoco_demo(args: argparse.Namespace) -> int:
         console.print(f"wrote {gif} (one frame per step) and {telemetry}")
     except RuntimeError as err:
         console.print(f"no GIF: {err}; wrote {telemetry}")
-    console.print(f"[bold]return {result.ret:.2f}[/] over {result.steps} steps")
+    console.print(f"[bold]return {result.total_return:.2f}[/] over {result.steps} steps")
     return 0
 
 
@@ -215,8 +216,9 @@ def run_demo(args: argparse.Namespace) -> int:
                 if live is not None:
                     live.stop()
             runtime.telemetry.summary(
-                mean_return=result.ret, misses=result.misses, corrections=result.corrections,
-                preemptions=result.preemptions, restarts=result.restarts,
+                mean_return=result.total_return, misses=result.misses,
+                corrections=result.corrections, preemptions=result.preemptions,
+                restarts=result.restarts,
             )  # fmt: skip
     plant.close()
     gif = out / "pendulum.gif"
@@ -228,5 +230,5 @@ def run_demo(args: argparse.Namespace) -> int:
         f"corrections {result.corrections}, pre-emptions {result.preemptions}"
     )
     console.print(f"wrote {gif} (one frame per step, 50 ms each) and {telemetry}")
-    console.print(f"[bold]return {result.ret:.2f}[/] over {result.steps} steps")
+    console.print(f"[bold]return {result.total_return:.2f}[/] over {result.steps} steps")
     return 0

@@ -313,7 +313,7 @@ def run_cell(cell: SweepCell, progress: Any = None) -> dict[str, Any]:
         "planner": cell.planner,
         "budget": cell.budget,
         "seed": cell.seed,
-        "return": ep.ret,
+        "return": ep.total_return,
         "steps": ep.steps,
         "decisions": ep.decisions,
         "terminated": int(ep.terminated),

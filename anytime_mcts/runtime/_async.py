@@ -36,12 +36,12 @@ from ._channel import (
     CMD_STOP,
     CMD_TAKEOVER,
     REPLY_DECISION,
-    REPLY_HOLD,
+    REPLY_MISSED,
     Channel,
     Control,
     Observation,
     Reply,
-    encode_state,
+    pack_state,
     spin_then_wait,
 )
 from ._inline import EpisodeResult
@@ -236,7 +236,7 @@ class Runtime:
         # in this process rather than a traceback from every worker.
         planner.build(plant.model_spec.build(), 0)
         start_state = plant.reset(0)
-        _kind, blob = encode_state(start_state)
+        _kind, blob = pack_state(start_state)
         self._state_cap = max(64, 2 * len(blob))
         self._warm_state = start_state
         self._ctx = multiprocessing.get_context("spawn")
@@ -529,7 +529,7 @@ class Runtime:
                     r = self._first_decision(k, seed)
                 clock.charge(self.config.sims_per_step)
                 corrections, preemptions = r.corrections, r.preemptions
-                if r.kind == REPLY_HOLD:
+                if r.kind == REPLY_MISSED:
                     misses += 1
                     edge_end = k + 1
                 elif r.kind == REPLY_DECISION:

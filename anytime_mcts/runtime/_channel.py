@@ -33,7 +33,7 @@ CMD_TAKEOVER = 3  # a new worker continues the episode from the newest observati
 # Reply kinds (worker to plant).
 REPLY_DECISION = 1
 REPLY_CONTINUE = 2  # simulated clock: the edge goes on
-REPLY_HOLD = 3  # simulated clock: the decision is missed, hold one more step
+REPLY_MISSED = 3  # simulated clock: the decision is missed, hold one more step
 
 SUPPORTED_MACHINES = ("x86_64", "amd64")  # platform.machine(), lower case
 
@@ -142,10 +142,10 @@ class _Slot:
 
 
 def _observation(v: tuple[Any, ...], blob: bytes) -> Observation:
-    return Observation(v[0], v[1], v[2], bool(v[3]), v[4], v[5], v[6], decode_state(v[7], blob))
+    return Observation(v[0], v[1], v[2], bool(v[3]), v[4], v[5], v[6], unpack_state(v[7], blob))
 
 
-def encode_state(state: Any) -> tuple[int, bytes]:
+def pack_state(state: Any) -> tuple[int, bytes]:
     if isinstance(state, np.ndarray):
         return STATE_VECTOR, np.ascontiguousarray(state, dtype=np.float64).tobytes()
     if isinstance(state, bytes):
@@ -155,7 +155,7 @@ def encode_state(state: Any) -> tuple[int, bytes]:
     )
 
 
-def decode_state(kind: int, blob: bytes) -> Any:
+def unpack_state(kind: int, blob: bytes) -> Any:
     if kind == STATE_VECTOR:
         return np.frombuffer(blob, dtype=np.float64).copy()
     return blob
@@ -228,7 +228,7 @@ class Channel:
         return seq, Control(v[0], v[1], v[2], v[3], bool(v[4]), v[5], v[6])
 
     def send_observation(self, o: Observation) -> None:
-        kind, blob = encode_state(o.state)
+        kind, blob = pack_state(o.state)
         values = (
             o.episode, o.step, o.applied_action, int(o.done), o.edge_id, o.edge_end, o.time, kind,
         )  # fmt: skip

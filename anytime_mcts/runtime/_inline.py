@@ -13,7 +13,7 @@ from .._errors import ConfigError
 from .._model import Model
 from .._plant import Plant
 from ._protocol import AnytimePlanner
-from ._session import Drift, Hold, PlannerSession
+from ._session import Drift, Missed, PlannerSession
 
 
 @dataclass(frozen=True, slots=True)
@@ -21,7 +21,7 @@ class EpisodeResult:
     """One episode: its seed, return, base steps, decisions and how often each tau was chosen."""
 
     seed: int
-    ret: float
+    total_return: float
     steps: int
     decisions: int
     tau_hist: dict[int, int]
@@ -37,7 +37,7 @@ class EpisodeResult:
     def to_json(self) -> dict[str, Any]:
         return {
             "seed": self.seed,
-            "return": self.ret,
+            "return": self.total_return,
             "steps": self.steps,
             "decisions": self.decisions,
             "tau_hist": {str(k): v for k, v in sorted(self.tau_hist.items())},
@@ -86,7 +86,7 @@ def run_episode_inline(
                 session.misses, result.terminated, preemptions=session.preemptions,
             )  # fmt: skip
         outcome = session.observe(plant.state())
-        if outcome is not None and not isinstance(outcome, Hold):
+        if outcome is not None and not isinstance(outcome, Missed):
             taus[outcome.tau] += 1
 
 

@@ -25,11 +25,11 @@ from ._protocol import AnytimePlanner, DecisionLike, HoldLimited
 
 
 @dataclass(frozen=True, slots=True)
-class Hold:
+class Missed:
     """The decision due now was not ready: hold the current action one more base step."""
 
 
-HOLD = Hold()
+MISSED = Missed()
 
 
 def predict(model: Model, state: Any, action: Any, steps: int) -> Any:
@@ -186,7 +186,7 @@ class PlannerSession:
         self.simulations = self.planner.improve(self.sims_per_step)
         return self._decide(state)
 
-    def observe(self, state: Any) -> DecisionLike | Hold | None:
+    def observe(self, state: Any) -> DecisionLike | Missed | None:
         """The plant's state after one more step, one period before it is due: re-root if
         needed, search for one period, then None while the edge goes on, else what the
         plant does next."""
@@ -207,7 +207,7 @@ class PlannerSession:
             self.misses += 1
             self._left = 1
             self.planner.correct(predict(self.model, state, self.action, 1))
-            return HOLD
+            return MISSED
         return self._decide(state)
 
     def _decide(self, state: Any) -> DecisionLike:

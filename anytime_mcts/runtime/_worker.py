@@ -31,7 +31,7 @@ from ._channel import (
     CMD_TAKEOVER,
     REPLY_CONTINUE,
     REPLY_DECISION,
-    REPLY_HOLD,
+    REPLY_MISSED,
     Channel,
     Control,
     Observation,
@@ -39,7 +39,7 @@ from ._channel import (
     spin_then_wait,
 )
 from ._protocol import AnytimePlanner, PlannerSpec, Reserving
-from ._session import Drift, EdgeWatch, Hold, HoldCap, PlannerSession, predict
+from ._session import Drift, EdgeWatch, HoldCap, Missed, PlannerSession, predict
 
 ALL_WORKERS = -1
 MAX_RESERVE = 200_000  # simulations reserved ahead of one search, at most (growing is a copy)
@@ -215,8 +215,8 @@ class Worker:
             self.corrections, self.preemptions = session.corrections, session.preemptions
             if outcome is None:
                 self._reply(ctl, step, REPLY_CONTINUE)
-            elif isinstance(outcome, Hold):
-                self._reply(ctl, step, REPLY_HOLD)
+            elif isinstance(outcome, Missed):
+                self._reply(ctl, step, REPLY_MISSED)
             else:
                 self._reply(ctl, step, REPLY_DECISION, outcome, sims=session.decision_sims)
 
