@@ -144,29 +144,28 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-@pytest.fixture(scope="module")
-def bare_ray_head():
-    """A Ray head started from a virtualenv of its own with only Ray (the driver's version)
+@contextlib.contextmanager
+def _ray_head_in_a_venv(version: str):
+    """A Ray head started from a virtualenv of its own with only ``ray==version``
     installed, from the package index this project installs from; stopped, and its files
-    removed, whatever happens."""
+    removed, whatever happens. Skips the test when that virtualenv cannot be made."""
     import shutil
     import tempfile
 
     import psutil
-    import ray
 
     home = pathlib.Path(tempfile.mkdtemp(prefix="anytime-mcts-bare-ray-"))
     temp_dir = home / "t"  # Ray's sockets live here: the path stays short
     venv = home / "venv"
     made = subprocess.run([sys.executable, "-m", "venv", str(venv)], capture_output=True)
     pip = subprocess.run(
-        [str(venv / "bin/python"), "-m", "pip", "install", "-q", f"ray=={ray.__version__}"],
+        [str(venv / "bin/python"), "-m", "pip", "install", "-q", f"ray=={version}"],
         capture_output=True,
         text=True,
     )
     if made.returncode or pip.returncode:
         shutil.rmtree(home, ignore_errors=True)
-        pytest.skip(f"no virtualenv with ray=={ray.__version__} here: {pip.stderr[-300:]}")
+        pytest.skip(f"no virtualenv with ray=={version} here: {pip.stderr[-300:]}")
     port = _free_port()
     head = subprocess.Popen(
         [str(venv / "bin/ray"), "start", "--head", "--block", f"--port={port}",
@@ -199,6 +198,31 @@ def bare_ray_head():
                 p.kill()
         psutil.wait_procs(left, timeout=10)
         shutil.rmtree(home, ignore_errors=True)
+
+
+@pytest.fixture(scope="module")
+def bare_ray_head():
+    """A head with only the driver's Ray installed."""
+    import ray
+
+    with _ray_head_in_a_venv(ray.__version__) as head:
+        yield head
+
+
+def test_a_cluster_on_another_ray_version_is_one_line(tmp_path, capsys):
+    import ray
+
+    major, minor, *_ = ray.__version__.split(".")
+    other = f"{major}.{int(minor) - 1}.0"
+    with _ray_head_in_a_venv(other) as (address, _):
+        argv = ["experiment", "continuous", "--preset", "smoke", "--executor", "ray",
+                "--ray-address", address, "--quiet", "--out", str(tmp_path)]  # fmt: skip
+        assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith(f"anytime-mcts: error: the Ray cluster at {address} runs another Ray")
+    assert other in err and ray.__version__ in err and err.endswith("the driver's versions")
+    assert not (tmp_path / "continuous.csv").exists() or len(ResultsFile(
+        tmp_path / "continuous.csv").done()) == 0  # fmt: skip
 
 
 def test_a_cluster_without_the_project_gets_it_shipped_and_gives_the_pools_rows(

@@ -519,10 +519,19 @@ def _ray_error(err: BaseException, address: str | None) -> ConfigError:
     lines = [line.strip() for line in text.splitlines() if line.strip()]
     last = lines[-1] if lines else type(err).__name__
     where = f"the Ray cluster at {address}" if address else "Ray"
-    if "Version mismatch" in text or "version mismatch" in text:
-        found = " ".join(lines[:3])
+    if "version mismatch" in text.lower():
+        import re
+
+        rays, pythons = re.findall(r"Ray: (\S+)", text), re.findall(r"Python: (\S+)", text)
+        if len(rays) == 2 and len(pythons) == 2:  # the cluster's, then this process's
+            found = (
+                f"Ray {rays[0]} on Python {pythons[0]}, this driver Ray {rays[1]} on Python "
+                f"{pythons[1]}"
+            )
+        else:
+            found = " ".join(lines)[:200]
         return ConfigError(
-            f"{where} runs another Ray or Python than this driver ({found[:200]}); start the "
+            f"{where} runs another Ray or Python than this driver ({found}); start the "
             "cluster with the driver's versions"
         )
     if "virtualenv" in text:
@@ -568,6 +577,7 @@ def run_ray(
                     runtime_env=env,
                 )  # fmt: skip
             except (ConnectionError, RuntimeError) as err:
+                ray.shutdown()  # a failed init leaves state that breaks the next one
                 raise _ray_error(err, address) from None
         try:
             progress = Queue()
