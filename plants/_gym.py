@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable
 from typing import Any
 
@@ -139,6 +140,16 @@ class GymPlant:
             )
         return step, delta
 
+    PARAMS_EXAMPLE = '{"m": 1.3}'
+
+    def _settable(self) -> dict[str, Callable[[float], None]]:
+        """The parameters ``params`` may set, by name, and how to set each."""
+        unwrapped = self.env.unwrapped
+        names = sorted(
+            k for k, v in vars(unwrapped).items() if isinstance(v, float) and not k.startswith("_")
+        )
+        return {k: functools.partial(setattr, unwrapped, k) for k in names}
+
     def _set_params(self, params: dict[str, float]) -> None:
         if not isinstance(params, dict) or not all(
             isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v)
@@ -146,18 +157,15 @@ class GymPlant:
         ):
             raise ConfigError(
                 f"params is {params!r}; allowed: a JSON object of names and finite numbers, "
-                'e.g. {"m": 1.3}'
+                f"e.g. {self.PARAMS_EXAMPLE}"
             )
-        unwrapped = self.env.unwrapped
-        settable = sorted(
-            k for k, v in vars(unwrapped).items() if isinstance(v, float) and not k.startswith("_")
-        )
+        settable = self._settable()
         for name, value in params.items():
             if name not in settable:
                 raise ConfigError(
                     f"{self.env_id} has no parameter {name!r}; settable: {', '.join(settable)}"
                 )
-            setattr(unwrapped, name, float(value))
+            settable[name](float(value))
 
     @property
     def max_steps(self) -> int | None:

@@ -16,6 +16,7 @@ MuJoCo is an optional dependency: ``pip install 'anytime-mcts[mujoco]'``.
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 from collections.abc import Callable
@@ -62,17 +63,20 @@ def is_mujoco(env_id: str) -> bool:
     return isinstance(entry, str) and entry.startswith("gymnasium.envs.mujoco")
 
 
-def _full() -> int:
-    # The constraint solver starts from the last step's accelerations (the warm start), so
-    # two datas with equal physics states but different histories can step apart by a few
-    # ulps once a joint limit is active: the warm start is part of the state.
-    return int(mujoco.mjtState.mjSTATE_FULLPHYSICS) | int(mujoco.mjtState.mjSTATE_WARMSTART)
+# The constraint solver starts from the last step's accelerations (the warm start), so two
+# datas with equal physics states but different histories can step apart by a few ulps once
+# a joint limit is active: the warm start is part of the state.
+STATE_SPEC = (
+    int(mujoco.mjtState.mjSTATE_FULLPHYSICS) | int(mujoco.mjtState.mjSTATE_WARMSTART)
+    if mujoco is not None
+    else 0
+)
 
 
 def full_state(model: Any, data: Any) -> np.ndarray:
     """MuJoCo's full physics state and warm start of ``data`` as a new float64 vector."""
-    out = np.empty(mujoco.mj_stateSize(model, _full()))
-    mujoco.mj_getState(model, data, out, _full())
+    out = np.empty(mujoco.mj_stateSize(model, STATE_SPEC))
+    mujoco.mj_getState(model, data, out, STATE_SPEC)
     return out
 
 
@@ -144,7 +148,7 @@ class MujocoModel:
         self._dtype = self._env.action_space.dtype
         self.frame_skip = int(self._env.frame_skip)
         self._model, self._data = self._env.model, self._env.data
-        self._size = int(mujoco.mj_stateSize(self._model, _full()))
+        self._size = int(mujoco.mj_stateSize(self._model, STATE_SPEC))
         native = NATIVE.get(env_id)
         self._terms = None if native is None else native(self._env, self._data)
         self._ctrl = self._data.ctrl
@@ -156,7 +160,7 @@ class MujocoModel:
 
     def _load(self, state: Any) -> None:
         s = as_vector(state, (self._size,), self.env_id)
-        mujoco.mj_setState(self._model, self._data, s, _full())
+        mujoco.mj_setState(self._model, self._data, s, STATE_SPEC)
 
     def _control(self, action: Any) -> float:
         a = float(np.asarray(action).reshape(-1)[0]) if np.ndim(action) else float(action)
@@ -256,35 +260,19 @@ class MujocoPlant(GymPlant):
         """Physics steps per base step (gymnasium's frame skip)."""
         return int(cast(Any, self.env.unwrapped).frame_skip)
 
-    def _set_params(self, params: dict[str, float]) -> None:
-        if not isinstance(params, dict) or not all(
-            isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v)
-            for v in params.values()
-        ):
-            raise ConfigError(
-                f"params is {params!r}; allowed: a JSON object of names and finite numbers, "
-                'e.g. {"body_mass:pole": 6.0}'
-            )
-        model = cast(Any, self.env.unwrapped).model
-        settable = self._settable(model)
-        for key, value in params.items():
-            if key not in settable:
-                raise ConfigError(
-                    f"{self.env_id} has no parameter {key!r}; settable: {', '.join(settable)}"
-                )
-            field, index = settable[key]
-            getattr(model, field)[index] = float(value)
+    PARAMS_EXAMPLE = '{"body_mass:pole": 6.0}'
 
-    @classmethod
-    def _settable(cls, model: Any) -> dict[str, tuple[str, int]]:
-        out: dict[str, tuple[str, int]] = {}
-        for field, kind in cls.FIELDS.items():
+    def _settable(self) -> dict[str, Callable[[float], None]]:
+        model = cast(Any, self.env.unwrapped).model
+        out: dict[str, Callable[[float], None]] = {}
+        for field, kind in self.FIELDS.items():
+            values = getattr(model, field)  # a view of the MjModel's own array
             if kind == "body":
-                for b in range(1, model.nbody):  # body 0 is the world
-                    out[f"{field}:{model.body(b).name}"] = (field, b)
+                rows = [(model.body(b).name, b) for b in range(1, model.nbody)]  # 0: world
             else:
-                for j in range(model.njnt):
-                    out[f"{field}:{model.joint(j).name}"] = (field, int(model.jnt_dofadr[j]))
+                rows = [(model.joint(j).name, int(model.jnt_dofadr[j])) for j in range(model.njnt)]
+            for name, i in rows:
+                out[f"{field}:{name}"] = functools.partial(values.__setitem__, i)
         return out
 
 
@@ -296,14 +284,14 @@ def mujoco_state(unwrapped: Any) -> np.ndarray:
 _RENDER = """
 import sys, numpy as np, gymnasium as gym, mujoco
 from PIL import Image
+from plants.mujoco import STATE_SPEC
 env_id, states, gif, width, height, fps = sys.argv[1:7]
 env = gym.make(env_id, render_mode="rgb_array", width=int(width), height=int(height))
 env.reset(seed=0)
 u = env.unwrapped
-spec = int(mujoco.mjtState.mjSTATE_FULLPHYSICS) | int(mujoco.mjtState.mjSTATE_WARMSTART)
 frames = []
 for s in np.load(states):
-    mujoco.mj_setState(u.model, u.data, s, spec)
+    mujoco.mj_setState(u.model, u.data, s, STATE_SPEC)
     mujoco.mj_forward(u.model, u.data)
     frames.append(Image.fromarray(env.render()).quantize(64))
 env.close()

@@ -28,7 +28,7 @@ def _env_steps(plant: Any, state: np.ndarray, actions: list[float], gamma: float
     """The plant's own env.step from ``state``, one base step per action: (states,
     discounted return, steps run, terminated)."""
     u = plant.env.unwrapped
-    pm.mujoco.mj_setState(u.model, u.data, state, pm._full())
+    pm.mujoco.mj_setState(u.model, u.data, state, pm.STATE_SPEC)
     total, disc, states = 0.0, 1.0, []
     for t, a in enumerate(actions):
         _, r, terminated, _, _ = u.step(np.array([a], np.float32))

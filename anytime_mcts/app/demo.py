@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import math
 import pathlib
+from collections.abc import Callable
 from typing import Any
 
 from rich.console import Console
@@ -14,7 +15,7 @@ from rich.live import Live
 from rich.table import Table
 
 from .._errors import ConfigError
-from ..runtime import Runtime, RuntimeConfig, planner_spec
+from ..runtime import EpisodeResult, Runtime, RuntimeConfig, planner_spec
 from ..runtime._telemetry import StepRow
 from .compose import ssp_config
 
@@ -58,6 +59,38 @@ def draw_pendulum(theta: float, torque: float, size: int = 160, note: str = "") 
     return img
 
 
+def _run_episode(
+    plant: Any,
+    cfg: Any,
+    telemetry: pathlib.Path,
+    seed: int,
+    max_steps: int | None,
+    on_step: Callable[[StepRow, Any], None],
+    live: Live | None,
+) -> EpisodeResult:
+    """One real-time episode of ``plant`` with ``live`` shown while it runs (None: no
+    terminal), its telemetry and summary written to ``telemetry``; the plant is closed."""
+    with open(telemetry, "w") as stream:
+        rcfg = RuntimeConfig(
+            clock="real", standby=False, preempt=plant.preempt, max_steps=max_steps
+        )
+        with Runtime(plant, planner_spec(cfg), rcfg, stream, on_step=on_step) as runtime:
+            if live is not None:
+                live.start()
+            try:
+                (result,) = runtime.run(1, seed)
+            finally:
+                if live is not None:
+                    live.stop()
+            runtime.telemetry.summary(
+                mean_return=result.total_return, misses=result.misses,
+                corrections=result.corrections, preemptions=result.preemptions,
+                restarts=result.restarts,
+            )  # fmt: skip
+    plant.close()
+    return result
+
+
 def _mujoco_view(env_id: str, hz: float, row: StepRow, total: float) -> Table:
     table = Table(title=f"anytime-mcts: {env_id}, SSP-MCTS, real time ({hz:g} Hz)")
     for name in (
@@ -86,7 +119,11 @@ def run_mujoco_demo(args: argparse.Namespace) -> int:
     hz = 1.0 / plant.control_period
     states: list[Any] = []
     total = 0.0
-    live: Live | None = None
+    live = (
+        Live(console=console, refresh_per_second=10, transient=False)
+        if console.is_terminal
+        else None
+    )
 
     def on_step(row: StepRow, state: Any) -> None:
         nonlocal total
@@ -106,25 +143,7 @@ def run_mujoco_demo(args: argparse.Namespace) -> int:
         f"process, seed {args.seed}; starting the worker..."
     )
     telemetry = out / "telemetry.jsonl"
-    with open(telemetry, "w") as stream:
-        rcfg = RuntimeConfig(
-            clock="real", standby=False, preempt=plant.preempt, max_steps=args.max_steps
-        )
-        with Runtime(plant, planner_spec(cfg), rcfg, stream, on_step=on_step) as runtime:
-            if console.is_terminal:
-                live = Live(console=console, refresh_per_second=10, transient=False)
-                live.start()
-            try:
-                (result,) = runtime.run(1, args.seed)
-            finally:
-                if live is not None:
-                    live.stop()
-            runtime.telemetry.summary(
-                mean_return=result.total_return, misses=result.misses,
-                corrections=result.corrections, preemptions=result.preemptions,
-                restarts=result.restarts,
-            )  # fmt: skip
-    plant.close()
+    result = _run_episode(plant, cfg, telemetry, args.seed, args.max_steps, on_step, live)
     console.print(
         f"decisions {result.decisions}, misses {result.misses}, corrections "
         f"{result.corrections}, pre-emptions {result.preemptions}"
@@ -162,7 +181,11 @@ def run_demo(args: argparse.Namespace) -> int:
     cfg = ssp_config(plant, "ssp")
     frames: list[Any] = []
     total = 0.0
-    live: Live | None = None
+    live = (
+        Live(console=console, refresh_per_second=10, transient=False)
+        if console.is_terminal
+        else None
+    )
     note, label, note_until, cuts, corrections = "", "", 0, 0, 0
 
     def on_step(row: StepRow, state: Any) -> None:
@@ -204,23 +227,7 @@ def run_demo(args: argparse.Namespace) -> int:
         + "; starting the worker (it compiles its kernels once)..."
     )
     telemetry = out / "telemetry.jsonl"
-    with open(telemetry, "w") as stream:
-        rcfg = RuntimeConfig(clock="real", standby=False, preempt=plant.preempt)
-        with Runtime(plant, planner_spec(cfg), rcfg, stream, on_step=on_step) as runtime:
-            if console.is_terminal:
-                live = Live(console=console, refresh_per_second=10, transient=False)
-                live.start()
-            try:
-                (result,) = runtime.run(1, args.seed)
-            finally:
-                if live is not None:
-                    live.stop()
-            runtime.telemetry.summary(
-                mean_return=result.total_return, misses=result.misses,
-                corrections=result.corrections, preemptions=result.preemptions,
-                restarts=result.restarts,
-            )  # fmt: skip
-    plant.close()
+    result = _run_episode(plant, cfg, telemetry, args.seed, None, on_step, live)
     gif = out / "pendulum.gif"
     images = [draw_pendulum(t, a, note=n) for t, a, n in frames]
     images[0].save(gif, save_all=True, append_images=images[1:], duration=50, loop=0)
