@@ -29,10 +29,9 @@ from anytime_mcts import ConfigError, ModelError
 
 from ._gym import GymPlant, as_vector, spaces_of
 
-try:
-    import mujoco
-except ImportError:  # the extra is not installed: make() says which one to install
-    mujoco = None
+# Imported by require_mujoco, not here: `import mujoco` runs glfw's version probe in a child
+# process, and `import plants` must not start processes for users who never touch MuJoCo.
+mujoco: Any = None
 
 
 class MujocoWarning(UserWarning):
@@ -43,17 +42,28 @@ def _warn(message: str) -> None:
     warnings.warn(f"MuJoCo: {message.strip()}", MujocoWarning, stacklevel=2)
 
 
-if mujoco is not None:
-    # MuJoCo's default handler prints and appends to MUJOCO_LOG.TXT in the working
-    # directory: a file left behind in the user's folder. Its warnings become Python's.
-    mujoco.set_mju_user_warning(_warn)
-
 INSTALL_HINT = "MuJoCo plants need the mujoco extra: pip install 'anytime-mcts[mujoco]'"
+
+# The constraint solver starts from the last step's accelerations (the warm start), so two
+# datas with equal physics states but different histories can step apart by a few ulps once
+# a joint limit is active: the warm start is part of the state. Set by require_mujoco.
+STATE_SPEC = 0
 
 
 def require_mujoco(env_id: str) -> None:
-    if mujoco is None:
-        raise ConfigError(f"{env_id}: {INSTALL_HINT}")
+    """Import MuJoCo (once), or say which extra to install."""
+    global mujoco, STATE_SPEC
+    if mujoco is not None:
+        return
+    try:
+        import mujoco as module
+    except ImportError:
+        raise ConfigError(f"{env_id}: {INSTALL_HINT}") from None
+    # MuJoCo's default handler prints and appends to MUJOCO_LOG.TXT in the working
+    # directory: a file left behind in the user's folder. Its warnings become Python's.
+    module.set_mju_user_warning(_warn)
+    STATE_SPEC = int(module.mjtState.mjSTATE_FULLPHYSICS) | int(module.mjtState.mjSTATE_WARMSTART)
+    mujoco = module
 
 
 def is_mujoco(env_id: str) -> bool:
@@ -62,15 +72,6 @@ def is_mujoco(env_id: str) -> bool:
     entry = getattr(spec, "entry_point", "")
     return isinstance(entry, str) and entry.startswith("gymnasium.envs.mujoco")
 
-
-# The constraint solver starts from the last step's accelerations (the warm start), so two
-# datas with equal physics states but different histories can step apart by a few ulps once
-# a joint limit is active: the warm start is part of the state.
-STATE_SPEC = (
-    int(mujoco.mjtState.mjSTATE_FULLPHYSICS) | int(mujoco.mjtState.mjSTATE_WARMSTART)
-    if mujoco is not None
-    else 0
-)
 
 
 def full_state(model: Any, data: Any) -> np.ndarray:
@@ -282,10 +283,12 @@ def mujoco_state(unwrapped: Any) -> np.ndarray:
 
 
 _RENDER = """
-import sys, numpy as np, gymnasium as gym, mujoco
+import sys, numpy as np, gymnasium as gym
 from PIL import Image
-from plants.mujoco import STATE_SPEC
+import plants.mujoco as pm
 env_id, states, gif, width, height, fps = sys.argv[1:7]
+pm.require_mujoco(env_id)
+mujoco, STATE_SPEC = pm.mujoco, pm.STATE_SPEC
 env = gym.make(env_id, render_mode="rgb_array", width=int(width), height=int(height))
 env.reset(seed=0)
 u = env.unwrapped

@@ -123,3 +123,16 @@ def test_importing_the_planner_loads_no_gymnasium():
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_importing_the_plants_loads_no_mujoco():
+    """`import mujoco` starts a child process (glfw's version probe): a signal that reached
+    the run during it printed the child's BrokenPipeError under the run's one-line message.
+    Only a MuJoCo plant or model imports it."""
+    code = (
+        "import sys, plants, anytime_mcts.app.cli;"
+        "plants.make('Pendulum-v1').model_spec.build();"
+        "print('mujoco' in sys.modules); sys.exit('mujoco' in sys.modules)"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout + proc.stderr

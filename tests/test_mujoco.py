@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from typing import Any
 
 import numpy as np
@@ -86,6 +87,7 @@ def test_multi_actuator_ids_and_a_missing_extra_are_one_line(monkeypatch):
     with pytest.raises(ConfigError, match=r"^HalfCheetah-v5 has 6 actuators"):
         plants.make("HalfCheetah-v5")
     monkeypatch.setattr(pm, "mujoco", None)
+    monkeypatch.setitem(sys.modules, "mujoco", None)  # as if not installed: import fails
     with pytest.raises(
         ConfigError, match=r"^InvertedPendulum-v5: .*pip install 'anytime-mcts\[mujoco\]'$"
     ):
@@ -138,6 +140,7 @@ def test_mujocos_warnings_are_pythons_and_leave_no_log_file(tmp_path, monkeypatc
     import gymnasium as gym
 
     monkeypatch.chdir(tmp_path)
+    pm.require_mujoco("HalfCheetah-v5")  # what plants.make does before gym.make
     with pytest.warns(pm.MujocoWarning, match="MuJoCo: compiler attribute 'settotalmass'"):
         gym.make("HalfCheetah-v5").close()  # its XML uses a deprecated attribute
     assert list(tmp_path.iterdir()) == []  # MuJoCo's own handler appends to MUJOCO_LOG.TXT
