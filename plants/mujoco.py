@@ -73,7 +73,6 @@ def is_mujoco(env_id: str) -> bool:
     return isinstance(entry, str) and entry.startswith("gymnasium.envs.mujoco")
 
 
-
 def full_state(model: Any, data: Any) -> np.ndarray:
     """MuJoCo's full physics state and warm start of ``data`` as a new float64 vector."""
     out = np.empty(mujoco.mj_stateSize(model, STATE_SPEC))

@@ -77,9 +77,10 @@ def stop_on_signals() -> Iterator[None]:
 
 @contextlib.contextmanager
 def _stop_signals_held() -> Iterator[None]:
-    """A stop signal that arrives inside is delivered when the block ends: a worker whose
+    """A stop signal that arrives inside is delivered when the block ends. A worker whose
     start is cut between its exec and the parent's write of its arguments reads an empty
-    pipe and prints a traceback of its own."""
+    pipe and prints a traceback of its own; a semaphore cut between its registration with
+    the resource tracker and its finalizer is reported as leaked at exit."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -240,8 +241,9 @@ class Runtime:
         self._state_cap = max(64, 2 * len(blob))
         self._warm_state = start_state
         self._ctx = multiprocessing.get_context("spawn")
-        self.channel = Channel.create(self._state_cap)
-        self.to_plant = self._ctx.Semaphore(0)
+        with _stop_signals_held():  # a resource is registered for clean-up once made
+            self.channel = Channel.create(self._state_cap)
+            self.to_plant = self._ctx.Semaphore(0)
         self._next_id = 1
         self.active: _WorkerProc | None = None
         self.spare: _WorkerProc | None = None
@@ -277,25 +279,28 @@ class Runtime:
             tolerance=self.config.tolerance,
             drift=drift_of(self.plant, self.config.preempt),
         )
-        ready, wake = self._ctx.Event(), self._ctx.Semaphore(0)
-        errors, errors_in = self._ctx.Pipe(duplex=False)
-        proc = self._ctx.Process(
-            target=worker_main,
-            args=(cfg, wake, self.to_plant, ready, self._warm_state, errors_in),
-            name=f"anytime-mcts-worker-{wid}",
-            daemon=True,
-        )
+        proc = errors = None
         try:
             with _stop_signals_held():
-                proc.start()
-        except BaseException:  # a signal held during the start: nobody else knows of it
-            if proc.pid is not None:
+                ready, wake = self._ctx.Event(), self._ctx.Semaphore(0)
+                errors, errors_in = self._ctx.Pipe(duplex=False)
+                proc = self._ctx.Process(
+                    target=worker_main,
+                    args=(cfg, wake, self.to_plant, ready, self._warm_state, errors_in),
+                    name=f"anytime-mcts-worker-{wid}",
+                    daemon=True,
+                )
+                try:
+                    proc.start()
+                finally:
+                    errors_in.close()
+        except BaseException:  # e.g. a signal held during the start: nobody else knows of it
+            if proc is not None and proc.pid is not None:
                 proc.kill()
                 proc.join()
-            errors.close()
+            if errors is not None:
+                errors.close()
             raise
-        finally:
-            errors_in.close()
         return _WorkerProc(wid, proc, ready, wake, errors)
 
     def _await_ready(self, w: _WorkerProc) -> None:
