@@ -154,13 +154,18 @@ class SSPPlanner:
         # A simulation adds at most one node and, in that node's parent, one HOO root
         # (with one cell per discrete action) and one split (at most four cells).
         self._cells_per_sim = 1 + n_actions + 4
-        # Bytes per row: the fields, the children, the state and one int of work space
-        # (a node's: the compaction's map; a cell's: the HOO refresh's and the map).
-        per_node = 8 * (
-            T.NODE_INT_FIELDS + T.NODE_FLOAT_FIELDS + child_cap + (self._state_dim or 1) + 1
+        # Bytes per row: the int32 fields and children, the float64 fields and state, and
+        # int64 work space (a node's: the compaction's map; a cell's: the HOO refresh's and
+        # the map).
+        per_node = 4 * (T.NODE_INT_FIELDS + child_cap) + 8 * (
+            T.NODE_FLOAT_FIELDS + (self._state_dim or 1) + 1
         )
-        per_cells = self._cells_per_sim * 8 * (T.CELL_INT_FIELDS + T.CELL_FLOAT_FIELDS + 2)
-        self._max_nodes = max(config.max_tree_bytes // (per_node + per_cells), 64)
+        per_cells = self._cells_per_sim * (4 * T.CELL_INT_FIELDS + 8 * (T.CELL_FLOAT_FIELDS + 2))
+        # Node and cell ids are int32: the cap keeps them there whatever max_tree_bytes says.
+        self._max_nodes = min(
+            max(config.max_tree_bytes // (per_node + per_cells), 64),
+            (2**31 - 1) // self._cells_per_sim,
+        )
         self._max_cells = self._max_nodes * self._cells_per_sim
         self._no_room_at_root = 0  # the tree's M_NO_ROOM when the root was last set
         self._rng = new_rng(seed)

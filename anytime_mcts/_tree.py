@@ -119,10 +119,10 @@ class Tree:
     """All arrays of one search tree. ``states`` is a 2-D float64 array for compiled models and
     a list of opaque states for plain-Python ones."""
 
-    node_i: np.ndarray  # (node capacity, NODE_INT_FIELDS) int64
+    node_i: np.ndarray  # (node capacity, NODE_INT_FIELDS) int32
     node_f: np.ndarray  # (node capacity, NODE_FLOAT_FIELDS) float64
-    kids: np.ndarray  # (node capacity, child cap) int64 node ids
-    cell_i: np.ndarray  # (cell capacity, CELL_INT_FIELDS) int64
+    kids: np.ndarray  # (node capacity, child cap) int32 node ids
+    cell_i: np.ndarray  # (cell capacity, CELL_INT_FIELDS) int32
     cell_f: np.ndarray  # (cell capacity, CELL_FLOAT_FIELDS) float64
     meta_i: np.ndarray  # (META_INT_FIELDS,) int64
     meta_f: np.ndarray  # (META_FLOAT_FIELDS,) float64
@@ -157,10 +157,10 @@ def new_tree(
         [None] * node_cap if state_dim is None else np.zeros((node_cap, state_dim), np.float64)
     )
     tree = Tree(
-        node_i=np.zeros((node_cap, NODE_INT_FIELDS), np.int64),
+        node_i=np.zeros((node_cap, NODE_INT_FIELDS), np.int32),
         node_f=np.zeros((node_cap, NODE_FLOAT_FIELDS), np.float64),
-        kids=np.full((node_cap, child_cap), NO_NODE, np.int64),
-        cell_i=np.zeros((cell_cap, CELL_INT_FIELDS), np.int64),
+        kids=np.full((node_cap, child_cap), NO_NODE, np.int32),
+        cell_i=np.zeros((cell_cap, CELL_INT_FIELDS), np.int32),
         cell_f=np.zeros((cell_cap, CELL_FLOAT_FIELDS), np.float64),
         meta_i=np.zeros(META_INT_FIELDS, np.int64),
         meta_f=np.array([np.inf, -np.inf, -np.inf]),

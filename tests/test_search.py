@@ -449,7 +449,7 @@ def test_the_tree_stops_growing_at_its_memory_cap_and_keeps_searching(peak_model
     planner.reset(np.zeros(1))
     assert planner.improve(20_000) == 20_000
     d = planner.decide()
-    assert d.tree_full and d.tree_bytes <= 2**20
+    assert d.tree_full and 0.9 * 2**20 < d.tree_bytes <= 2**20  # the accounting is tight
     assert d.tree_nodes < 20_000 and abs(d.action - 0.3) < 0.15
     planner.advance(d)  # compaction frees room: the next search grows again
     planner.improve(10)
