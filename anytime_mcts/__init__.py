@@ -15,6 +15,7 @@ from ._model import ActionNoise, CompiledModel, Model
 from ._planner import Budget, Cell, Decision, Edge, SSPPlanner
 from ._plant import ModelSpec, Plant, StepResult
 from ._ps import PSConfig, PSDecision, PSPlanner
+from ._rng import uniforms
 from ._spaces import ActionSpace, Box, Discrete
 
 __all__ = [
@@ -43,4 +44,5 @@ __all__ = [
     "StepResult",
     "TelemetryError",
     "preset",
+    "uniforms",
 ]

@@ -18,11 +18,19 @@ class Model(Protocol):
     ``step`` must not change the state it is given. Actions are floats for a :class:`Box` and
     integers for :class:`Discrete`. Any Python object can be a state.
 
-    ``step`` itself is deterministic. A model is *stochastic* when it also has an attribute
-    ``action_noise > 0`` (box actions; see :class:`ActionNoise`): the planner then adds
-    Gaussian noise of that standard deviation, drawn from its own random stream, to the
-    action of every base step it simulates, as a plant with actuator noise does, and widens
-    the sampled next states of every edge (``SSPConfig.state_widening_k``).
+    ``step`` itself is deterministic: it is the nominal prediction. A model is *stochastic*
+    in one of two ways, and the planner then widens the sampled next states of every edge
+    (``SSPConfig.state_widening_k``):
+
+    - it has an attribute ``action_noise > 0`` (box actions; see :class:`ActionNoise`): the
+      planner adds Gaussian noise of that standard deviation, drawn from its own random
+      stream, to the action of every base step it simulates, as a plant with actuator noise
+      does;
+    - it has ``stochastic = True`` and draws its own noise (an emulator's sticky actions):
+      the planner passes its random stream as ``rng=`` to ``step``, ``hold`` and
+      ``rollout`` in the search, and the model draws from it with :func:`uniforms`. Called
+      without ``rng`` (the runtime's prediction) they are the nominal model. Such a model
+      runs in Python: it has no ``step_kernel``.
 
     Two optional methods let a model whose states are costly to load and save (an emulator)
     do many steps per load; the planner uses them when present:
@@ -105,6 +113,19 @@ class ActionNoise:
 
     def step(self, state: Any, action: Any) -> tuple[Any, float, bool]:
         return self.model.step(state, action)
+
+
+def draws_noise(model: Model) -> bool:
+    """True for a model that draws its own noise (``stochastic = True``), validated."""
+    flag = getattr(model, "stochastic", False)
+    if not isinstance(flag, bool):
+        raise ConfigError(f"the model's stochastic is {flag!r}; allowed: True or False")
+    if flag and isinstance(model, CompiledModel):
+        raise ConfigError(
+            "a model that draws its own noise (stochastic = True) runs in Python; this one "
+            "also has a step_kernel: use action_noise, or drop one of the two"
+        )
+    return flag
 
 
 def action_noise(model: Model) -> float:

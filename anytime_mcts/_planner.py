@@ -12,7 +12,7 @@ import numpy as np
 from . import _tree as T
 from ._config import SSPConfig
 from ._errors import ConfigError, ModelError, PlannerStateError
-from ._model import CompiledModel, Model, action_noise, same_state
+from ._model import CompiledModel, Model, action_noise, draws_noise, same_state
 from ._rng import new_rng
 from ._search import (
     BAD_NONE,
@@ -135,12 +135,14 @@ class SSPPlanner:
         self._params_f, self._params_i = pack_params(config, n_actions, a_lo, a_hi, child_cap)
         self._noise = action_noise(model)
         self._params_f[T.P_ACTION_NOISE] = self._noise
-        if self._noise > 0.0 and not config.open_loop:
+        self._draws = draws_noise(model)
+        self._stochastic = self._noise > 0.0 or self._draws
+        if self._stochastic and not config.open_loop:
             self._params_f[T.P_STATE_K] = config.state_widening_k
             self._params_f[T.P_STATE_ALPHA] = config.state_widening_alpha
         backup = config.backup
         if backup == "auto":
-            backup = "max" if self._noise == 0.0 else "mean" if config.open_loop else "bellman"
+            backup = "max" if not self._stochastic else "mean" if config.open_loop else "bellman"
         self._params_f[T.P_BACKUP] = {
             "mean": T.BACKUP_MEAN,
             "max": T.BACKUP_MAX,
@@ -473,9 +475,11 @@ class SSPPlanner:
         raise ModelError(f"the model failed: {what} from state {_show(state)}{given}")
 
     def _simulate_python(self, tree: T.Tree, n: int) -> None:
-        hold = getattr(self.model, "hold", None) or functools.partial(
-            _hold, self.model.step, self._rng, self._noise
-        )
+        hold = getattr(self.model, "hold", None)
+        if hold is None:
+            hold = functools.partial(_hold, self._step(), self._rng, self._noise)
+        elif self._draws:
+            hold = functools.partial(hold, rng=self._rng)
         pf, pi, rng = self._params_f, self._params_i, self._rng
         for _ in range(n):
             length, expanded = descend(
@@ -508,7 +512,7 @@ class SSPPlanner:
                 stored_rewards(
                     tree.path, length, tree.node_i, tree.node_f, tree.path_r, tree.path_n
                 )
-                if self._noise:
+                if self._stochastic:
                     self._fresh_rewards(tree, length - 1 if expanded else length, hold)
                 state, done = tree.states[leaf], bool(tree.node_i[leaf, T.N_TERMINAL])
             leaf = int(tree.path[length - 1])
@@ -608,6 +612,13 @@ class SSPPlanner:
             tree.path_r[k], tree.path_n[k] = r, ran
             tree.meta_i[T.M_STEPS] += ran
 
+    def _step(self) -> Any:
+        """The model's step as the search calls it: with the random stream for a model that
+        draws its own noise."""
+        if self._draws:
+            return functools.partial(self.model.step, rng=self._rng)
+        return self.model.step
+
     def _rollout_python(self, state: Any, actions: np.ndarray) -> tuple[float, int]:
         """Apply ``actions`` (one per base step) with the model's Python step; (discounted
         return, steps run)."""
@@ -616,9 +627,10 @@ class SSPPlanner:
             actions = actions.astype(np.int64)
         rollout = getattr(self.model, "rollout", None)
         if rollout is not None:
-            result: tuple[float, int] = rollout(state, actions, 1, len(actions), gamma)
+            draws = {"rng": self._rng} if self._draws else {}
+            result: tuple[float, int] = rollout(state, actions, 1, len(actions), gamma, **draws)
             return result
-        step, rng, noise = self.model.step, self._rng, self._noise
+        step, rng, noise = self._step(), self._rng, self._noise
         total, disc = 0.0, 1.0
         for t, a in enumerate(actions.tolist()):
             state, r, done = step(state, noisy(a, rng, noise) if noise else a)

@@ -40,6 +40,15 @@ def uniform(rng):
 
 
 @numba.njit(cache=True, nogil=True)
+def uniforms(rng, n):
+    """``n`` floats in [0, 1), in stream order (for a stochastic model's own draws)."""
+    out = np.empty(n)
+    for i in range(n):
+        out[i] = uniform(rng)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
 def randint(rng, n):
     """An integer in [0, n)."""
     return min(int(uniform(rng) * n), n - 1)

@@ -109,7 +109,7 @@ _REGISTRY["InvertedDoublePendulum-v5"] = Registration(
 
 
 GYM_OPTIONS = ("max_episode_steps", "actuator_noise", "model_noise", "params", "push")
-ATARI_OPTIONS = ("frame_skip", "sticky", "max_frames", "full_action_space")
+ATARI_OPTIONS = ("frame_skip", "sticky", "model_noise", "max_frames", "full_action_space")
 
 
 def make(env_id: str, **options: Any) -> Plant:

@@ -72,7 +72,11 @@ def test_robustness_smoke_covers_both_clocks_every_planner_and_resumes(tmp_path)
     assert {r["env"] for r in sim} == {label for label, *_ in ROBUST_PLANTS}
     assert {r["planner"] for r in sim} == planners
     assert {r["planner"] for r in real} == planners - {"ssp noise model"}  # exact plant only
-    noisy = {label for label, _, opts, *_ in ROBUST_PLANTS if opts.get("actuator_noise")}
+    noisy = {
+        label
+        for label, env, opts, *_ in ROBUST_PLANTS
+        if opts.get("actuator_noise") or env.startswith("ALE/")  # sticky by default
+    }
     assert {r["env"] for r in sim if r["planner"] == "ssp noise model"} == noisy
     assert all(r["steps"] == 12 for r in rows)
     # Fixed holds are what they say; ps decides every step.

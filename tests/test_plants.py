@@ -10,7 +10,8 @@ import pytest
 from contracts import ModelContract, PlantContract
 
 import plants
-from anytime_mcts import ConfigError, ModelError, preset
+from anytime_mcts import ConfigError, ModelError, SSPPlanner, preset
+from anytime_mcts._tree import N_OUTCOMES
 from anytime_mcts.runtime import planner_spec, run_episode_inline
 
 pytestmark = pytest.mark.filterwarnings("ignore::plants.SlowModelWarning")
@@ -84,6 +85,85 @@ def test_sticky_plant_drifts_from_its_model_and_corrections_follow():
         plant.close()
     assert results[0.0] == 0
     assert results[0.5] > 0
+
+
+def test_a_sticky_model_repeats_the_last_action_on_the_frames_its_draws_say():
+    """Known answer, frame by frame: the stochastic model's sticky frames are where the
+    planner's stream drew below ``sticky``, and such a frame repeats the last action
+    applied (the one in the state) as the ALE does."""
+    from anytime_mcts import uniforms
+    from anytime_mcts._rng import new_rng
+    from plants.atari import AtariModel
+
+    plant = plants.make("ALE/Pong-v5", frame_skip=1, sticky=0.0)
+    start = plant.reset(0)
+    for _ in range(60):  # the serve: the paddles move from here on
+        plant.step(0)
+    plant.step(2)  # RIGHT (up): the last action applied is 2
+    state = plant.state()
+    nominal = AtariModel("pong", frame_skip=1)
+    sticky = AtariModel("pong", frame_skip=1, sticky=0.5)
+    assert sticky.stochastic and not nominal.stochastic
+    plan = [3, 2] * 6  # up and down, 4 frames each: every switch may stick
+    outcomes = []
+    for seed in range(6):
+        rng, draws = new_rng(seed), uniforms(new_rng(seed), 4 * len(plan))
+        got, expected, total, reward, last = state, state, 0.0, 0.0, 2
+        for k, a in enumerate(plan):
+            got, r, ran, _ = sticky.hold(got, a, 4, 1.0, rng=rng)
+            reward += r
+            assert ran == 4
+            for u in draws[4 * k : 4 * k + 4]:
+                last = last if u < 0.5 else a  # a sticky frame repeats the last applied
+                expected, r, _ = nominal.step(expected, last)
+                total += r
+        assert got == expected and reward == total
+        outcomes.append(got)
+    exact = state
+    for a in plan:
+        exact = nominal.hold(exact, a, 4, 1.0)[0]
+    assert exact not in outcomes and len(set(outcomes)) > 1  # the draws matter
+    # Without the stream it is the nominal model; the plant's state starts from NOOP.
+    assert sticky.hold(state, 3, 40, 1.0) == nominal.hold(state, 3, 40, 1.0)
+    assert start[-5] == 0 and state[-5] == 2
+    plant.close()
+
+
+def test_model_noise_hands_the_plants_stickiness_to_the_planner():
+    with pytest.raises(ConfigError, match=r"model_noise is True; allowed: true \(with sticky"):
+        plants.make("ALE/Pong-v5", sticky=0.0, model_noise=True)
+    plant = plants.make("ALE/Pong-v5", max_frames=500, model_noise=True)
+    model = plant.model_spec.build()
+    assert model.stochastic and model.sticky == 0.25
+    assert not plants.make("ALE/Pong-v5").model_spec.build().stochastic
+    cfg = preset("ssp", depth=8, tau_max=4)
+    outcomes = {}
+    for name, m in (("sticky", model), ("nominal", plants.make("ALE/Pong-v5").model_spec.build())):
+        runs = []
+        for _ in range(2):
+            planner = SSPPlanner(m, cfg, seed=3)
+            planner.reset(plant.reset(0))
+            planner.improve(60)
+            runs.append(planner.decide())
+        assert runs[0] == runs[1]  # deterministic from the seed
+        tree = planner._tree
+        outcomes[name] = int(tree.node_i[: tree.num_nodes, N_OUTCOMES].max())
+    # The search samples several next states of an edge only for the sticky model.
+    assert outcomes["sticky"] > 1 and outcomes["nominal"] == 1
+    plant.close()
+
+
+def test_a_model_that_draws_its_own_noise_is_checked():
+    from conftest import HoldModel, PeakModel
+
+    bad = HoldModel(3)
+    bad.stochastic = "yes"
+    with pytest.raises(ConfigError, match="the model's stochastic is 'yes'; allowed: True"):
+        SSPPlanner(bad, preset("ssp"))
+    compiled = PeakModel()
+    compiled.stochastic = True
+    with pytest.raises(ConfigError, match="runs in Python; this one also has a step_kernel"):
+        SSPPlanner(compiled, preset("ssp"))
 
 
 def test_actuator_noise_and_parameter_mismatch_make_the_plant_differ():

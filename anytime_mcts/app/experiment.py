@@ -186,8 +186,8 @@ ROBUST_PLANTS: tuple[tuple[str, str, dict[str, Any], int, dict[str, Any]], ...] 
     # here preset, so that a row takes minutes rather than hours here.
     ("ALE/Pong-v5 sticky 0.25", "ALE/Pong-v5", {"max_frames": 1000}, 20, {"depth": 20}),
 )  # fmt: skip
-# (label, planner, overrides); "model_noise" plans with the plant's actuator noise (a
-# stochastic model), on the plants that have it.
+# (label, planner, overrides); "model_noise" plans with the plant's own noise (a stochastic
+# model: its actuator noise, or the ALE's sticky actions), on the plants that have it.
 ROBUST_PLANNERS: tuple[tuple[str, str, dict[str, Any]], ...] = (
     ("ssp", "ssp", {}),
     ("ssp noise model", "ssp", {"model_noise": True}),
@@ -222,7 +222,7 @@ def robustness_cells(name: str) -> list[SweepCell]:
                 over = dict(over)
                 plant_options = dict(options)
                 if over.pop("model_noise", False):
-                    if not options.get("actuator_noise"):
+                    if not (options.get("actuator_noise") or atari):  # ALE: sticky 0.25
                         continue
                     plant_options["model_noise"] = True
                 overrides = {**base, **over} if preset_name != "ps" else over
