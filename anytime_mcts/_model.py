@@ -39,6 +39,12 @@ class Model(Protocol):
       terminated)``: apply one action for ``steps`` base steps, stopping at termination.
     - ``rollout(state, actions, hold, steps, gamma) -> (discounted return, steps run)``: apply
       ``actions`` in turn, each for ``hold`` base steps, ``steps`` in all or until termination.
+
+    A model that knows a good closed-loop policy (a balancing controller, say) may offer it
+    as the leaf evaluation: ``default_rollout(state, steps, gamma, actions) -> (discounted
+    return, steps run)`` runs it from ``state`` for up to ``steps`` base steps and writes the
+    action of each step into ``actions``. The Python driver's rollouts below the tree then
+    use it instead of uniform random actions (the incumbent plan records its actions).
     """
 
     @property

@@ -520,9 +520,14 @@ class SSPPlanner:
             left = 0 if done else int(rollout_steps(leaf, tree.node_i, tree.meta_i, pi))
             value, ran = 0.0, 0
             if left > 0:
-                rollout_actions(rng, pf, pi, tree.meta_i, tree.plan, t0, left, tree.trace)
+                default = getattr(self.model, "default_rollout", None)
+                if default is None:
+                    rollout_actions(rng, pf, pi, tree.meta_i, tree.plan, t0, left, tree.trace)
                 try:
-                    value, ran = self._rollout_python(state, tree.trace[t0 : t0 + left])
+                    if default is not None:  # the model's policy, its actions into the trace
+                        value, ran = default(state, left, self.config.gamma, tree.trace[t0:])
+                    else:
+                        value, ran = self._rollout_python(state, tree.trace[t0 : t0 + left])
                 except Exception as err:
                     self._model_failed(tree, leaf, expanded, f"a rollout raised {_err(err)}")
                 if not math.isfinite(value):
@@ -615,9 +620,8 @@ class SSPPlanner:
     def _step(self) -> Any:
         """The model's step as the search calls it: with the random stream for a model that
         draws its own noise."""
-        if self._draws:
-            return functools.partial(self.model.step, rng=self._rng)
-        return self.model.step
+        step: Any = self.model.step  # a model that draws its own noise takes rng=
+        return functools.partial(step, rng=self._rng) if self._draws else step
 
     def _rollout_python(self, state: Any, actions: np.ndarray) -> tuple[float, int]:
         """Apply ``actions`` (one per base step) with the model's Python step; (discounted

@@ -100,10 +100,15 @@ _REGISTRY["InvertedPendulum-v5"] = Registration(
     drift_scale=(_NEVER, 2.0, 0.4, 10.0, 10.0, _NEVER, _NEVER),
     preempt=0.01,
 )
+# Random rollouts drop the double pendulum within a few steps, so every leaf looks lost:
+# the model's LQR controller is the rollout policy (20 sims/step, seeds 0-1: 9,349 and
+# 9,344 over 1,000 steps; random rollouts: 12 and 9 steps).
 _REGISTRY["InvertedDoublePendulum-v5"] = Registration(
-    ModelSpec("plants.mujoco:mujoco_model", {"env_id": "InvertedDoublePendulum-v5"}),
+    ModelSpec(
+        "plants.mujoco:mujoco_model", {"env_id": "InvertedDoublePendulum-v5", "policy": "lqr"}
+    ),
     state=mujoco_state,
-    tau_range=(1, 2),  # 300 sims/step, 2 seeds: tau <= 2 held it 156 and 209 steps, <= 5 64 and 26
+    tau_range=(1, 2),
     planning={"depth": 20, "gamma": 0.99},
 )
 

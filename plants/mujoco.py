@@ -25,7 +25,7 @@ from typing import Any, ClassVar, cast
 import gymnasium as gym
 import numpy as np
 
-from anytime_mcts import ConfigError, ModelError
+from anytime_mcts import Box, ConfigError, ModelError
 
 from ._gym import GymPlant, as_vector, spaces_of
 
@@ -139,8 +139,10 @@ class MujocoModel:
     base step, one call into MuJoCo (``nstep`` = the frame skip): no Python per physics step.
     """
 
-    def __init__(self, env_id: str) -> None:
+    def __init__(self, env_id: str, policy: str | None = None) -> None:
         require_mujoco(env_id)
+        if policy not in (None, "lqr"):
+            raise ConfigError(f"policy is {policy!r}; allowed: 'lqr' or None")
         self.env_id = env_id
         self._env: Any = cast(Any, gym.make(env_id).unwrapped)
         self._env.reset(seed=0)
@@ -153,6 +155,69 @@ class MujocoModel:
         self._terms = None if native is None else native(self._env, self._data)
         self._ctrl = self._data.ctrl
         self._raw_data: list[Any] | None = None  # raw_frames' own
+        self._gain: np.ndarray | None = None
+        if policy == "lqr":
+            self._gain = self._lqr_gain()
+            self.default_rollout = self._lqr_rollout
+
+    def _lqr_gain(self) -> np.ndarray:
+        """The discrete LQR gain of one base step about the model's rest pose (``qpos0``,
+        at rest): the base step (frame skip physics steps, any integrator) linearized by
+        central differences, and the Riccati recursion iterated to its fixed point. Costs:
+        10 per unit of position, 1 of velocity, 0.1 of control."""
+        m, nv = self._model, self._model.nv
+        if m.nq != nv or m.na or m.nu != 1:
+            raise ConfigError(
+                f"{self.env_id}: policy 'lqr' needs hinge or slide joints and one actuator"
+            )
+        d, n = mujoco.MjData(m), 2 * nv
+
+        def base_step(x: np.ndarray, u: float) -> np.ndarray:
+            mujoco.mj_resetData(m, d)
+            d.qpos[:], d.qvel[:], d.ctrl[0] = m.qpos0 + x[:nv], x[nv:], u
+            mujoco.mj_step(m, d, self.frame_skip)
+            return np.concatenate((d.qpos - m.qpos0, d.qvel))
+
+        eps, rest = 1e-6, np.zeros(n)
+        a = np.stack(
+            [(base_step(e * eps, 0.0) - base_step(-e * eps, 0.0)) / (2 * eps) for e in np.eye(n)],
+            axis=1,
+        )
+        b = ((base_step(rest, eps) - base_step(rest, -eps)) / (2 * eps))[:, None]
+        q = np.diag([10.0] * nv + [1.0] * nv)
+        r = np.array([[0.1]])
+        p = q.copy()
+        for _ in range(10_000):
+            gain = np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
+            p_next = q + a.T @ p @ (a - b @ gain)
+            if np.allclose(p_next, p, rtol=1e-12, atol=1e-12):
+                break
+            p = p_next
+        return cast(np.ndarray, gain[0])
+
+    def _lqr_rollout(
+        self, state: Any, steps: int, gamma: float, actions: np.ndarray
+    ) -> tuple[float, int]:
+        """The LQR policy from ``state`` for up to ``steps`` base steps (closed loop, the
+        control clipped to the actuator's range), its actions into ``actions``:
+        (discounted return, steps run)."""
+        assert self._gain is not None
+        self._load(state)
+        gain, data = self._gain, self._data
+        space = cast(Box, self.action_space)
+        lo, hi = space.low, space.high
+        qpos0 = self._model.qpos0
+        total, disc = 0.0, 1.0
+        for t in range(steps):
+            x = np.concatenate((data.qpos - qpos0, data.qvel))
+            a = min(max(-float(gain @ x), lo), hi)
+            actions[t] = a
+            r, done = self._base_step(float(self._dtype.type(a)))
+            total += disc * r
+            disc *= gamma
+            if done:
+                return total, t + 1
+        return total, steps
 
     @property
     def state_size(self) -> int:
@@ -234,9 +299,9 @@ class MujocoModel:
         return frames
 
 
-def mujoco_model(env_id: str) -> MujocoModel:
-    """The planning model of a MuJoCo id."""
-    return MujocoModel(env_id)
+def mujoco_model(env_id: str, policy: str | None = None) -> MujocoModel:
+    """The planning model of a MuJoCo id (``policy``: its default rollout policy)."""
+    return MujocoModel(env_id, policy)
 
 
 # -- the plant -------------------------------------------------------------------------------

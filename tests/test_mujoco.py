@@ -136,6 +136,49 @@ def test_ssp_keeps_the_pendulum_up_on_the_exact_and_on_a_mismatched_plant(option
     assert (result.corrections == 0) == (options == {})
 
 
+def test_the_lqr_rollout_balances_the_double_pendulum_and_reports_its_actions():
+    """The model's default rollout: the LQR controller holds the double pendulum for 1,000
+    steps from seeded starts (gymnasium's threshold is 9,100), and the actions it wrote are
+    the ones that reproduce its return through the model's own steps."""
+    plant = plants.make("InvertedDoublePendulum-v5")
+    model = plant.model_spec.build()
+    for seed in range(3):
+        start = plant.reset(seed)
+        actions = np.full(1000, np.nan)
+        total, ran = model.default_rollout(start, 1000, 1.0, actions)
+        assert ran == 1000 and total > 9300
+        assert np.all(np.abs(actions) <= 1.0)
+        assert model.rollout(start, actions[:50], 1, 50, 0.9) == model.default_rollout(
+            start, 50, 0.9, np.empty(50)
+        )
+    with pytest.raises(ConfigError, match=r"policy is 'pid'; allowed: 'lqr' or None"):
+        pm.MujocoModel("InvertedDoublePendulum-v5", "pid")
+    assert not hasattr(pm.MujocoModel("InvertedDoublePendulum-v5"), "default_rollout")
+    plant.close()
+
+
+@pytest.mark.parametrize(
+    "options", [{}, {"actuator_noise": 0.1}, {"params": {"body_mass:pole2": 5.0}}]
+)
+def test_ssp_with_the_lqr_rollout_balances_the_double_pendulum(options):
+    """On the exact plant, under actuator noise and with the upper pole 19% heavier than
+    the model's (4.2 kg): 20 simulations a step keep the double pendulum up for 200 steps
+    with the LQR rollout; with random rollouts (the model without its policy) the same
+    search drops it within 30."""
+    plant = plants.make("InvertedDoublePendulum-v5", **options)
+    cfg = preset("ssp", **plant.planning, tau_min=plant.tau_range[0], tau_max=plant.tau_range[1])
+    results = {}
+    for policy in ("lqr", None):
+        model = pm.MujocoModel("InvertedDoublePendulum-v5", policy)
+        results[policy] = run_episode_inline(
+            plant, model, planner_spec(cfg).build, sims_per_step=20, seed=1, max_steps=200
+        )
+    assert results["lqr"].steps == 200 and not results["lqr"].terminated, results["lqr"]
+    assert results["lqr"].total_return > 9.0 * 200
+    assert results[None].terminated and results[None].steps < 30, results[None]
+    plant.close()
+
+
 def test_mujocos_warnings_are_pythons_and_leave_no_log_file(tmp_path, monkeypatch):
     import gymnasium as gym
 
