@@ -142,3 +142,44 @@ def action_noise(model: Model) -> float:
     if std > 0.0 and not isinstance(model.action_space, Box):
         raise ConfigError(f"action_noise needs box actions; the model has {model.action_space}")
     return float(std)
+
+
+def run_hold(
+    step: Any, state: Any, action: Any, steps: int, gamma: float
+) -> tuple[Any, float, int, bool]:
+    """Apply ``action`` for ``steps`` base steps with ``step(state, action)``, stopping at
+    termination: (state, discounted reward, steps run, terminated)."""
+    total, disc = 0.0, 1.0
+    for t in range(steps):
+        state, r, done = step(state, action)
+        total += disc * r
+        disc *= gamma
+        if done:
+            return state, total, t + 1, True
+    return state, total, steps, False
+
+
+def hold(
+    model: Model, state: Any, action: Any, steps: int, gamma: float = 1.0
+) -> tuple[Any, float, int, bool]:
+    """``model`` holding ``action`` for ``steps`` base steps, with its own ``hold`` where it
+    has one (one load and one save of an emulator's state): (state, discounted reward,
+    steps run, terminated)."""
+    own = getattr(model, "hold", None)
+    if own is not None:
+        result: tuple[Any, float, int, bool] = own(state, action, steps, gamma)
+        return result
+    return run_hold(model.step, state, action, steps, gamma)
+
+
+def run_rollout(step: Any, state: Any, actions: Any, gamma: float) -> tuple[float, int]:
+    """Apply ``actions`` one base step each with ``step(state, action)``, stopping at
+    termination: (discounted return, steps run)."""
+    total, disc = 0.0, 1.0
+    for t, a in enumerate(actions):
+        state, r, done = step(state, a)
+        total += disc * r
+        disc *= gamma
+        if done:
+            return total, t + 1
+    return total, len(actions)

@@ -12,7 +12,15 @@ import numpy as np
 from . import _tree as T
 from ._config import SSPConfig
 from ._errors import ConfigError, ModelError, PlannerStateError
-from ._model import CompiledModel, Model, action_noise, draws_noise, same_state
+from ._model import (
+    CompiledModel,
+    Model,
+    action_noise,
+    draws_noise,
+    run_hold,
+    run_rollout,
+    same_state,
+)
 from ._rng import new_rng
 from ._search import (
     BAD_NONE,
@@ -86,7 +94,8 @@ class Decision:
         tree_nodes: Nodes in the tree.
         node: The edge's node in the tree as it was decided (``advance`` follows it, so
             two edges with the same action and tau are told apart).
-        tree_bytes: Memory held by the tree's arrays.
+        tree_bytes: Memory held by the tree's rows in use (the arrays are reserved at
+            ``SSPConfig.max_tree_bytes`` and take memory as rows are first used).
         tree_full: The tree reached ``SSPConfig.max_tree_bytes`` during this search and
             stopped adding nodes.
     """
@@ -187,8 +196,8 @@ class SSPPlanner:
         state = self._check_state(state)
         if self._tree is None:
             self._tree = T.new_tree(
-                256,
-                1024,
+                self._max_nodes,
+                self._max_cells,
                 int(self._params_i[T.Q_MAX_CHILDREN]),
                 self.config.depth,
                 self._state_dim,
@@ -220,7 +229,6 @@ class SSPPlanner:
             if budget is not None and budget.exhausted(done):
                 break
             n = int(min(self._chunk, limit - done))
-            T.ensure_capacity(tree, n, n * self._cells_per_sim, self._max_nodes, self._max_cells)
             if self._kernel is not None:
                 self._simulate_compiled(tree, n)
             else:
@@ -241,14 +249,6 @@ class SSPPlanner:
     def tau_limit(self) -> int:
         """The longest hold proposed now (base steps)."""
         return int(self._params_i[T.Q_TAU_MAX])
-
-    def reserve(self, simulations: int) -> None:
-        """Allocate room for ``simulations`` more simulations now, so that a search against a
-        deadline does not stop to grow its arrays."""
-        tree = self._require_tree()
-        T.ensure_capacity(
-            tree, simulations, simulations * self._cells_per_sim, self._max_nodes, self._max_cells
-        )
 
     def decide(self) -> Decision:
         """The root edge to take: with ``backup`` "max" the best one (ties: the longest
@@ -477,7 +477,7 @@ class SSPPlanner:
     def _simulate_python(self, tree: T.Tree, n: int) -> None:
         hold = getattr(self.model, "hold", None)
         if hold is None:
-            hold = functools.partial(_hold, self._step(), self._rng, self._noise)
+            hold = functools.partial(run_hold, self._step())
         elif self._draws:
             hold = functools.partial(hold, rng=self._rng)
         pf, pi, rng = self._params_f, self._params_i, self._rng
@@ -619,9 +619,14 @@ class SSPPlanner:
 
     def _step(self) -> Any:
         """The model's step as the search calls it: with the random stream for a model that
-        draws its own noise."""
+        draws its own noise, with the planner's action noise for one that has it."""
         step: Any = self.model.step  # a model that draws its own noise takes rng=
-        return functools.partial(step, rng=self._rng) if self._draws else step
+        if self._draws:
+            return functools.partial(step, rng=self._rng)
+        if self._noise:
+            rng, noise = self._rng, self._noise
+            return lambda state, action: step(state, noisy(action, rng, noise))
+        return step
 
     def _rollout_python(self, state: Any, actions: np.ndarray) -> tuple[float, int]:
         """Apply ``actions`` (one per base step) with the model's Python step; (discounted
@@ -634,15 +639,7 @@ class SSPPlanner:
             draws = {"rng": self._rng} if self._draws else {}
             result: tuple[float, int] = rollout(state, actions, 1, len(actions), gamma, **draws)
             return result
-        step, rng, noise = self._step(), self._rng, self._noise
-        total, disc = 0.0, 1.0
-        for t, a in enumerate(actions.tolist()):
-            state, r, done = step(state, noisy(a, rng, noise) if noise else a)
-            total += disc * r
-            disc *= gamma
-            if done:
-                return total, t + 1
-        return total, len(actions)
+        return run_rollout(self._step(), state, actions.tolist(), gamma)
 
 
 def _show(state: Any) -> str:
@@ -725,16 +722,3 @@ def pack_params(
     pi[T.Q_HOLD] = config.rollout_hold
     pi[T.Q_OPEN_LOOP] = int(config.open_loop)
     return pf, pi
-
-
-def _hold(
-    step: Any, rng: np.ndarray, noise: float, state: Any, action: Any, steps: int, gamma: float
-) -> tuple[Any, float, int, bool]:
-    total, disc = 0.0, 1.0
-    for t in range(steps):
-        state, r, done = step(state, noisy(action, rng, noise) if noise else action)
-        total += disc * r
-        disc *= gamma
-        if done:
-            return state, total, t + 1, True
-    return state, total, steps, False

@@ -152,14 +152,19 @@ class Tree:
 def new_tree(
     node_cap: int, cell_cap: int, child_cap: int, depth: int, state_dim: int | None
 ) -> Tree:
-    """An empty tree; ``state_dim`` None keeps states in a Python list."""
+    """An empty tree of fixed capacity; ``state_dim`` None keeps states in a Python list.
+
+    The arrays are zeros from ``np.zeros``: the kernel maps their pages when a row is first
+    written, so a tree reserved at its cap takes memory only as it grows, and it never
+    copies itself to grow (a copy of a 100k-node tree took tens of milliseconds between two
+    deadlines)."""
     states: Any = (
         [None] * node_cap if state_dim is None else np.zeros((node_cap, state_dim), np.float64)
     )
     tree = Tree(
         node_i=np.zeros((node_cap, NODE_INT_FIELDS), np.int32),
         node_f=np.zeros((node_cap, NODE_FLOAT_FIELDS), np.float64),
-        kids=np.full((node_cap, child_cap), NO_NODE, np.int32),
+        kids=np.zeros((node_cap, child_cap), np.int32),  # read only below N_CHILDREN
         cell_i=np.zeros((cell_cap, CELL_INT_FIELDS), np.int32),
         cell_f=np.zeros((cell_cap, CELL_FLOAT_FIELDS), np.float64),
         meta_i=np.zeros(META_INT_FIELDS, np.int64),
@@ -192,39 +197,6 @@ def set_root(tree: Tree, state: Any, keep_plan: bool = False) -> None:
     init_node(tree.node_i, tree.node_f, 0, NO_NODE, 0.0, 0, 0)
     tree.meta_i[M_NODES] = 1
     tree.states[0] = state
-
-
-def ensure_capacity(
-    tree: Tree, nodes: int, cells: int, max_nodes: int = 1 << 62, max_cells: int = 1 << 62
-) -> None:
-    """Grow the arrays (doubling) so that ``nodes`` more nodes and ``cells`` more cells fit,
-    never past ``max_nodes`` and ``max_cells`` rows (the search stops adding nodes there)."""
-    need_n = min(tree.num_nodes + nodes, max_nodes)
-    cap_n = tree.node_i.shape[0]
-    if need_n > cap_n:
-        new = min(max(need_n, 2 * cap_n), max_nodes)
-        tree.node_i = _grow(tree.node_i, new, 0)
-        tree.node_f = _grow(tree.node_f, new, 0.0)
-        tree.kids = _grow(tree.kids, new, NO_NODE)
-        tree.node_map = np.zeros(new, np.int64)
-        if isinstance(tree.states, list):
-            tree.states.extend([None] * (new - cap_n))
-        else:
-            tree.states = _grow(tree.states, new, 0.0)
-    need_c = min(tree.num_cells + cells, max_cells)
-    cap_c = tree.cell_i.shape[0]
-    if need_c > cap_c:
-        new = min(max(need_c, 2 * cap_c), max_cells)
-        tree.cell_i = _grow(tree.cell_i, new, 0)
-        tree.cell_f = _grow(tree.cell_f, new, 0.0)
-        tree.scratch = np.zeros(new, np.int64)
-        tree.cell_map = np.zeros(new, np.int64)
-
-
-def _grow(a: np.ndarray, rows: int, fill: float) -> np.ndarray:
-    out = np.full((rows, *a.shape[1:]), fill, a.dtype)
-    out[: a.shape[0]] = a
-    return out
 
 
 @numba.njit(cache=True, nogil=True)
@@ -402,8 +374,15 @@ def compact(tree: Tree, new_root: int) -> None:
 
 
 def tree_bytes(tree: Tree) -> int:
-    """Bytes held by the tree's arrays (states in a Python list count as pointers)."""
-    arrays = (tree.node_i, tree.node_f, tree.kids, tree.cell_i, tree.cell_f, tree.scratch,
-              tree.node_map, tree.cell_map)  # fmt: skip
-    states = tree.states.nbytes if isinstance(tree.states, np.ndarray) else 8 * len(tree.states)
-    return int(sum(a.nbytes for a in arrays) + states)
+    """Bytes of the rows in use (nodes and their states, cells, and the work space of each):
+    what the tree holds of the memory reserved for it."""
+
+    def row(*arrays: np.ndarray) -> int:
+        return sum(a.itemsize * (a.size // a.shape[0]) for a in arrays)
+
+    listed = isinstance(tree.states, list)
+    per_node = row(tree.node_i, tree.node_f, tree.kids, tree.node_map) + (
+        8 if listed else row(tree.states)
+    )
+    per_cell = row(tree.cell_i, tree.cell_f, tree.scratch, tree.cell_map)
+    return int(tree.num_nodes * per_node + tree.num_cells * per_cell)

@@ -230,26 +230,28 @@ def test_compaction_keeps_exactly_the_live_subtree(noise):
             np.testing.assert_array_equal(got, rows, err_msg=name)
 
 
-def test_a_reserved_search_does_not_grow_the_tree(peak_model):
-    """SSPPlanner is a runtime.Reserving planner: after reserve(n), n simulations run in the
-    arrays already there (the real-clock worker counts on it between two deadlines)."""
-    from anytime_mcts import PSConfig, PSPlanner
-    from anytime_mcts.runtime import Reserving
-
-    planner = SSPPlanner(peak_model, SSPConfig(depth=20, tau_max=4), seed=0)
-    assert isinstance(planner, Reserving) and planner.tau_limit == 4
-    assert not isinstance(PSPlanner(peak_model, PSConfig(depth=5)), Reserving)
+def test_the_tree_is_reserved_once_and_never_copied_to_grow(peak_model):
+    """The arrays are made at the cap when the planner first resets: a search to the cap,
+    an advance and a reset keep the same arrays (a copy to grow was the worker's longest
+    stall), and tree_bytes counts the rows in use, not the reservation."""
+    cfg = SSPConfig(depth=20, tau_max=4, max_tree_bytes=2**21)
+    planner = SSPPlanner(peak_model, cfg, seed=0)
     planner.reset(np.zeros(1))
-    planner.reserve(5000)
-    arrays = (planner._tree.node_i, planner._tree.cell_i, planner._tree.states)
-    planner.improve(5000)
-    assert planner._tree.num_nodes > 1000
-    assert all(
-        a is b
-        for a, b in zip(
-            arrays, (planner._tree.node_i, planner._tree.cell_i, planner._tree.states), strict=True
-        )
-    )
+    tree = planner._tree
+    arrays = [getattr(tree, name) for name in ("node_i", "node_f", "kids", "cell_i", "states")]
+    assert tree.node_i.shape[0] == planner._max_nodes
+    planner.improve(10)
+    small = planner.decide().tree_bytes
+    planner.improve(20_000)
+    d = planner.decide()
+    # Full: every node row used; cells are reserved for the most one simulation can add.
+    assert d.tree_full and 0.8 * 2**21 < d.tree_bytes <= 2**21 and 0 < small < d.tree_bytes / 50
+    planner.advance(d)
+    planner.improve(100)
+    planner.reset(np.ones(1))
+    planner.improve(100)
+    now = [getattr(tree, name) for name in ("node_i", "node_f", "kids", "cell_i", "states")]
+    assert planner._tree is tree and all(a is b for a, b in zip(arrays, now, strict=True))
 
 
 def test_plain_python_model_runs_the_same_search():
@@ -449,7 +451,7 @@ def test_the_tree_stops_growing_at_its_memory_cap_and_keeps_searching(peak_model
     planner.reset(np.zeros(1))
     assert planner.improve(20_000) == 20_000
     d = planner.decide()
-    assert d.tree_full and 0.9 * 2**20 < d.tree_bytes <= 2**20  # the accounting is tight
+    assert d.tree_full and 0.8 * 2**20 < d.tree_bytes <= 2**20  # the accounting is tight
     assert d.tree_nodes < 20_000 and abs(d.action - 0.3) < 0.15
     planner.advance(d)  # compaction frees room: the next search grows again
     planner.improve(10)

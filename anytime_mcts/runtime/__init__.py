@@ -9,7 +9,6 @@ from ._protocol import (
     DecisionLike,
     HoldLimited,
     PlannerSpec,
-    Reserving,
     planner_spec,
 )
 from ._session import Drift, EdgeWatch, HoldCap, PlannerSession, drift_of
@@ -28,7 +27,6 @@ __all__ = [
     "PlannerSession",
     "PlannerSpec",
     "Plant",
-    "Reserving",
     "Runtime",
     "RuntimeConfig",
     "StepResult",

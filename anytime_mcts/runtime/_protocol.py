@@ -56,19 +56,6 @@ class HoldLimited(Protocol):
     def limit_tau(self, cap: int | None) -> None: ...
 
 
-@runtime_checkable
-class Reserving(Protocol):
-    """A planner that allocates room ahead of a search. The real-clock worker reserves room
-    for the search of its longest hold (``tau_limit`` base steps at the measured rate)
-    while the plant waits for an episode's first decision, and for each edge's search right
-    after deciding, so that memory never grows between two deadlines."""
-
-    def reserve(self, simulations: int) -> None: ...
-
-    @property
-    def tau_limit(self) -> int: ...
-
-
 @dataclass(frozen=True, slots=True)
 class PlannerSpec:
     """How to build a planner in a worker from plain data: ``module:function`` called as

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from .._errors import ConfigError
-from .._model import Model, same_state
+from .._model import Model, hold, same_state
 from ._protocol import AnytimePlanner, DecisionLike, HoldLimited
 
 
@@ -33,10 +33,9 @@ MISSED = Missed()
 
 
 def predict(model: Model, state: Any, action: Any, steps: int) -> Any:
-    """The model's state after holding ``action`` for ``steps`` base steps."""
-    for _ in range(steps):
-        state, _, _ = model.step(state, action)
-    return state
+    """The model's state after holding ``action`` for ``steps`` base steps (or at the
+    termination it predicts)."""
+    return hold(model, state, action, steps)[0]
 
 
 @dataclass(frozen=True, slots=True)

@@ -38,11 +38,10 @@ from ._channel import (
     Reply,
     spin_then_wait,
 )
-from ._protocol import AnytimePlanner, PlannerSpec, Reserving
+from ._protocol import AnytimePlanner, PlannerSpec
 from ._session import Drift, EdgeWatch, HoldCap, Missed, PlannerSession, predict
 
 ALL_WORKERS = -1
-MAX_RESERVE = 200_000  # simulations reserved ahead of one search, at most (growing is a copy)
 
 
 @dataclass(frozen=True, slots=True)
@@ -227,7 +226,6 @@ class Worker:
         last = self._observation(ctl, ctl.step, wait=True)
         assert last is not None
         planner = self._planner(ctl)
-        reserving = planner if isinstance(planner, Reserving) else None
         self.corrections = self.preemptions = 0
         watch, watched = EdgeWatch(model, cfg.tolerance, cfg.drift, at=last.state), last.edge_id
         cap, edge_start, cut = HoldCap(planner), last.step, False
@@ -237,19 +235,6 @@ class Worker:
         if ctl.command == CMD_RESET:
             target = ctl.step  # the plant waits for the first decision
             planner.reset(last.state)
-            if reserving is not None:
-                # While the plant waits: room for the longest hold's search and a kept
-                # subtree, so that the arrays do not grow (a copy of the whole tree, 0.3 s
-                # at 300k nodes) between two deadlines. The first episode measures the
-                # search rate first, on its own first search (20 ms of it: an estimate
-                # about a third low, hence the factor 3 where 1.5 would do).
-                if self.rate == 0.0:
-                    t0 = clock.now()
-                    self.budget.deadline = t0 + 0.02 * cfg.scale
-                    sims = planner.improve(budget=self.budget)
-                    self.rate = sims / max(clock.now() - t0, 1e-6)
-                longest = reserving.tau_limit * cfg.period
-                reserving.reserve(int(1.25 * min(3.0 * self.rate * longest, MAX_RESERVE)) + 64)
         else:
             target = max(exec_end, last.step + 1)
             planner.reset(predict(model, last.state, exec_action, target - last.step))
@@ -308,10 +293,6 @@ class Worker:
                 sims = 0
             # Observation times are tick times, so ticks ahead are counted from the newest.
             deadline = last.time + (target - last.step) * cfg.period - cfg.margin
-            if sims == 0 and reserving is not None:
-                # Room for this edge's search now, not by growing arrays near the deadline.
-                room = 1.5 * self.rate * max(deadline - clock.now(), 0.0)
-                reserving.reserve(int(min(room, MAX_RESERVE)) + 64)
             if clock.expired(deadline) and planner.can_decide:
                 d = planner.decide()
                 self._reply(ctl, target, REPLY_DECISION, d, start=target, sims=sims)
