@@ -2,7 +2,7 @@
 with a planner worker process over shared memory."""
 
 from .._plant import ModelSpec, Plant, StepResult
-from ._async import Interrupted, Runtime, RuntimeConfig, WorkerLost, stop_on_signals
+from ._async import Interrupted, Runtime, RuntimeConfig, stop_on_signals
 from ._inline import EpisodeResult, PlannerFactory, ci95, run_episode_inline
 from ._protocol import (
     AnytimePlanner,
@@ -12,6 +12,7 @@ from ._protocol import (
     planner_spec,
 )
 from ._session import Drift, EdgeWatch, HoldCap, PlannerSession, drift_of
+from ._workers import WorkerLost
 
 __all__ = [
     "AnytimePlanner",

@@ -19,7 +19,6 @@ import multiprocessing
 import signal
 import threading
 import time
-import warnings
 from collections import Counter
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -48,9 +47,8 @@ from ._inline import EpisodeResult
 from ._protocol import PlannerSpec
 from ._session import drift_of
 from ._telemetry import StepRow, Telemetry
-from ._worker import ALL_WORKERS, WorkerConfig, worker_main
-
-STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+from ._worker import ALL_WORKERS, WorkerConfig
+from ._workers import STOP_SIGNALS, WorkerProc, Workers, stop_signals_held
 
 MissPolicy = Literal["hold", "noop"] | Callable[[Any], Any]
 
@@ -73,42 +71,6 @@ def stop_on_signals() -> Iterator[None]:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-
-
-@contextlib.contextmanager
-def _stop_signals_held() -> Iterator[None]:
-    """A stop signal that arrives inside is delivered when the block ends. A worker whose
-    start is cut between its exec and the parent's write of its arguments reads an empty
-    pipe and prints a traceback of its own; a semaphore cut between its registration with
-    the resource tracker and its finalizer is reported as leaked at exit."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    caught: list[int] = []
-    previous = {sig: signal.signal(sig, lambda s, _: caught.append(s)) for sig in STOP_SIGNALS}
-    try:
-        yield
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-        if caught:
-            signal.raise_signal(caught[0])
-
-
-def _last_line(text: str) -> str:
-    """The last line of a traceback: the exception and its message."""
-    lines = [line for line in text.strip().splitlines() if line.strip()]
-    return lines[-1].strip() if lines else ""
-
-
-class WorkerLost(AnytimeMCTSError):
-    """No worker could be started to continue the run, or workers failed more often in one
-    episode than ``RuntimeConfig.max_restarts`` allows. ``worker_traceback`` is the last
-    failed worker's traceback (empty when it died without one, e.g. killed)."""
-
-    def __init__(self, message: str, worker_traceback: str = "") -> None:
-        super().__init__(message)
-        self.worker_traceback = worker_traceback
 
 
 class Interrupted(AnytimeMCTSError):
@@ -194,22 +156,6 @@ class RuntimeConfig:
         )
 
 
-@dataclass
-class _WorkerProc:
-    id: int
-    process: Any
-    ready: Any  # set once the worker has built and compiled its planner
-    wake: Any  # the worker sleeps on it; the plant posts it after each message
-    errors: Any  # receives the worker's traceback if it fails
-
-    def error(self) -> str:
-        """The worker's traceback, if it sent one before it died."""
-        with contextlib.suppress(EOFError, OSError):
-            if self.errors.poll():
-                return str(self.errors.recv())
-        return ""
-
-
 class Runtime:
     """Runs episodes of ``plant`` planned by ``planner`` in a worker process.
 
@@ -240,38 +186,30 @@ class Runtime:
         _kind, blob = pack_state(start_state)
         self._state_cap = max(64, 2 * len(blob))
         self._warm_state = start_state
-        self._ctx = multiprocessing.get_context("spawn")
-        with _stop_signals_held():  # a resource is registered for clean-up once made
+        ctx = multiprocessing.get_context("spawn")
+        with stop_signals_held():  # a resource is registered for clean-up once made
             self.channel = Channel.create(self._state_cap)
-            self.to_plant = self._ctx.Semaphore(0)
-        self._next_id = 1
-        self.active: _WorkerProc | None = None
-        self.spare: _WorkerProc | None = None
-        self.restarts = 0
-        self._episode_restarts = 0
+            self.to_plant = ctx.Semaphore(0)
+        self.workers = Workers(
+            ctx, self._worker_config, self.to_plant, start_state, config.standby,
+            config.max_restarts, self.telemetry, self.clock, self.channel.clear_reply,
+        )  # fmt: skip
         self.episode_id = 0
         self.handoffs: list[float] = []  # simulated clock: worker publish to plant read (s)
         self._closed = False
         try:
-            self.active = self._spawn()
-            if config.standby:
-                self.spare = self._spawn()
-            self._await_ready(self.active)
+            self.workers.start()
         except BaseException:
             self.close()
             raise
 
-    # -- workers ---------------------------------------------------------------------------
-
-    def _spawn(self) -> _WorkerProc:
-        wid = self._next_id
-        self._next_id += 1
-        cfg = WorkerConfig(
+    def _worker_config(self, worker_id: int) -> WorkerConfig:
+        return WorkerConfig(
             channel=self.channel.name,
             state_cap=self._state_cap,
             model=self.plant.model_spec,
             planner=self.planner,
-            worker_id=wid,
+            worker_id=worker_id,
             scale=self.config.scale,
             origin=self.clock.origin,
             period=self.period,
@@ -279,86 +217,21 @@ class Runtime:
             tolerance=self.config.tolerance,
             drift=drift_of(self.plant, self.config.preempt),
         )
-        proc = errors = None
-        try:
-            with _stop_signals_held():
-                ready, wake = self._ctx.Event(), self._ctx.Semaphore(0)
-                errors, errors_in = self._ctx.Pipe(duplex=False)
-                proc = self._ctx.Process(
-                    target=worker_main,
-                    args=(cfg, wake, self.to_plant, ready, self._warm_state, errors_in),
-                    name=f"anytime-mcts-worker-{wid}",
-                    daemon=True,
-                )
-                try:
-                    proc.start()
-                finally:
-                    errors_in.close()
-        except BaseException:  # e.g. a signal held during the start: nobody else knows of it
-            if proc is not None and proc.pid is not None:
-                proc.kill()
-                proc.join()
-            if errors is not None:
-                errors.close()
-            raise
-        return _WorkerProc(wid, proc, ready, wake, errors)
 
-    def _await_ready(self, w: _WorkerProc) -> None:
-        """Wait while the worker builds its model and compiles its planner."""
-        while not w.ready.wait(0.05):
-            if not w.process.is_alive():
-                w.process.join(timeout=1.0)
-                tb = w.error()
-                raise WorkerLost(
-                    f"worker {w.id} exited with code {w.process.exitcode} while starting"
-                    + (f": {_last_line(tb)}" if tb else ""),
-                    tb,
-                )
+    @property
+    def active(self) -> WorkerProc | None:
+        """The worker that plans now."""
+        return self.workers.active
 
-    def _replace_worker(self, wait: bool = True) -> _WorkerProc:
-        """The active worker is gone: promote the spare (or start one) and order another,
-        unless this episode has lost ``max_restarts`` workers already. ``wait`` False (the
-        real clock, which must keep ticking) returns before the new worker is ready."""
-        dead = self.active
-        assert dead is not None
-        dead.process.join(timeout=1.0)
-        if not dead.process.is_alive():  # its reply slot is the plant's to reset now
-            self.channel.clear_reply()
-        tb = dead.error()
-        dead.errors.close()
-        self.restarts += 1
-        self._episode_restarts += 1
-        self.telemetry.event(
-            "worker_lost", worker=dead.id, exitcode=dead.process.exitcode,
-            error=_last_line(tb), time=self.clock.now(),
-        )  # fmt: skip
-        cause = f": {_last_line(tb)}" if tb else f" (exit code {dead.process.exitcode})"
-        if self._episode_restarts > self.config.max_restarts:
-            raise WorkerLost(
-                f"the worker failed {self._episode_restarts} times in one episode "
-                f"(max_restarts {self.config.max_restarts}); last{cause}",
-                tb,
-            )
-        warnings.warn(
-            f"worker {dead.id} failed{cause}; replaced ({self._episode_restarts} of at most "
-            f"{self.config.max_restarts} in this episode)",
-            RuntimeWarning,
-            stacklevel=2,
-        )
-        if self.spare is not None and self.spare.process.is_alive():
-            new, self.spare = self.spare, None
-        else:
-            new = self._spawn()
-        if wait:
-            self._await_ready(new)
-        self.active = new
-        if self.config.standby:
-            self.spare = self._spawn()
-        self.telemetry.event("worker_started", worker=new.id, time=self.clock.now())
-        return new
+    @property
+    def spare(self) -> WorkerProc | None:
+        """The warmed-up worker that takes over when the active one is lost."""
+        return self.workers.spare
 
-    def _alive(self) -> bool:
-        return self.active is not None and self.active.process.is_alive()
+    @property
+    def restarts(self) -> int:
+        """Workers replaced since the runtime started."""
+        return self.workers.restarts
 
     # -- messages --------------------------------------------------------------------------
 
@@ -408,7 +281,7 @@ class Runtime:
                 got.append(r)
             return bool(got)
 
-        if spin_then_wait(ready, self.to_plant, self._alive):
+        if spin_then_wait(ready, self.to_plant, self.workers.alive):
             self.handoffs.append(self.clock.now() - got[0].time)
             return got[0]
         return None
@@ -443,7 +316,7 @@ class Runtime:
         """Run one episode; the plant keeps running through worker faults."""
         real = self.config.clock == "real"
         self.episode_id += 1
-        self._episode_restarts = 0
+        self.workers.episode_restarts = 0
         plant = self.plant
         # Ticks follow wall time, or the simulations: sims_per_step of them are one period.
         clock: RealClock | SimulatedClock = (
@@ -471,8 +344,8 @@ class Runtime:
         while True:
             lateness = await clock.sleep_until(t_start + k * self.period)
             if real:
-                if not self._alive():
-                    self._replace_worker(wait=False)
+                if not self.workers.alive():
+                    self.workers.replace(wait=False)
                     takeover = True
                 if takeover and self.active is not None and self.active.ready.is_set():
                     self._control(CMD_TAKEOVER, seed, k)
@@ -529,7 +402,7 @@ class Runtime:
             if isinstance(clock, SimulatedClock):
                 r = self._wait_reply(k)
                 if r is None:  # the worker died: a new one starts from this state
-                    self._replace_worker()
+                    self.workers.replace()
                     self._control(CMD_TAKEOVER, seed, k)
                     r = self._first_decision(k, seed)
                 clock.charge(self.config.sims_per_step)
@@ -553,7 +426,7 @@ class Runtime:
             if r is not None and r.kind == REPLY_DECISION:
                 return r
             if r is None:
-                self._replace_worker()
+                self.workers.replace()
                 self._control(CMD_TAKEOVER if step else CMD_RESET, seed, step)
 
     # -- running ---------------------------------------------------------------------------
@@ -605,19 +478,11 @@ class Runtime:
         if self._closed:
             return
         self._closed = True
-        procs = [w for w in (self.active, self.spare) if w is not None]
-        with contextlib.suppress(Exception):
-            self.channel.send_control(
+        self.workers.stop(
+            lambda: self.channel.send_control(
                 Control(self.episode_id, 0, CMD_STOP, ALL_WORKERS, False, 1, 0)
             )
-            for w in procs:
-                w.wake.release()
-        for w in procs:
-            w.process.join(timeout=0.5)
-            if w.process.is_alive():
-                w.process.kill()
-                w.process.join(timeout=0.5)
-            w.errors.close()
+        )
         try:
             self.telemetry.flush()
         finally:

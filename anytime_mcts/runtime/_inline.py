@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import statistics
 from collections import Counter
@@ -35,19 +36,11 @@ class EpisodeResult:
     worst_stall_ms: float | None = None
 
     def to_json(self) -> dict[str, Any]:
-        return {
-            "seed": self.seed,
-            "return": self.total_return,
-            "steps": self.steps,
-            "decisions": self.decisions,
-            "tau_hist": {str(k): v for k, v in sorted(self.tau_hist.items())},
-            "corrections": self.corrections,
-            "misses": self.misses,
-            "preemptions": self.preemptions,
-            "restarts": self.restarts,
-            "worst_stall_ms": self.worst_stall_ms,
-            "terminated": self.terminated,
-        }
+        """The episode as JSON: the fields, with ``total_return`` as ``return`` and the tau
+        histogram's keys as strings."""
+        fields = dataclasses.asdict(self)
+        fields["tau_hist"] = {str(k): v for k, v in sorted(self.tau_hist.items())}
+        return {"seed": self.seed, "return": fields.pop("total_return"), **fields}
 
 
 PlannerFactory = Callable[[Model, int], AnytimePlanner]

@@ -1,0 +1,218 @@
+"""The runtime's worker processes: their start, a warmed-up spare, and the restart policy.
+
+A worker is a spawned process running :func:`~anytime_mcts.runtime._worker.worker_main`; it
+sleeps on its own semaphore and sends its traceback down a pipe if it fails. The plant
+loop talks to the active one through the channel and replaces it when it dies, up to
+``max_restarts`` times in one episode.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+import warnings
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any
+
+from .._errors import AnytimeMCTSError
+from ._telemetry import Telemetry
+from ._worker import WorkerConfig, worker_main
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+@contextlib.contextmanager
+def stop_signals_held() -> Iterator[None]:
+    """A stop signal that arrives inside is delivered when the block ends. A worker whose
+    start is cut between its exec and the parent's write of its arguments reads an empty
+    pipe and prints a traceback of its own; a semaphore cut between its registration with
+    the resource tracker and its finalizer is reported as leaked at exit."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    previous = {sig: signal.signal(sig, lambda s, _: caught.append(s)) for sig in STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        if caught:
+            signal.raise_signal(caught[0])
+
+
+def _last_line(text: str) -> str:
+    """The last line of a traceback: the exception and its message."""
+    lines = [line for line in text.strip().splitlines() if line.strip()]
+    return lines[-1].strip() if lines else ""
+
+
+class WorkerLost(AnytimeMCTSError):
+    """No worker could be started to continue the run, or workers failed more often in one
+    episode than ``RuntimeConfig.max_restarts`` allows. ``worker_traceback`` is the last
+    failed worker's traceback (empty when it died without one, e.g. killed)."""
+
+    def __init__(self, message: str, worker_traceback: str = "") -> None:
+        super().__init__(message)
+        self.worker_traceback = worker_traceback
+
+
+@dataclass
+class WorkerProc:
+    id: int
+    process: Any
+    ready: Any  # set once the worker has built and compiled its planner
+    wake: Any  # the worker sleeps on it; the plant posts it after each message
+    errors: Any  # receives the worker's traceback if it fails
+
+    def error(self) -> str:
+        """The worker's traceback, if it sent one before it died."""
+        with contextlib.suppress(EOFError, OSError):
+            if self.errors.poll():
+                return str(self.errors.recv())
+        return ""
+
+
+class Workers:
+    """The active worker, the spare, and what it takes to start and replace them.
+
+    Args:
+        ctx: The multiprocessing context (spawn).
+        config_for: The worker configuration for a worker id.
+        to_plant: The semaphore on which workers wake the plant loop.
+        warm_state: A state to compile the planner's search on while starting.
+        standby: Keep a warmed-up spare.
+        max_restarts: Workers lost in one episode before :class:`WorkerLost`.
+        telemetry, clock: Where worker events go, and their time.
+        clear_reply: Resets the reply slot once its writer is dead.
+    """
+
+    def __init__(
+        self, ctx: Any, config_for: Callable[[int], WorkerConfig], to_plant: Any,
+        warm_state: Any, standby: bool, max_restarts: int, telemetry: Telemetry, clock: Any,
+        clear_reply: Callable[[], None],
+    ) -> None:  # fmt: skip
+        self._ctx = ctx
+        self._config_for = config_for
+        self.to_plant = to_plant
+        self._warm_state = warm_state
+        self._standby = standby
+        self._max_restarts = max_restarts
+        self.telemetry = telemetry
+        self.clock = clock
+        self._clear_reply = clear_reply
+        self._next_id = 1
+        self.active: WorkerProc | None = None
+        self.spare: WorkerProc | None = None
+        self.restarts = 0
+        self.episode_restarts = 0
+
+    def start(self) -> None:
+        """The first worker (and the spare), and wait until the first is ready."""
+        self.active = self.spawn()
+        if self._standby:
+            self.spare = self.spawn()
+        self.await_ready(self.active)
+
+    def spawn(self) -> WorkerProc:
+        """Start a worker (it builds its model and planner; see :meth:`await_ready`)."""
+        wid = self._next_id
+        self._next_id += 1
+        cfg = self._config_for(wid)
+        proc = errors = None
+        try:
+            with stop_signals_held():
+                ready, wake = self._ctx.Event(), self._ctx.Semaphore(0)
+                errors, errors_in = self._ctx.Pipe(duplex=False)
+                proc = self._ctx.Process(
+                    target=worker_main,
+                    args=(cfg, wake, self.to_plant, ready, self._warm_state, errors_in),
+                    name=f"anytime-mcts-worker-{wid}",
+                    daemon=True,
+                )
+                try:
+                    proc.start()
+                finally:
+                    errors_in.close()
+        except BaseException:  # e.g. a signal held during the start: nobody else knows of it
+            if proc is not None and proc.pid is not None:
+                proc.kill()
+                proc.join()
+            if errors is not None:
+                errors.close()
+            raise
+        return WorkerProc(wid, proc, ready, wake, errors)
+
+    def await_ready(self, w: WorkerProc) -> None:
+        """Wait while the worker builds its model and compiles its planner."""
+        while not w.ready.wait(0.05):
+            if not w.process.is_alive():
+                w.process.join(timeout=1.0)
+                tb = w.error()
+                raise WorkerLost(
+                    f"worker {w.id} exited with code {w.process.exitcode} while starting"
+                    + (f": {_last_line(tb)}" if tb else ""),
+                    tb,
+                )
+
+    def replace(self, wait: bool = True) -> WorkerProc:
+        """The active worker is gone: promote the spare (or start one) and order another,
+        unless this episode has lost ``max_restarts`` workers already. ``wait`` False (the
+        real clock, which must keep ticking) returns before the new worker is ready."""
+        dead = self.active
+        assert dead is not None
+        dead.process.join(timeout=1.0)
+        if not dead.process.is_alive():  # its reply slot is the plant's to reset now
+            self._clear_reply()
+        tb = dead.error()
+        dead.errors.close()
+        self.restarts += 1
+        self.episode_restarts += 1
+        self.telemetry.event(
+            "worker_lost", worker=dead.id, exitcode=dead.process.exitcode,
+            error=_last_line(tb), time=self.clock.now(),
+        )  # fmt: skip
+        cause = f": {_last_line(tb)}" if tb else f" (exit code {dead.process.exitcode})"
+        if self.episode_restarts > self._max_restarts:
+            raise WorkerLost(
+                f"the worker failed {self.episode_restarts} times in one episode "
+                f"(max_restarts {self._max_restarts}); last{cause}",
+                tb,
+            )
+        warnings.warn(
+            f"worker {dead.id} failed{cause}; replaced ({self.episode_restarts} of at most "
+            f"{self._max_restarts} in this episode)",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        if self.spare is not None and self.spare.process.is_alive():
+            new, self.spare = self.spare, None
+        else:
+            new = self.spawn()
+        if wait:
+            self.await_ready(new)
+        self.active = new
+        if self._standby:
+            self.spare = self.spawn()
+        self.telemetry.event("worker_started", worker=new.id, time=self.clock.now())
+        return new
+
+    def alive(self) -> bool:
+        return self.active is not None and self.active.process.is_alive()
+
+    def stop(self, send_stop: Callable[[], None]) -> None:
+        """Ask every worker to stop (``send_stop`` posts the command), wake them, and kill
+        those still alive after half a second."""
+        procs = [w for w in (self.active, self.spare) if w is not None]
+        with contextlib.suppress(Exception):
+            send_stop()
+            for w in procs:
+                w.wake.release()
+        for w in procs:
+            w.process.join(timeout=0.5)
+            if w.process.is_alive():
+                w.process.kill()
+                w.process.join(timeout=0.5)
+            w.errors.close()
