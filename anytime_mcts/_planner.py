@@ -234,6 +234,7 @@ class SSPPlanner:
             else:
                 self._simulate_python(tree, n)
             done += n
+        T.map_rows_in_use(tree)
         self._sims_since_root += done
         return done
 

@@ -11,6 +11,7 @@ parent cells: the allocator only bumps, and :func:`compact` renumbers when the r
 
 from __future__ import annotations
 
+import mmap
 from dataclasses import dataclass
 from typing import Any
 
@@ -135,6 +136,8 @@ class Tree:
     path_r: np.ndarray  # (depth + 2,) float64 this simulation's reward on each path edge
     path_n: np.ndarray  # (depth + 2,) int64 this simulation's base steps on each path edge
     states: Any
+    mapped_nodes: int = 0  # rows of node_map written since the tree was made
+    mapped_cells: int = 0  # rows of cell_map written since the tree was made
 
     @property
     def root(self) -> int:
@@ -149,29 +152,41 @@ class Tree:
         return int(self.meta_i[M_CELLS])
 
 
+def _zeros(shape: tuple[int, ...], dtype: Any) -> np.ndarray:
+    """A zero array on pages of its own from the kernel (an anonymous ``mmap``): nothing is
+    written when it is made, a page is mapped when first written, and all of it goes back
+    to the system when the array is freed. ``np.zeros`` would do the same only while the
+    C allocator hands such sizes to ``mmap``; once a freed tree has raised its threshold it
+    serves them from its heap and clears them there, all at once (134 ms for a 256 MiB tree
+    at an episode's start, against a first decision due in 36)."""
+    dtype = np.dtype(dtype)
+    size = int(np.prod(shape)) * dtype.itemsize
+    return np.frombuffer(mmap.mmap(-1, max(size, 1)), dtype, int(np.prod(shape))).reshape(shape)
+
+
 def new_tree(
     node_cap: int, cell_cap: int, child_cap: int, depth: int, state_dim: int | None
 ) -> Tree:
     """An empty tree of fixed capacity; ``state_dim`` None keeps states in a Python list.
 
-    The arrays are zeros from ``np.zeros``: the kernel maps their pages when a row is first
+    The arrays are zero pages from the kernel (:func:`_zeros`), mapped when a row is first
     written, so a tree reserved at its cap takes memory only as it grows, and it never
     copies itself to grow (a copy of a 100k-node tree took tens of milliseconds between two
     deadlines)."""
     states: Any = (
-        [None] * node_cap if state_dim is None else np.zeros((node_cap, state_dim), np.float64)
+        [None] * node_cap if state_dim is None else _zeros((node_cap, state_dim), np.float64)
     )
     tree = Tree(
-        node_i=np.zeros((node_cap, NODE_INT_FIELDS), np.int32),
-        node_f=np.zeros((node_cap, NODE_FLOAT_FIELDS), np.float64),
-        kids=np.zeros((node_cap, child_cap), np.int32),  # read only below N_CHILDREN
-        cell_i=np.zeros((cell_cap, CELL_INT_FIELDS), np.int32),
-        cell_f=np.zeros((cell_cap, CELL_FLOAT_FIELDS), np.float64),
+        node_i=_zeros((node_cap, NODE_INT_FIELDS), np.int32),
+        node_f=_zeros((node_cap, NODE_FLOAT_FIELDS), np.float64),
+        kids=_zeros((node_cap, child_cap), np.int32),  # read only below N_CHILDREN
+        cell_i=_zeros((cell_cap, CELL_INT_FIELDS), np.int32),
+        cell_f=_zeros((cell_cap, CELL_FLOAT_FIELDS), np.float64),
         meta_i=np.zeros(META_INT_FIELDS, np.int64),
         meta_f=np.array([np.inf, -np.inf, -np.inf]),
-        scratch=np.zeros(cell_cap, np.int64),
-        node_map=np.zeros(node_cap, np.int64),
-        cell_map=np.zeros(cell_cap, np.int64),
+        scratch=_zeros((cell_cap,), np.int64),
+        node_map=_zeros((node_cap,), np.int64),
+        cell_map=_zeros((cell_cap,), np.int64),
         path=np.zeros(depth + 2, np.int64),
         plan=np.zeros(depth),
         trace=np.zeros(depth),
@@ -180,6 +195,19 @@ def new_tree(
         states=states,
     )
     return tree
+
+
+def map_rows_in_use(tree: Tree) -> None:
+    """Write the compaction's maps up to the rows in use, once each. Their pages are then
+    mapped during the search, a few at each call, instead of all at once by the scattered
+    writes of the next compaction (there, a first touch of 2 MB of map took about 4 ms)."""
+    n, c = tree.num_nodes, tree.num_cells
+    if n > tree.mapped_nodes:
+        tree.node_map[tree.mapped_nodes : n] = 0
+        tree.mapped_nodes = n
+    if c > tree.mapped_cells:
+        tree.cell_map[tree.mapped_cells : c] = 0
+        tree.mapped_cells = c
 
 
 def set_root(tree: Tree, state: Any, keep_plan: bool = False) -> None:

@@ -458,3 +458,31 @@ def test_the_tree_stops_growing_at_its_memory_cap_and_keeps_searching(peak_model
     assert not planner.decide().tree_full or planner._tree.num_nodes < d.tree_nodes
     with pytest.raises(ConfigError, match=r"max_tree_bytes is 1000; allowed: an integer >= "):
         preset("ssp", max_tree_bytes=1000)
+
+
+def test_a_new_tree_is_kernel_zero_pages_and_touches_no_memory(peak_model):
+    """A planner's tree is reserved at its cap (256 MiB here) and takes memory only as its
+    rows are used. Its arrays are anonymous mmaps of their own: from the C allocator's heap
+    (``np.zeros`` once freed trees had raised its mmap threshold) they were cleared at once,
+    134 ms at an episode's start against a first decision due in 36 ms."""
+    import mmap
+
+    import psutil
+
+    me = psutil.Process()
+    cfg = SSPConfig(depth=20, tau_max=4)
+    warm = SSPPlanner(peak_model, cfg.replace(max_tree_bytes=2**20), seed=0)
+    warm.reset(np.zeros(1))
+    warm.improve(100)  # compiled, so that compiling is not counted
+    before = me.memory_info().rss
+    planner = SSPPlanner(peak_model, cfg, seed=1)
+    planner.reset(np.zeros(1))
+    planner.improve(100)
+    tree = planner._tree
+    assert planner._max_nodes > 300_000
+    assert me.memory_info().rss - before < 16 * 2**20
+    for name in ("node_i", "node_f", "kids", "cell_i", "cell_f", "states", "node_map"):
+        owner = getattr(tree, name)
+        while isinstance(owner, np.ndarray | memoryview):
+            owner = owner.base if isinstance(owner, np.ndarray) else owner.obj
+        assert isinstance(owner, mmap.mmap), name
