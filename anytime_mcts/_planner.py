@@ -85,7 +85,7 @@ class Decision:
 
     Attributes:
         action: Box value (float) or action index (int).
-        tau: Missed (base steps).
+        tau: Hold (base steps).
         value: Mean discounted return of the edge (reward units).
         visits: Simulations through the chosen edge.
         root_visits: Simulations through the root, reused ones included.
@@ -165,13 +165,8 @@ class SSPPlanner:
         # A simulation adds at most one node and, in that node's parent, one HOO root
         # (with one cell per discrete action) and one split (at most four cells).
         self._cells_per_sim = 1 + n_actions + 4
-        # Bytes per row: the int32 fields and children, the float64 fields and state, and
-        # int64 work space (a node's: the compaction's map; a cell's: the HOO refresh's and
-        # the map).
-        per_node = 4 * (T.NODE_INT_FIELDS + child_cap) + 8 * (
-            T.NODE_FLOAT_FIELDS + (self._state_dim or 1) + 1
-        )
-        per_cells = self._cells_per_sim * (4 * T.CELL_INT_FIELDS + 8 * (T.CELL_FLOAT_FIELDS + 2))
+        per_node, per_cell = T.row_bytes(child_cap, self._state_dim)
+        per_cells = self._cells_per_sim * per_cell
         # Node and cell ids are int32: the cap keeps them there whatever max_tree_bytes says.
         self._max_nodes = min(
             max(config.max_tree_bytes // (per_node + per_cells), 64),
@@ -188,6 +183,7 @@ class SSPPlanner:
         # milliseconds (an emulator), and a budget is checked between calls.
         self._chunk = 64 if self._kernel is not None else 1
         self._entry: Any = None  # simulate_compiled's compiled entry for this tree's types
+        self._bind_python_driver()
 
     # -- the anytime API -------------------------------------------------------------------
 
@@ -475,12 +471,31 @@ class SSPPlanner:
         given = f" with action {action!r}" if new else ""
         raise ModelError(f"the model failed: {what} from state {_show(state)}{given}")
 
-    def _simulate_python(self, tree: T.Tree, n: int) -> None:
-        hold = getattr(self.model, "hold", None)
+    def _bind_python_driver(self) -> None:
+        """The model's step, hold and rollouts as the Python driver calls them, looked up
+        once: with the random stream for a model that draws its own noise, with the
+        planner's action noise for one that has it."""
+        model, rng, noise = self.model, self._rng, self._noise
+        step: Any = model.step  # a model that draws its own noise takes rng=
+        if self._draws:
+            step = functools.partial(step, rng=rng)
+        elif noise:
+            step = lambda state, action: model.step(state, noisy(action, rng, noise))  # noqa: E731
+        self._search_step = step
+        hold = getattr(model, "hold", None)
         if hold is None:
-            hold = functools.partial(run_hold, self._step())
+            hold = functools.partial(run_hold, step)
         elif self._draws:
-            hold = functools.partial(hold, rng=self._rng)
+            hold = functools.partial(hold, rng=rng)
+        self._search_hold = hold
+        rollout = getattr(model, "rollout", None)
+        if rollout is not None and self._draws:
+            rollout = functools.partial(rollout, rng=rng)
+        self._model_rollout = rollout
+        self._default_rollout = getattr(model, "default_rollout", None)
+
+    def _simulate_python(self, tree: T.Tree, n: int) -> None:
+        hold, default = self._search_hold, self._default_rollout
         pf, pi, rng = self._params_f, self._params_i, self._rng
         for _ in range(n):
             length, expanded = descend(
@@ -521,7 +536,6 @@ class SSPPlanner:
             left = 0 if done else int(rollout_steps(leaf, tree.node_i, tree.meta_i, pi))
             value, ran = 0.0, 0
             if left > 0:
-                default = getattr(self.model, "default_rollout", None)
                 if default is None:
                     rollout_actions(rng, pf, pi, tree.meta_i, tree.plan, t0, left, tree.trace)
                 try:
@@ -618,29 +632,16 @@ class SSPPlanner:
             tree.path_r[k], tree.path_n[k] = r, ran
             tree.meta_i[T.M_STEPS] += ran
 
-    def _step(self) -> Any:
-        """The model's step as the search calls it: with the random stream for a model that
-        draws its own noise, with the planner's action noise for one that has it."""
-        step: Any = self.model.step  # a model that draws its own noise takes rng=
-        if self._draws:
-            return functools.partial(step, rng=self._rng)
-        if self._noise:
-            rng, noise = self._rng, self._noise
-            return lambda state, action: step(state, noisy(action, rng, noise))
-        return step
-
     def _rollout_python(self, state: Any, actions: np.ndarray) -> tuple[float, int]:
         """Apply ``actions`` (one per base step) with the model's Python step; (discounted
         return, steps run)."""
         gamma = self.config.gamma
         if isinstance(self._space, Discrete):
             actions = actions.astype(np.int64)
-        rollout = getattr(self.model, "rollout", None)
-        if rollout is not None:
-            draws = {"rng": self._rng} if self._draws else {}
-            result: tuple[float, int] = rollout(state, actions, 1, len(actions), gamma, **draws)
+        if self._model_rollout is not None:
+            result: tuple[float, int] = self._model_rollout(state, actions, 1, len(actions), gamma)
             return result
-        return run_rollout(self._step(), state, actions.tolist(), gamma)
+        return run_rollout(self._search_step, state, actions.tolist(), gamma)
 
 
 def _show(state: Any) -> str:

@@ -31,7 +31,7 @@ class PSConfig:
     Attributes:
         depth: Horizon of a rollout (base steps).
         gamma: Discount per base step.
-        tau: Missed of every decision (base steps).
+        tau: Hold of every decision (base steps).
         knot_steps: Base steps between the plan's knots (each knot's action is held).
         samples: Candidates per iteration, the nominal included (>= 2).
         sigma: Standard deviation of the knot noise, as a fraction of the action range
@@ -65,7 +65,7 @@ class PSConfig:
 
 @dataclass(frozen=True, slots=True)
 class PSDecision:
-    """Missed ``action`` for ``tau`` base steps; ``value`` is the nominal plan's return."""
+    """Hold ``action`` for ``tau`` base steps; ``value`` is the nominal plan's return."""
 
     action: float | int
     tau: int

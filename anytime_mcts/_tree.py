@@ -11,6 +11,7 @@ parent cells: the allocator only bumps, and :func:`compact` renumbers when the r
 
 from __future__ import annotations
 
+import math
 import mmap
 from dataclasses import dataclass
 from typing import Any
@@ -159,9 +160,9 @@ def _zeros(shape: tuple[int, ...], dtype: Any) -> np.ndarray:
     C allocator hands such sizes to ``mmap``; once a freed tree has raised its threshold it
     serves them from its heap and clears them there, all at once (134 ms for a 256 MiB tree
     at an episode's start, against a first decision due in 36)."""
-    dtype = np.dtype(dtype)
-    size = int(np.prod(shape)) * dtype.itemsize
-    return np.frombuffer(mmap.mmap(-1, max(size, 1)), dtype, int(np.prod(shape))).reshape(shape)
+    count = math.prod(shape)
+    pages = mmap.mmap(-1, max(count * np.dtype(dtype).itemsize, 1))
+    return np.frombuffer(pages, dtype, count).reshape(shape)
 
 
 def new_tree(
@@ -401,16 +402,17 @@ def compact(tree: Tree, new_root: int) -> None:
         tree.meta_f[MF_Q_MIN], tree.meta_f[MF_Q_MAX] = np.inf, -np.inf
 
 
+def row_bytes(child_cap: int, state_dim: int | None) -> tuple[int, int]:
+    """Bytes of one node row and of one cell row, work space included: a node's int32
+    fields and children, float64 fields, state (a pointer when states are a Python list)
+    and compaction map; a cell's int32 and float64 fields, HOO refresh scratch and map."""
+    node = 4 * (NODE_INT_FIELDS + child_cap) + 8 * (NODE_FLOAT_FIELDS + (state_dim or 1) + 1)
+    cell = 4 * CELL_INT_FIELDS + 8 * (CELL_FLOAT_FIELDS + 2)
+    return node, cell
+
+
 def tree_bytes(tree: Tree) -> int:
-    """Bytes of the rows in use (nodes and their states, cells, and the work space of each):
-    what the tree holds of the memory reserved for it."""
-
-    def row(*arrays: np.ndarray) -> int:
-        return sum(a.itemsize * (a.size // a.shape[0]) for a in arrays)
-
-    listed = isinstance(tree.states, list)
-    per_node = row(tree.node_i, tree.node_f, tree.kids, tree.node_map) + (
-        8 if listed else row(tree.states)
-    )
-    per_cell = row(tree.cell_i, tree.cell_f, tree.scratch, tree.cell_map)
-    return int(tree.num_nodes * per_node + tree.num_cells * per_cell)
+    """Bytes of the rows in use: what the tree holds of the memory reserved for it."""
+    state_dim = None if isinstance(tree.states, list) else tree.states.shape[1]
+    node, cell = row_bytes(tree.kids.shape[1], state_dim)
+    return tree.num_nodes * node + tree.num_cells * cell

@@ -105,25 +105,31 @@ def _mujoco_view(env_id: str, hz: float, row: StepRow, total: float) -> Table:
     return table
 
 
+def _output(args: argparse.Namespace) -> tuple[pathlib.Path, Console, Live | None]:
+    """The demo's folder (made), its console, and the live view when that is a terminal."""
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    console = Console(highlight=False)
+    live = (
+        Live(console=console, refresh_per_second=10, transient=False)
+        if console.is_terminal
+        else None
+    )
+    return out, console, live
+
+
 def run_mujoco_demo(args: argparse.Namespace) -> int:
     """A MuJoCo plant planned in real time: the live view, the telemetry, and a GIF rendered
     offscreen afterwards (or one line saying why this machine cannot)."""
     import plants
     from plants.mujoco import render_gif
 
-    out = pathlib.Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    console = Console(highlight=False)
+    out, console, live = _output(args)
     plant = plants.make(args.plant)
     cfg = ssp_config(plant, "ssp")
     hz = 1.0 / plant.control_period
     states: list[Any] = []
     total = 0.0
-    live = (
-        Live(console=console, refresh_per_second=10, transient=False)
-        if console.is_terminal
-        else None
-    )
 
     def on_step(row: StepRow, state: Any) -> None:
         nonlocal total
@@ -173,19 +179,12 @@ def run_demo(args: argparse.Namespace) -> int:
             raise ConfigError("--no-push is for Pendulum-v1's push; the MuJoCo demo has none")
         return run_mujoco_demo(args)
 
-    out = pathlib.Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    console = Console(highlight=False)
+    out, console, live = _output(args)
     push = None if args.no_push else PUSH
     plant = plants.make("Pendulum-v1", push=push)
     cfg = ssp_config(plant, "ssp")
     frames: list[Any] = []
     total = 0.0
-    live = (
-        Live(console=console, refresh_per_second=10, transient=False)
-        if console.is_terminal
-        else None
-    )
     note, label, note_until, cuts, corrections = "", "", 0, 0, 0
 
     def on_step(row: StepRow, state: Any) -> None:

@@ -185,7 +185,6 @@ class Runtime:
         start_state = plant.reset(0)
         _kind, blob = pack_state(start_state)
         self._state_cap = max(64, 2 * len(blob))
-        self._warm_state = start_state
         ctx = multiprocessing.get_context("spawn")
         with stop_signals_held():  # a resource is registered for clean-up once made
             self.channel = Channel.create(self._state_cap)
