@@ -77,10 +77,11 @@ class SSPConfig:
         state_widening_alpha: Exponent of state widening, in (0, 1].
         max_tree_bytes: The most memory the tree's arrays may take (bytes). A full tree
             adds no node: simulations go on from the leaves it has (``Decision.tree_full``)
-            until advancing the root frees room. The default, 256 MiB, is about 420,000
-            nodes for Pendulum-v1. The arrays are reserved at this size when the planner
-            first resets and take memory as rows are first used: a search never stops to
-            grow them.
+            until advancing the root frees room. Nodes and HOO cells share it as the
+            search needs them. The default, 256 MiB, is about 800,000 nodes for
+            Pendulum-v1. The arrays are reserved when the planner first resets (each for
+            the whole budget, as address space) and take memory as rows are first
+            written: a search never stops to grow them.
         backup: What an edge's value is, for UCB1, HOO, pruning and the decision:
             ``"mean"``: the mean return of the simulations through it (the paper's).
             ``"max"``: the best return through it. With a deterministic model every

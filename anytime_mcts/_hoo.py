@@ -2,7 +2,8 @@
 
 Box actions: a cell covers [a_lo, a_hi] x [tau_lo, tau_hi] and splits both at once into four
 children (two along a once tau is a single step). Discrete actions: the root has one child
-per action, and each of those is a 1-D binary HOO over tau.
+per action, and each of those is a 1-D binary HOO over tau. A cell that holds a point is
+split when the next proposal passes through it.
 """
 
 import math
@@ -178,7 +179,8 @@ def _split(c, cell_i, cell_f, meta_i):
 
 @numba.njit(cache=True, nogil=True)
 def propose(node, node_i, node_f, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch):
-    """Follow the largest B-values to a leaf cell, sample (a, tau) in it and split it.
+    """Follow the largest B-values to a leaf cell without a point and sample (a, tau) in it;
+    a leaf that already holds one is split on the way.
 
     Returns:
         (action, tau, cell), or (0.0, 0, NO_CELL) when every point of the HOO is in the tree.
@@ -188,7 +190,15 @@ def propose(node, node_i, node_f, cell_i, cell_f, meta_i, meta_f, params_f, para
     if cell_f[root, C_B] == -np.inf:
         return 0.0, 0, NO_CELL
     c = root
-    while cell_i[c, C_NUM_CHILDREN] > 0:
+    while True:
+        if cell_i[c, C_NUM_CHILDREN] == 0:
+            # HOO splits a leaf once it holds a point. Splitting when the next proposal
+            # comes through it makes the same choices, with the same draws, and leaves out
+            # the children of leaves that no proposal ever passes again: three quarters of
+            # the cells, which every refresh and every re-rooting would walk.
+            if cell_i[c, C_HAS_X] == 0 or not _splittable(cell_i, c):
+                break
+            _split(c, cell_i, cell_f, meta_i)
         cell_i[c, C_PULLS] += 1
         first = cell_i[c, C_FIRST_CHILD]
         best = first
@@ -212,6 +222,4 @@ def propose(node, node_i, node_f, cell_i, cell_f, meta_i, meta_f, params_f, para
     else:
         lo = cell_f[c, C_A_LO]
         action = lo + uniform(rng) * (cell_f[c, C_A_HI] - lo)
-    if _splittable(cell_i, c):
-        _split(c, cell_i, cell_f, meta_i)
     return action, tau, c

@@ -162,17 +162,15 @@ class SSPPlanner:
         if isinstance(model, CompiledModel):
             self._kernel = model.step_kernel
             self._state_dim = int(model.state_dim)
-        # A simulation adds at most one node and, in that node's parent, one HOO root
-        # (with one cell per discrete action) and one split (at most four cells).
-        self._cells_per_sim = 1 + n_actions + 4
+        # Nodes and cells share the byte budget as the search needs them (has_room): each
+        # array is reserved for the whole budget, and only the rows written take memory.
+        # Node and cell ids are int32: the caps keep them there whatever the budget says.
         per_node, per_cell = T.row_bytes(child_cap, self._state_dim)
-        per_cells = self._cells_per_sim * per_cell
-        # Node and cell ids are int32: the cap keeps them there whatever max_tree_bytes says.
-        self._max_nodes = min(
-            max(config.max_tree_bytes // (per_node + per_cells), 64),
-            (2**31 - 1) // self._cells_per_sim,
-        )
-        self._max_cells = self._max_nodes * self._cells_per_sim
+        budget = config.max_tree_bytes
+        self._max_nodes = min(max(budget // per_node, 64), 2**31 - 1)
+        self._max_cells = min(max(budget // per_cell, 64), 2**31 - 1)
+        pi = self._params_i
+        pi[T.Q_NODE_BYTES], pi[T.Q_CELL_BYTES], pi[T.Q_MAX_BYTES] = per_node, per_cell, budget
         self._no_room_at_root = 0  # the tree's M_NO_ROOM when the root was last set
         self._rng = new_rng(seed)
         self._checks_left = 64  # expansions whose input state is checked for mutation

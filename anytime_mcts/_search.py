@@ -70,10 +70,13 @@ from ._tree import (
     P_WIDEN_K,
     PROPOSAL_HOO,
     PROPOSAL_UNTRIED,
+    Q_CELL_BYTES,
     Q_DEPTH,
     Q_HOLD,
+    Q_MAX_BYTES,
     Q_MAX_CHILDREN,
     Q_N_ACTIONS,
+    Q_NODE_BYTES,
     Q_OPEN_LOOP,
     Q_PROPOSAL,
     Q_TAU_MAX,
@@ -271,9 +274,12 @@ def descend(
 
 @numba.njit(cache=True, nogil=True)
 def has_room(node_i, cell_i, meta_i, params_i):
-    """Room for one more node and the HOO cells one expansion may add."""
-    cells = 5 + params_i[Q_N_ACTIONS]
-    return meta_i[M_NODES] < node_i.shape[0] and meta_i[M_CELLS] + cells <= cell_i.shape[0]
+    """Room for one more node and the HOO cells one expansion may add, in the arrays and
+    in the byte budget, which nodes and cells share as the search needs them."""
+    nodes = meta_i[M_NODES] + 1
+    cells = meta_i[M_CELLS] + 5 + params_i[Q_N_ACTIONS]
+    used = nodes * params_i[Q_NODE_BYTES] + cells * params_i[Q_CELL_BYTES]
+    return nodes <= node_i.shape[0] and cells <= cell_i.shape[0] and used <= params_i[Q_MAX_BYTES]
 
 
 @numba.njit(cache=True, nogil=True)

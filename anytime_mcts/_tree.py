@@ -105,7 +105,10 @@ Q_PROPOSAL = 4
 Q_N_ACTIONS = 5  # 0 for a box action
 Q_HOLD = 6
 Q_OPEN_LOOP = 7  # 1: states are re-simulated from the root in every simulation
-PARAM_INT_FIELDS = 8
+Q_NODE_BYTES = 8  # bytes of one node row (row_bytes), for the tree's byte budget
+Q_CELL_BYTES = 9  # bytes of one cell row
+Q_MAX_BYTES = 10  # the budget: rows in use never take more (SSPConfig.max_tree_bytes)
+PARAM_INT_FIELDS = 11
 
 BACKUP_MEAN = 0.0
 BACKUP_MAX = 1.0

@@ -80,6 +80,23 @@ def test_hoo_2d_splits_four_ways_and_finds_the_peak():
     assert tree.cell_i[c, T.C_TAU_LO] <= 7 <= tree.cell_i[c, T.C_TAU_HI]
 
 
+def test_a_cell_is_split_when_a_proposal_passes_it_again():
+    """A leaf holds a point after one proposal and is split by the next that comes through
+    it: a split cell has at least two pulls, and leaves no proposal passed again have no
+    children in the tree (an eager split made four for every point)."""
+    tree, _ = _run_hoo(lambda a, t: -abs(a - 0.3), 200, tau=(1, 8))
+    n = tree.num_cells
+    split = tree.cell_i[:n, T.C_NUM_CHILDREN] > 0
+    assert split.sum() > 10
+    assert tree.cell_i[:n, T.C_PULLS][split].min() >= 2
+    assert np.all(tree.cell_i[:n, T.C_HAS_X][split] == 1)
+    leaves_with_point = ~split & (tree.cell_i[:n, T.C_HAS_X] == 1)
+    assert leaves_with_point.sum() > 0
+    # One proposal alone: the root cell holds its point and is not split yet.
+    one, one_root = _run_hoo(lambda a, t: 0.0, 1, tau=(1, 8))
+    assert one.num_cells == 1 and one.cell_i[one_root, T.C_NUM_CHILDREN] == 0
+
+
 def test_tau_is_not_split_below_one_step():
     tree, _ = _run_hoo(lambda a, t: -abs(a - 0.5), 300, tau=(1, 4))
     n = tree.num_cells
