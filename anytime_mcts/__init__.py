@@ -15,7 +15,7 @@ from ._model import ActionNoise, CompiledModel, Model
 from ._planner import Budget, Cell, Decision, Edge, SSPPlanner
 from ._plant import ModelSpec, Plant, StepResult
 from ._ps import PSConfig, PSDecision, PSPlanner
-from ._rng import uniforms
+from ._rng import normals, uniforms
 from ._spaces import ActionSpace, Box, Discrete
 
 __all__ = [
@@ -43,6 +43,7 @@ __all__ = [
     "SSPPlanner",
     "StepResult",
     "TelemetryError",
+    "normals",
     "preset",
     "uniforms",
 ]

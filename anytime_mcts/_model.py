@@ -28,7 +28,8 @@ class Model(Protocol):
       does;
     - it has ``stochastic = True`` and draws its own noise (an emulator's sticky actions):
       the planner passes its random stream as ``rng=`` to ``step``, ``hold`` and
-      ``rollout`` in the search, and the model draws from it with :func:`uniforms`. Called
+      ``rollout`` (and ``default_rollout``) in the search, and the model draws from it with
+      :func:`uniforms` or :func:`normals`. Called
       without ``rng`` (the runtime's prediction) they are the nominal model. Such a model
       runs in Python: it has no ``step_kernel``.
 

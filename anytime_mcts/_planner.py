@@ -490,7 +490,10 @@ class SSPPlanner:
         if rollout is not None and self._draws:
             rollout = functools.partial(rollout, rng=rng)
         self._model_rollout = rollout
-        self._default_rollout = getattr(model, "default_rollout", None)
+        default = getattr(model, "default_rollout", None)
+        if default is not None and self._draws:
+            default = functools.partial(default, rng=rng)
+        self._default_rollout = default
 
     def _simulate_python(self, tree: T.Tree, n: int) -> None:
         hold, default = self._search_hold, self._default_rollout

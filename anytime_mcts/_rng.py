@@ -59,3 +59,12 @@ def normal(rng):
     """A standard normal draw (Box-Muller from two uniforms)."""
     u = 1.0 - uniform(rng)  # in (0, 1]
     return math.sqrt(-2.0 * math.log(u)) * math.cos(2.0 * math.pi * uniform(rng))
+
+
+@numba.njit(cache=True, nogil=True)
+def normals(rng, n):
+    """``n`` standard normal draws, in stream order (for a stochastic model's own draws)."""
+    out = np.empty(n)
+    for i in range(n):
+        out[i] = normal(rng)
+    return out

@@ -102,7 +102,7 @@ class GymPlant:
                 f"model_noise is {model_noise!r}; allowed: true (with actuator_noise > 0) or false"
             )
         if model_noise:
-            self.model_spec = dataclasses.replace(model_spec, action_noise=self.actuator_noise)
+            self.model_spec = self._noisy_model(model_spec, self.actuator_noise)
         self._set_params({} if params is None else params)
         self._push = self._check_push(push)
         self.exact = actuator_noise == 0.0 and not params and push is None
@@ -114,6 +114,11 @@ class GymPlant:
         self._noise = np.random.default_rng(0)
         self._done = True
         self._steps = 0
+
+    @staticmethod
+    def _noisy_model(spec: ModelSpec, std: float) -> ModelSpec:
+        """``spec`` made stochastic with actuator noise ``std`` (``model_noise``)."""
+        return dataclasses.replace(spec, action_noise=std)
 
     def _check_push(self, push: dict[str, Any] | None) -> tuple[int, np.ndarray] | None:
         if push is None:

@@ -16,6 +16,7 @@ MuJoCo is an optional dependency: ``pip install 'anytime-mcts[mujoco]'``.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import warnings
@@ -25,7 +26,7 @@ from typing import Any, ClassVar, cast
 import gymnasium as gym
 import numpy as np
 
-from anytime_mcts import Box, ConfigError, ModelError
+from anytime_mcts import Box, ConfigError, ModelError, ModelSpec, normals
 
 from ._gym import GymPlant, as_vector, spaces_of
 
@@ -139,11 +140,19 @@ class MujocoModel:
     base step, one call into MuJoCo (``nstep`` = the frame skip): no Python per physics step.
     """
 
-    def __init__(self, env_id: str, policy: str | None = None) -> None:
+    def __init__(self, env_id: str, policy: str | None = None, noise: float = 0.0) -> None:
         require_mujoco(env_id)
         if policy not in (None, "lqr"):
             raise ConfigError(f"policy is {policy!r}; allowed: 'lqr' or None")
+        number = isinstance(noise, int | float) and not isinstance(noise, bool)
+        if not (number and 0.0 <= noise < math.inf):
+            raise ConfigError(f"noise is {noise!r}; allowed: a finite number >= 0")
         self.env_id = env_id
+        # With noise, the search's base steps apply the action plus N(0, noise**2) drawn
+        # from the planner's stream (rng=), as the plant's actuator noise does; without
+        # rng, step, hold and rollout are the nominal model (the runtime's prediction).
+        self.noise = float(noise)
+        self.stochastic = self.noise > 0.0
         self._env: Any = cast(Any, gym.make(env_id).unwrapped)
         self._env.reset(seed=0)
         self.action_space = spaces_of(env_id, self._env.action_space)
@@ -196,7 +205,12 @@ class MujocoModel:
         return cast(np.ndarray, gain[0])
 
     def _lqr_rollout(
-        self, state: Any, steps: int, gamma: float, actions: np.ndarray
+        self,
+        state: Any,
+        steps: int,
+        gamma: float,
+        actions: np.ndarray,
+        rng: np.ndarray | None = None,
     ) -> tuple[float, int]:
         """The LQR policy from ``state`` for up to ``steps`` base steps (closed loop, the
         control clipped to the actuator's range), its actions into ``actions``:
@@ -207,12 +221,13 @@ class MujocoModel:
         space = cast(Box, self.action_space)
         lo, hi = space.low, space.high
         qpos0 = self._model.qpos0
+        noise = self._draws(rng, steps)
         total, disc = 0.0, 1.0
         for t in range(steps):
             x = np.concatenate((data.qpos - qpos0, data.qvel))
             a = min(max(-float(gain @ x), lo), hi)
             actions[t] = a
-            r, done = self._base_step(float(self._dtype.type(a)))
+            r, done = self._base_step(float(self._dtype.type(a + noise[t])))
             total += disc * r
             disc *= gamma
             if done:
@@ -227,11 +242,24 @@ class MujocoModel:
         s = as_vector(state, (self._size,), self.env_id)
         mujoco.mj_setState(self._model, self._data, s, STATE_SPEC)
 
-    def _control(self, action: Any) -> float:
+    def _action(self, action: Any) -> float:
         a = float(np.asarray(action).reshape(-1)[0]) if np.ndim(action) else float(action)
         if not np.isfinite(a):
             raise ModelError(f"{self.env_id} action must be finite, got {action!r}")
-        return float(self._dtype.type(a))  # what the plant sends env.step
+        return a
+
+    def _draws(self, rng: np.ndarray | None, steps: int) -> list[float]:
+        """The actuator noise of ``steps`` base steps: drawn from ``rng`` when the model is
+        stochastic and the planner passed its stream, zeros otherwise."""
+        if rng is None or not self.stochastic:
+            return [0.0] * steps
+        return (self.noise * normals(rng, steps)).tolist()
+
+    def _controls(self, action: Any, steps: int, rng: np.ndarray | None) -> list[float]:
+        """The ``ctrl`` of each of ``steps`` base steps holding ``action``: the action plus
+        its noise, in the action space's dtype (what the plant sends ``env.step``)."""
+        a, cast_to = self._action(action), self._dtype.type
+        return [float(cast_to(a + n)) for n in self._draws(rng, steps)]
 
     def _base_step(self, ctrl: float) -> tuple[float, bool]:
         if self._terms is None:
@@ -241,20 +269,21 @@ class MujocoModel:
         mujoco.mj_step(self._model, self._data, self.frame_skip)
         return self._terms()
 
-    def step(self, state: Any, action: Any) -> tuple[np.ndarray, float, bool]:
+    def step(
+        self, state: Any, action: Any, rng: np.ndarray | None = None
+    ) -> tuple[np.ndarray, float, bool]:
         self._load(state)
-        reward, terminated = self._base_step(self._control(action))
+        reward, terminated = self._base_step(self._controls(action, 1, rng)[0])
         return full_state(self._model, self._data), reward, terminated
 
     def hold(
-        self, state: Any, action: Any, steps: int, gamma: float
+        self, state: Any, action: Any, steps: int, gamma: float, rng: np.ndarray | None = None
     ) -> tuple[np.ndarray, float, int, bool]:
         """Apply ``action`` for ``steps`` base steps, stopping at termination: (state,
         discounted reward, steps run, terminated)."""
         self._load(state)
-        ctrl = self._control(action)
         total, disc = 0.0, 1.0
-        for t in range(steps):
+        for t, ctrl in enumerate(self._controls(action, steps, rng)):
             r, done = self._base_step(ctrl)
             total += disc * r
             disc *= gamma
@@ -263,15 +292,20 @@ class MujocoModel:
         return full_state(self._model, self._data), total, steps, False
 
     def rollout(
-        self, state: Any, actions: np.ndarray, hold: int, steps: int, gamma: float
+        self,
+        state: Any,
+        actions: np.ndarray,
+        hold: int,
+        steps: int,
+        gamma: float,
+        rng: np.ndarray | None = None,
     ) -> tuple[float, int]:
         """Apply ``actions`` in turn, each for ``hold`` base steps, ``steps`` in all or until
         termination: (discounted return, steps run)."""
         self._load(state)
         total, disc, ran = 0.0, 1.0, 0
         for a in np.asarray(actions, dtype=np.float64).tolist():
-            ctrl = self._control(a)
-            for _ in range(min(hold, steps - ran)):
+            for ctrl in self._controls(a, min(hold, steps - ran), rng):
                 r, done = self._base_step(ctrl)
                 total += disc * r
                 disc *= gamma
@@ -299,9 +333,10 @@ class MujocoModel:
         return frames
 
 
-def mujoco_model(env_id: str, policy: str | None = None) -> MujocoModel:
-    """The planning model of a MuJoCo id (``policy``: its default rollout policy)."""
-    return MujocoModel(env_id, policy)
+def mujoco_model(env_id: str, policy: str | None = None, noise: float = 0.0) -> MujocoModel:
+    """The planning model of a MuJoCo id (``policy``: its default rollout policy; ``noise``:
+    the actuator noise the search simulates)."""
+    return MujocoModel(env_id, policy, noise)
 
 
 # -- the plant -------------------------------------------------------------------------------
@@ -319,6 +354,11 @@ class MujocoPlant(GymPlant):
         "dof_damping": "joint",
         "dof_armature": "joint",
     }
+
+    @staticmethod
+    def _noisy_model(spec: ModelSpec, std: float) -> ModelSpec:
+        # The model steps many base steps per call: it draws the noise itself.
+        return dataclasses.replace(spec, kwargs=spec.kwargs | {"noise": std})
 
     @property
     def frame_skip(self) -> int:

@@ -11,7 +11,9 @@ from contracts import ModelContract, PlantContract, _random_actions
 
 import plants
 import plants.mujoco as pm
-from anytime_mcts import ConfigError, preset
+from anytime_mcts import ConfigError, normals, preset
+from anytime_mcts import _tree as T
+from anytime_mcts._rng import new_rng
 from anytime_mcts.runtime import drift_of, planner_spec, run_episode_inline
 
 
@@ -116,6 +118,57 @@ def test_actuator_noise_reaches_the_plant():
     for a in _random_actions(exact.action_space, 3, 0):
         noisy.step(a), exact.step(a)
     assert not np.array_equal(noisy.state(), exact.state())
+
+
+def test_a_model_with_noise_draws_the_plants_actuator_noise_from_the_planners_stream():
+    """``model_noise=true`` hands the actuator noise to the MuJoCo model, which steps many
+    base steps per call and so draws it itself: with the planner's stream, each base step
+    applies the action plus N(0, noise**2), in stream order, as the plant does; without a
+    stream it is the nominal model."""
+    plant = plants.make("InvertedPendulum-v5", actuator_noise=0.3, model_noise=True)
+    model = plant.model_spec.build()
+    assert isinstance(model, pm.MujocoModel) and model.stochastic and model.noise == 0.3
+    for seed in range(5):
+        start = plant.reset(seed)
+        a, k = 0.2 * seed - 0.4, 3 + seed
+        noise = 0.3 * normals(new_rng(seed), k)
+        want = _env_steps(plant, start, [float(np.float32(a + n)) for n in noise], 0.9)
+        state, total, ran, done = model.hold(start, a, k, 0.9, rng=new_rng(seed))
+        assert (total, ran, done) == want[1:] and state.tobytes() == want[0][-1].tobytes()
+        nominal = _env_steps(plant, start, [float(np.float32(a))] * k, 0.9)
+        plain = model.hold(start, a, k, 0.9)
+        assert plain[1:] == nominal[1:] and plain[0].tobytes() == nominal[0][-1].tobytes()
+        assert plain[0].tobytes() != state.tobytes()
+        actions = [0.5, -0.5, 0.25]
+        noise = 0.3 * normals(new_rng(seed), 6)
+        per_step = [
+            float(np.float32(x + n)) for x, n in zip(np.repeat(actions, 2), noise, strict=True)
+        ]
+        got = model.rollout(start, np.array(actions), 2, 6, 0.9, rng=new_rng(seed))
+        assert got == _env_steps(plant, start, per_step, 0.9)[1:3]
+    with pytest.raises(ConfigError, match=r"noise is -1.0; allowed: a finite number >= 0"):
+        pm.MujocoModel("InvertedPendulum-v5", noise=-1.0)
+    plant.close()
+
+
+def test_the_search_samples_the_noisy_mujoco_models_outcomes():
+    """With the noisy model an edge leads to several sampled states (state widening); with
+    the nominal one, to one; and the noisy search is the same from the same seed."""
+    outcomes = {}
+    for noisy in (True, False):
+        plant = plants.make("InvertedPendulum-v5", actuator_noise=0.3, model_noise=noisy)
+        cfg = preset("ssp", **plant.planning, tau_min=1, tau_max=plant.tau_range[1])
+        edges = []
+        for _ in range(2):
+            planner = planner_spec(cfg).build(plant.model_spec.build(), 4)
+            planner.reset(plant.reset(0))
+            planner.improve(300)
+            edges.append([(e.action, e.tau, e.visits) for e in planner.root_edges()])
+        assert edges[0] == edges[1]
+        tree = planner._tree
+        outcomes[noisy] = int(tree.node_i[: tree.num_nodes, T.N_OUTCOMES].max())
+        plant.close()
+    assert outcomes[True] > 1 and outcomes[False] == 1, outcomes
 
 
 @pytest.mark.parametrize(

@@ -273,8 +273,15 @@ class Runtime:
     def _wait_reply(self, step: int) -> Reply | None:
         """Block until the active worker answers for ``step`` (None if it died)."""
         got: list[Reply] = []
+        seen = [-1]  # the reply slot's sequence word when last read
 
         def ready() -> bool:
+            # The spin reads one word until it changes: decoding a reply on every turn took
+            # microseconds and made garbage, whose collection landed in the handoff.
+            seq = self.channel.reply.seq
+            if seq == seen[0]:
+                return False
+            seen[0] = seq
             r = self._reply_for(step)
             if r is not None:
                 got.append(r)

@@ -14,8 +14,10 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import operator
 import platform
 import struct
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from multiprocessing import shared_memory
@@ -88,6 +90,16 @@ class Control:
     real_clock: bool
     sims_per_step: int
     step: int  # the observation to start from (0 at reset, the newest at a takeover)
+
+
+def _values(cls: type) -> Callable[[Any], tuple[Any, ...]]:
+    """A record's fields as a tuple, in order: ``dataclasses.astuple`` copies every field
+    deeply and took 11 us a reply, inside the handoff."""
+    return operator.attrgetter(*(f.name for f in dataclasses.fields(cls)))
+
+
+_CONTROL_VALUES = _values(Control)
+_REPLY_VALUES = _values(Reply)
 
 
 class _Slot:
@@ -221,7 +233,7 @@ class Channel:
     # -- typed messages --------------------------------------------------------------------
 
     def send_control(self, c: Control) -> None:
-        self.control.write(dataclasses.astuple(c))
+        self.control.write(_CONTROL_VALUES(c))
 
     def read_control(self) -> tuple[int, Control]:
         seq, v, _ = self.control.read()
@@ -259,7 +271,7 @@ class Channel:
         return _observation(v, blob)
 
     def send_reply(self, r: Reply) -> None:
-        self.reply.write(dataclasses.astuple(r))
+        self.reply.write(_REPLY_VALUES(r))
 
     def clear_reply(self) -> None:
         """Overwrite the reply slot with a blank message (episode 0 matches none), half-written
@@ -282,15 +294,23 @@ class Channel:
 
 
 def spin_then_wait(
-    ready: Callable[[], bool], sem: Any, alive: Callable[[], bool], spins: int = 2000
+    ready: Callable[[], bool], sem: Any, alive: Callable[[], bool], spin: float = 0.005
 ) -> bool:
-    """Wait until ``ready()``: busy-poll first (microseconds), then sleep on ``sem``.
+    """Wait until ``ready()``: busy-poll for up to ``spin`` seconds, then sleep on ``sem``.
+
+    A message that comes while polling is seen within a microsecond or two; waking from the
+    semaphore takes 50-100 us. The poll is timed, not counted: a count of cheap checks ran
+    out before a simulated-clock step's search (0.3 ms against 0.5), and 70% of the
+    replies then went through the semaphore.
 
     Returns False if ``alive()`` turns False while waiting.
     """
-    for _ in range(spins):
-        if ready():
-            return True
+    end = time.perf_counter() + spin
+    while not ready():
+        if time.perf_counter() > end:
+            break
+    else:
+        return True
     while not ready():
         if not alive():
             return False
