@@ -12,7 +12,7 @@ from ._errors import (
     TelemetryError,
 )
 from ._model import ActionNoise, CompiledModel, Model
-from ._planner import Budget, Cell, Decision, Edge, SSPPlanner
+from ._planner import Budget, Cell, Decision, Edge, SSPPlanner, simulation_limit
 from ._plant import ModelSpec, Plant, StepResult
 from ._ps import PSConfig, PSDecision, PSPlanner
 from ._rng import normals, uniforms
@@ -45,5 +45,6 @@ __all__ = [
     "TelemetryError",
     "normals",
     "preset",
+    "simulation_limit",
     "uniforms",
 ]

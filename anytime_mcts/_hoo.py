@@ -35,177 +35,169 @@ from ._tree import (
     N_VALUE,
     NO_CELL,
     NO_NODE,
-    P_A_HI,
-    P_A_LO,
-    P_HOO_C,
-    P_HOO_RHO,
-    P_HOO_V1,
-    Q_N_ACTIONS,
-    Q_TAU_MAX,
-    Q_TAU_MIN,
     hoo_cells,
 )
 
 
 @numba.njit(cache=True, nogil=True)
-def normalize(q, meta_f):
+def normalize(tree, q):
     """A return mapped to [0, 1] by the tree's min-max range (0.5 while the range is empty)."""
-    lo = meta_f[MF_Q_MIN]
-    hi = meta_f[MF_Q_MAX]
+    lo = tree.meta_f[MF_Q_MIN]
+    hi = tree.meta_f[MF_Q_MAX]
     if hi > lo:
         return (q - lo) / (hi - lo)
     return 0.5
 
 
 @numba.njit(cache=True, nogil=True)
-def _new_cell(cell_i, cell_f, meta_i, owner, depth, a_lo, a_hi, tau_lo, tau_hi, action):
-    c = meta_i[M_CELLS]
-    meta_i[M_CELLS] = c + 1
-    cell_i[c, :] = 0
-    cell_i[c, C_FIRST_CHILD] = NO_CELL
-    cell_i[c, C_DEPTH] = depth
-    cell_i[c, C_EDGE] = NO_NODE
-    cell_i[c, C_TAU_LO] = tau_lo
-    cell_i[c, C_TAU_HI] = tau_hi
-    cell_i[c, C_ACTION] = action
-    cell_i[c, C_OWNER] = owner
-    cell_f[c, C_A_LO] = a_lo
-    cell_f[c, C_A_HI] = a_hi
-    cell_f[c, C_X_RAW] = 0.0
-    cell_f[c, C_R] = 0.0
-    cell_f[c, C_B] = np.inf
+def _new_cell(tree, owner, depth, a_lo, a_hi, tau_lo, tau_hi, action):
+    c = tree.meta_i[M_CELLS]
+    tree.meta_i[M_CELLS] = c + 1
+    tree.cell_i[c, :] = 0
+    tree.cell_i[c, C_FIRST_CHILD] = NO_CELL
+    tree.cell_i[c, C_DEPTH] = depth
+    tree.cell_i[c, C_EDGE] = NO_NODE
+    tree.cell_i[c, C_TAU_LO] = tau_lo
+    tree.cell_i[c, C_TAU_HI] = tau_hi
+    tree.cell_i[c, C_ACTION] = action
+    tree.cell_i[c, C_OWNER] = owner
+    tree.cell_f[c, C_A_LO] = a_lo
+    tree.cell_f[c, C_A_HI] = a_hi
+    tree.cell_f[c, C_X_RAW] = 0.0
+    tree.cell_f[c, C_R] = 0.0
+    tree.cell_f[c, C_B] = np.inf
     return c
 
 
 @numba.njit(cache=True, nogil=True)
-def hoo_root(node, node_i, cell_i, cell_f, meta_i, params_f, params_i):
+def hoo_root(tree, params, node):
     """The root cell of ``node``'s HOO tree, made on first use."""
-    root = node_i[node, N_HOO_ROOT]
+    root = tree.node_i[node, N_HOO_ROOT]
     if root != NO_CELL:
         return root
-    t_lo = params_i[Q_TAU_MIN]
-    t_hi = params_i[Q_TAU_MAX]
-    n_act = params_i[Q_N_ACTIONS]
-    a_lo = params_f[P_A_LO]
-    a_hi = params_f[P_A_HI]
-    root = _new_cell(cell_i, cell_f, meta_i, node, 0, a_lo, a_hi, t_lo, t_hi, -1)
+    t_lo = params.tau_min
+    t_hi = params.tau_max
+    n_act = params.n_actions
+    a_lo = params.a_lo
+    a_hi = params.a_hi
+    root = _new_cell(tree, node, 0, a_lo, a_hi, t_lo, t_hi, -1)
     if n_act > 0:
-        first = meta_i[M_CELLS]
+        first = tree.meta_i[M_CELLS]
         for a in range(n_act):
-            _new_cell(cell_i, cell_f, meta_i, node, 1, a, a, t_lo, t_hi, a)
-        cell_i[root, C_FIRST_CHILD] = first
-        cell_i[root, C_NUM_CHILDREN] = n_act
-    node_i[node, N_HOO_ROOT] = root
+            _new_cell(tree, node, 1, a, a, t_lo, t_hi, a)
+        tree.cell_i[root, C_FIRST_CHILD] = first
+        tree.cell_i[root, C_NUM_CHILDREN] = n_act
+    tree.node_i[node, N_HOO_ROOT] = root
     return root
 
 
 @numba.njit(cache=True, nogil=True)
-def _splittable(cell_i, c):
+def _splittable(tree, c):
     # Box cells can always halve along a; discrete cells only along tau.
-    return cell_i[c, C_ACTION] < 0 or cell_i[c, C_TAU_HI] > cell_i[c, C_TAU_LO]
+    return tree.cell_i[c, C_ACTION] < 0 or tree.cell_i[c, C_TAU_HI] > tree.cell_i[c, C_TAU_LO]
 
 
 @numba.njit(cache=True, nogil=True)
-def refresh(root, node_i, node_f, cell_i, cell_f, meta_f, params_f, scratch):
+def refresh(tree, params, root):
     """Recompute R-hat (eq. 4), U (eq. 2) and B (eq. 3) of every cell under ``root``.
 
     X-bar of a cell is the current normalized mean return of the edge it proposed, or the
     frozen mean of that edge once it was pruned. Children come after parents in ``scratch``,
     so one reverse pass is bottom-up.
     """
-    c_hoo = params_f[P_HOO_C]
-    v1 = params_f[P_HOO_V1]
-    rho = params_f[P_HOO_RHO]
-    n_total = cell_i[root, C_PULLS]
+    c_hoo = params.hoo_c
+    v1 = params.hoo_v1
+    rho = params.hoo_rho
+    n_total = tree.cell_i[root, C_PULLS]
     log_n = math.log(max(n_total, 1))
-    size = hoo_cells(cell_i, root, scratch, 0)
+    size = hoo_cells(tree, root, tree.scratch, 0)
     for k in range(size - 1, -1, -1):
-        c = scratch[k]
-        n = cell_i[c, C_PULLS]
+        c = tree.scratch[k]
+        n = tree.cell_i[c, C_PULLS]
         if n == 0:
-            cell_f[c, C_R] = 0.0
-            cell_f[c, C_B] = np.inf
+            tree.cell_f[c, C_R] = 0.0
+            tree.cell_f[c, C_B] = np.inf
             continue
         total = 0.0
-        if cell_i[c, C_HAS_X] == 1:
-            edge = cell_i[c, C_EDGE]
-            raw = node_f[edge, N_VALUE] if edge != NO_NODE else cell_f[c, C_X_RAW]
-            total += normalize(raw, meta_f)
+        if tree.cell_i[c, C_HAS_X] == 1:
+            edge = tree.cell_i[c, C_EDGE]
+            raw = tree.node_f[edge, N_VALUE] if edge != NO_NODE else tree.cell_f[c, C_X_RAW]
+            total += normalize(tree, raw)
         b_max = -np.inf
-        first = cell_i[c, C_FIRST_CHILD]
-        for j in range(cell_i[c, C_NUM_CHILDREN]):
+        first = tree.cell_i[c, C_FIRST_CHILD]
+        for j in range(tree.cell_i[c, C_NUM_CHILDREN]):
             ch = first + j
-            total += cell_i[ch, C_PULLS] * cell_f[ch, C_R]
-            b_max = max(b_max, cell_f[ch, C_B])
+            total += tree.cell_i[ch, C_PULLS] * tree.cell_f[ch, C_R]
+            b_max = max(b_max, tree.cell_f[ch, C_B])
         r_hat = total / n
-        u = r_hat + c_hoo * math.sqrt(2.0 * log_n / n) + v1 * rho ** cell_i[c, C_DEPTH]
-        cell_f[c, C_R] = r_hat
-        if cell_i[c, C_NUM_CHILDREN] > 0:
-            cell_f[c, C_B] = min(u, b_max)
-        elif _splittable(cell_i, c) or cell_i[c, C_EDGE] == NO_NODE:
-            cell_f[c, C_B] = u
+        u = r_hat + c_hoo * math.sqrt(2.0 * log_n / n) + v1 * rho ** tree.cell_i[c, C_DEPTH]
+        tree.cell_f[c, C_R] = r_hat
+        if tree.cell_i[c, C_NUM_CHILDREN] > 0:
+            tree.cell_f[c, C_B] = min(u, b_max)
+        elif _splittable(tree, c) or tree.cell_i[c, C_EDGE] == NO_NODE:
+            tree.cell_f[c, C_B] = u
         else:
             # A single point already in the tree: proposing it again would duplicate an edge.
-            cell_f[c, C_B] = -np.inf
+            tree.cell_f[c, C_B] = -np.inf
 
 
 @numba.njit(cache=True, nogil=True)
-def _split(c, cell_i, cell_f, meta_i):
-    owner = cell_i[c, C_OWNER]
-    h = cell_i[c, C_DEPTH] + 1
-    t_lo = cell_i[c, C_TAU_LO]
-    t_hi = cell_i[c, C_TAU_HI]
-    act = cell_i[c, C_ACTION]
-    a_lo = cell_f[c, C_A_LO]
-    a_hi = cell_f[c, C_A_HI]
-    first = meta_i[M_CELLS]
+def _split(tree, c):
+    owner = tree.cell_i[c, C_OWNER]
+    h = tree.cell_i[c, C_DEPTH] + 1
+    t_lo = tree.cell_i[c, C_TAU_LO]
+    t_hi = tree.cell_i[c, C_TAU_HI]
+    act = tree.cell_i[c, C_ACTION]
+    a_lo = tree.cell_f[c, C_A_LO]
+    a_hi = tree.cell_f[c, C_A_HI]
+    first = tree.meta_i[M_CELLS]
     t_mid = (t_lo + t_hi) // 2
     if act >= 0:
-        _new_cell(cell_i, cell_f, meta_i, owner, h, a_lo, a_hi, t_lo, t_mid, act)
-        _new_cell(cell_i, cell_f, meta_i, owner, h, a_lo, a_hi, t_mid + 1, t_hi, act)
+        _new_cell(tree, owner, h, a_lo, a_hi, t_lo, t_mid, act)
+        _new_cell(tree, owner, h, a_lo, a_hi, t_mid + 1, t_hi, act)
     else:
         a_mid = 0.5 * (a_lo + a_hi)
         if t_hi > t_lo:
-            _new_cell(cell_i, cell_f, meta_i, owner, h, a_lo, a_mid, t_lo, t_mid, act)
-            _new_cell(cell_i, cell_f, meta_i, owner, h, a_lo, a_mid, t_mid + 1, t_hi, act)
-            _new_cell(cell_i, cell_f, meta_i, owner, h, a_mid, a_hi, t_lo, t_mid, act)
-            _new_cell(cell_i, cell_f, meta_i, owner, h, a_mid, a_hi, t_mid + 1, t_hi, act)
+            _new_cell(tree, owner, h, a_lo, a_mid, t_lo, t_mid, act)
+            _new_cell(tree, owner, h, a_lo, a_mid, t_mid + 1, t_hi, act)
+            _new_cell(tree, owner, h, a_mid, a_hi, t_lo, t_mid, act)
+            _new_cell(tree, owner, h, a_mid, a_hi, t_mid + 1, t_hi, act)
         else:
-            _new_cell(cell_i, cell_f, meta_i, owner, h, a_lo, a_mid, t_lo, t_hi, act)
-            _new_cell(cell_i, cell_f, meta_i, owner, h, a_mid, a_hi, t_lo, t_hi, act)
-    cell_i[c, C_FIRST_CHILD] = first
-    cell_i[c, C_NUM_CHILDREN] = meta_i[M_CELLS] - first
+            _new_cell(tree, owner, h, a_lo, a_mid, t_lo, t_hi, act)
+            _new_cell(tree, owner, h, a_mid, a_hi, t_lo, t_hi, act)
+    tree.cell_i[c, C_FIRST_CHILD] = first
+    tree.cell_i[c, C_NUM_CHILDREN] = tree.meta_i[M_CELLS] - first
 
 
 @numba.njit(cache=True, nogil=True)
-def propose(node, node_i, node_f, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch):
+def propose(tree, params, node, rng):
     """Follow the largest B-values to a leaf cell without a point and sample (a, tau) in it;
     a leaf that already holds one is split on the way.
 
     Returns:
         (action, tau, cell), or (0.0, 0, NO_CELL) when every point of the HOO is in the tree.
     """
-    root = hoo_root(node, node_i, cell_i, cell_f, meta_i, params_f, params_i)
-    refresh(root, node_i, node_f, cell_i, cell_f, meta_f, params_f, scratch)
-    if cell_f[root, C_B] == -np.inf:
+    root = hoo_root(tree, params, node)
+    refresh(tree, params, root)
+    if tree.cell_f[root, C_B] == -np.inf:
         return 0.0, 0, NO_CELL
     c = root
     while True:
-        if cell_i[c, C_NUM_CHILDREN] == 0:
+        if tree.cell_i[c, C_NUM_CHILDREN] == 0:
             # HOO splits a leaf once it holds a point. Splitting when the next proposal
             # comes through it makes the same choices, with the same draws, and leaves out
             # the children of leaves that no proposal ever passes again: three quarters of
             # the cells, which every refresh and every re-rooting would walk.
-            if cell_i[c, C_HAS_X] == 0 or not _splittable(cell_i, c):
+            if tree.cell_i[c, C_HAS_X] == 0 or not _splittable(tree, c):
                 break
-            _split(c, cell_i, cell_f, meta_i)
-        cell_i[c, C_PULLS] += 1
-        first = cell_i[c, C_FIRST_CHILD]
+            _split(tree, c)
+        tree.cell_i[c, C_PULLS] += 1
+        first = tree.cell_i[c, C_FIRST_CHILD]
         best = first
-        best_b = cell_f[first, C_B]
+        best_b = tree.cell_f[first, C_B]
         ties = 1
-        for j in range(1, cell_i[c, C_NUM_CHILDREN]):
-            b = cell_f[first + j, C_B]
+        for j in range(1, tree.cell_i[c, C_NUM_CHILDREN]):
+            b = tree.cell_f[first + j, C_B]
             if b > best_b:
                 best, best_b, ties = first + j, b, 1
             elif b == best_b:
@@ -213,13 +205,13 @@ def propose(node, node_i, node_f, cell_i, cell_f, meta_i, meta_f, params_f, para
                 if randint(rng, ties) == 0:
                     best = first + j
         c = best
-    cell_i[c, C_PULLS] += 1
-    cell_i[c, C_HAS_X] = 1
-    t_lo = cell_i[c, C_TAU_LO]
-    tau = t_lo + randint(rng, cell_i[c, C_TAU_HI] - t_lo + 1)
-    if cell_i[c, C_ACTION] >= 0:
-        action = float(cell_i[c, C_ACTION])
+    tree.cell_i[c, C_PULLS] += 1
+    tree.cell_i[c, C_HAS_X] = 1
+    t_lo = tree.cell_i[c, C_TAU_LO]
+    tau = t_lo + randint(rng, tree.cell_i[c, C_TAU_HI] - t_lo + 1)
+    if tree.cell_i[c, C_ACTION] >= 0:
+        action = float(tree.cell_i[c, C_ACTION])
     else:
-        lo = cell_f[c, C_A_LO]
-        action = lo + uniform(rng) * (cell_f[c, C_A_HI] - lo)
+        lo = tree.cell_f[c, C_A_LO]
+        action = lo + uniform(rng) * (tree.cell_f[c, C_A_HI] - lo)
     return action, tau, c

@@ -141,18 +141,19 @@ class SSPPlanner:
         else:
             raise ConfigError(f"action_space must be a Box or Discrete, got {space!r}")
         self._space = space
-        self._params_f, self._params_i = pack_params(config, n_actions, a_lo, a_hi, child_cap)
+        self._params = pack_params(config, n_actions, a_lo, a_hi, child_cap)
+        params = self._params
         self._noise = action_noise(model)
-        self._params_f[T.P_ACTION_NOISE] = self._noise
+        params["action_noise"] = self._noise
         self._draws = draws_noise(model)
         self._stochastic = self._noise > 0.0 or self._draws
         if self._stochastic and not config.open_loop:
-            self._params_f[T.P_STATE_K] = config.state_widening_k
-            self._params_f[T.P_STATE_ALPHA] = config.state_widening_alpha
+            params["state_k"] = config.state_widening_k
+            params["state_alpha"] = config.state_widening_alpha
         backup = config.backup
         if backup == "auto":
             backup = "max" if not self._stochastic else "mean" if config.open_loop else "bellman"
-        self._params_f[T.P_BACKUP] = {
+        params["backup"] = {
             "mean": T.BACKUP_MEAN,
             "max": T.BACKUP_MAX,
             "bellman": T.BACKUP_BELLMAN,
@@ -169,8 +170,7 @@ class SSPPlanner:
         budget = config.max_tree_bytes
         self._max_nodes = min(max(budget // per_node, 64), 2**31 - 1)
         self._max_cells = min(max(budget // per_cell, 64), 2**31 - 1)
-        pi = self._params_i
-        pi[T.Q_NODE_BYTES], pi[T.Q_CELL_BYTES], pi[T.Q_MAX_BYTES] = per_node, per_cell, budget
+        params["node_bytes"], params["cell_bytes"], params["max_bytes"] = per_node, per_cell, budget
         self._no_room_at_root = 0  # the tree's M_NO_ROOM when the root was last set
         self._rng = new_rng(seed)
         self._checks_left = 64  # expansions whose input state is checked for mutation
@@ -192,7 +192,7 @@ class SSPPlanner:
             self._tree = T.new_tree(
                 self._max_nodes,
                 self._max_cells,
-                int(self._params_i[T.Q_MAX_CHILDREN]),
+                int(self._params["max_children"]),
                 self.config.depth,
                 self._state_dim,
             )
@@ -238,12 +238,12 @@ class SSPPlanner:
         keeps drifting off the planned holds (see ``runtime.HoldCap``)."""
         cfg = self.config
         cap = cfg.tau_max if cap is None else min(max(int(cap), cfg.tau_min), cfg.tau_max)
-        self._params_i[T.Q_TAU_MAX] = cap
+        self._params["tau_max"] = cap
 
     @property
     def tau_limit(self) -> int:
         """The longest hold proposed now (base steps)."""
-        return int(self._params_i[T.Q_TAU_MAX])
+        return int(self._params["tau_max"])
 
     def decide(self) -> Decision:
         """The root edge to take: with ``backup`` "max" the best one (ties: the longest
@@ -254,7 +254,7 @@ class SSPPlanner:
         return Decision(
             action=self._action_out(nf[child, T.N_ACTION]),
             tau=int(ni[child, T.N_TAU]),
-            value=float(mean_return(child, ni, nf)),
+            value=float(mean_return(tree.ref, child)),
             visits=int(ni[child, T.N_VISITS]),
             root_visits=int(ni[tree.root, T.N_STATE_VISITS]),
             simulations=self._sims_since_root,
@@ -327,7 +327,7 @@ class SSPPlanner:
                 action=self._action_out(nf[c, T.N_ACTION]),
                 tau=int(ni[c, T.N_TAU]),
                 visits=int(ni[c, T.N_VISITS]),
-                value=float(mean_return(c, ni, nf)),
+                value=float(mean_return(tree.ref, c)),
                 reward=float(nf[c, T.N_REWARD]),
                 terminal=bool(ni[c, T.N_TERMINAL]),
             )
@@ -403,13 +403,13 @@ class SSPPlanner:
                 "simulation after reset (a terminal root has none)"
             )
         kids = tree.kids[root, :n]
-        if self._params_f[T.P_BACKUP] == T.BACKUP_MAX:
+        if self._params["backup"] == T.BACKUP_MAX:
             # A deterministic model's best return is achievable: the best edge, and of equal
             # ones the longest hold (more time to think about the next decision).
             return int(
                 max(kids, key=lambda c: (nf[c, T.N_VALUE], ni[c, T.N_TAU], ni[c, T.N_VISITS]))
             )
-        return int(max(kids, key=lambda c: (ni[c, T.N_VISITS], mean_return(c, ni, nf))))
+        return int(max(kids, key=lambda c: (ni[c, T.N_VISITS], mean_return(tree.ref, c))))
 
     def _find_child(self, tree: T.Tree, decision: Decision) -> int:
         ni, nf = tree.node_i, tree.node_f
@@ -428,27 +428,8 @@ class SSPPlanner:
 
     def _simulate_compiled(self, tree: T.Tree, n: int) -> None:
         args = (
-            self._kernel,
-            n,
-            tree.node_i,
-            tree.node_f,
-            tree.kids,
-            tree.cell_i,
-            tree.cell_f,
-            tree.meta_i,
-            tree.meta_f,
-            self._params_f,
-            self._params_i,
-            self._rng,
-            tree.scratch,
-            tree.path,
-            tree.states,
-            self._work,
-            tree.plan,
-            tree.trace,
-            tree.path_r,
-            tree.path_n,
-        )
+            tree.ref, self._params, self._kernel, n, self._rng, tree.states, self._work
+        )  # fmt: skip
         if self._entry is None:  # the tree's arrays keep their types when they grow
             self._entry = compiled_entry(simulate_compiled, args)
         bad, node = self._entry(*args)
@@ -497,23 +478,9 @@ class SSPPlanner:
 
     def _simulate_python(self, tree: T.Tree, n: int) -> None:
         hold, default = self._search_hold, self._default_rollout
-        pf, pi, rng = self._params_f, self._params_i, self._rng
+        arrays, params, rng = tree.ref, self._params, self._rng
         for _ in range(n):
-            length, expanded = descend(
-                tree.node_i,
-                tree.node_f,
-                tree.kids,
-                tree.cell_i,
-                tree.cell_f,
-                tree.meta_i,
-                tree.meta_f,
-                pf,
-                pi,
-                rng,
-                tree.scratch,
-                tree.plan,
-                tree.path,
-            )
+            length, expanded = descend(arrays, params, rng)
             if self.config.open_loop:
                 length, state, done = self._resimulate(tree, length, expanded, hold)
             else:
@@ -521,24 +488,22 @@ class SSPPlanner:
                 if expanded:
                     state = tree.states[int(tree.path[length - 2])]
                     a = self._action_out(tree.node_f[leaf, T.N_ACTION])
-                    k = int(hold_steps(leaf, tree.node_i, tree.meta_i, pi))
+                    k = int(hold_steps(arrays, params, leaf))
                     state, r, ran, terminal = self._checked_hold(tree, leaf, hold, state, a, k)
                     tree.states[leaf] = state
-                    record_transition(leaf, r, ran, terminal, tree.node_i, tree.node_f)
+                    record_transition(arrays, leaf, r, ran, terminal)
                     tree.meta_i[T.M_STEPS] += ran
-                stored_rewards(
-                    tree.path, length, tree.node_i, tree.node_f, tree.path_r, tree.path_n
-                )
+                stored_rewards(arrays, length)
                 if self._stochastic:
                     self._fresh_rewards(tree, length - 1 if expanded else length, hold)
                 state, done = tree.states[leaf], bool(tree.node_i[leaf, T.N_TERMINAL])
             leaf = int(tree.path[length - 1])
             t0 = int(tree.node_i[leaf, T.N_TIME] - tree.node_i[tree.root, T.N_TIME])
-            left = 0 if done else int(rollout_steps(leaf, tree.node_i, tree.meta_i, pi))
+            left = 0 if done else int(rollout_steps(arrays, params, leaf))
             value, ran = 0.0, 0
             if left > 0:
                 if default is None:
-                    rollout_actions(rng, pf, pi, tree.meta_i, tree.plan, t0, left, tree.trace)
+                    rollout_actions(arrays, params, rng, t0, left)
                 try:
                     if default is not None:  # the model's policy, its actions into the trace
                         value, ran = default(state, left, self.config.gamma, tree.trace[t0:])
@@ -549,14 +514,8 @@ class SSPPlanner:
                 if not math.isfinite(value):
                     self._model_failed(tree, leaf, expanded, f"a rollout returned {value!r}")
                 tree.meta_i[T.M_STEPS] += ran
-            g = backup(
-                tree.path, length, value, tree.path_r, tree.path_n, tree.node_i, tree.node_f,
-                tree.kids, tree.meta_f, pf,
-            )  # fmt: skip
-            offer_plan(
-                tree.path, length, g, t0 + ran, tree.node_i, tree.node_f, tree.meta_i,
-                tree.meta_f, tree.plan, tree.trace,
-            )  # fmt: skip
+            g = backup(arrays, params, length, value)
+            offer_plan(arrays, length, g, t0 + ran)
 
     def _resimulate(
         self, tree: T.Tree, length: int, expanded: bool, hold: Any
@@ -568,16 +527,14 @@ class SSPPlanner:
         for k in range(1, length):
             node = int(path[k])
             new = expanded and k == length - 1
-            steps = int(
-                hold_steps(node, ni, tree.meta_i, self._params_i) if new else ni[node, T.N_STEPPED]
-            )
+            steps = int(hold_steps(tree.ref, self._params, node) if new else ni[node, T.N_STEPPED])
             action = self._action_out(nf[node, T.N_ACTION])
             if new:
                 state, r, ran, done = self._checked_hold(tree, node, hold, state, action, steps)
             else:
                 state, r, ran, done = hold(state, action, steps, self.config.gamma)
             if new:
-                record_transition(node, r, ran, done, ni, nf)
+                record_transition(tree.ref, node, r, ran, done)
             tree.path_r[k], tree.path_n[k] = r, ran
             tree.states[node] = state
             tree.meta_i[T.M_STEPS] += ran
@@ -688,7 +645,8 @@ def _copy(state: Any) -> Any:
 
 def simulation_limit(simulations: Any, budget: Any) -> float:
     """The most simulations an ``improve(simulations, budget)`` call may run (inf: only the
-    budget stops it), or a ConfigError naming what was given."""
+    budget stops it), or a ConfigError naming what was given: the check that every planner
+    of the project makes, for planners of your own."""
     if simulations is None:
         if budget is None:
             raise ConfigError("improve needs a number of simulations, a budget, or both")
@@ -702,26 +660,31 @@ def simulation_limit(simulations: Any, budget: Any) -> float:
 
 def pack_params(
     config: SSPConfig, n_actions: int, a_lo: float, a_hi: float, child_cap: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """The configuration as the kernels read it: (float params, integer params)."""
-    pf = np.zeros(T.PARAM_FLOAT_FIELDS)
-    pf[T.P_UCB_C] = config.ucb_c
-    pf[T.P_WIDEN_K] = config.widening_k
-    pf[T.P_WIDEN_ALPHA] = config.widening_alpha
-    pf[T.P_HOO_C] = config.hoo_c
-    pf[T.P_HOO_V1] = config.hoo_v1
-    pf[T.P_HOO_RHO] = config.hoo_rho
-    pf[T.P_GAMMA] = config.gamma
-    pf[T.P_A_LO] = a_lo
-    pf[T.P_A_HI] = a_hi
-    pf[T.P_EXPLORE] = config.rollout_explore
-    pi = np.zeros(T.PARAM_INT_FIELDS, np.int64)
-    pi[T.Q_TAU_MIN] = config.tau_min
-    pi[T.Q_TAU_MAX] = config.tau_max
-    pi[T.Q_DEPTH] = config.depth
-    pi[T.Q_MAX_CHILDREN] = child_cap
-    pi[T.Q_PROPOSAL] = _PROPOSALS[config.proposal]
-    pi[T.Q_N_ACTIONS] = n_actions
-    pi[T.Q_HOLD] = config.rollout_hold
-    pi[T.Q_OPEN_LOOP] = int(config.open_loop)
-    return pf, pi
+) -> np.void:
+    """The configuration as the kernels read it: a record of ``_tree.PARAMS`` (a view of a
+    one-element array, so writes to its fields stay; the noise, state widening, backup
+    and byte budget fields are the planner's to set)."""
+    params = np.zeros(1, T.PARAMS)
+    fields = {
+        "ucb_c": config.ucb_c,
+        "widen_k": config.widening_k,
+        "widen_alpha": config.widening_alpha,
+        "hoo_c": config.hoo_c,
+        "hoo_v1": config.hoo_v1,
+        "hoo_rho": config.hoo_rho,
+        "gamma": config.gamma,
+        "a_lo": a_lo,
+        "a_hi": a_hi,
+        "explore": config.rollout_explore,
+        "tau_min": config.tau_min,
+        "tau_max": config.tau_max,
+        "depth": config.depth,
+        "max_children": child_cap,
+        "proposal": _PROPOSALS[config.proposal],
+        "n_actions": n_actions,
+        "hold": config.rollout_hold,
+        "open_loop": int(config.open_loop),
+    }
+    for name, value in fields.items():
+        params[name] = value
+    return params[0]

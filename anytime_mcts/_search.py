@@ -13,7 +13,9 @@ rewards for every path edge (:func:`_fresh_rewards`) and Bellman backups; see
 
 The same kernels serve two drivers: :func:`simulate_compiled` runs whole simulations in
 compiled code for models that provide a numba step kernel, and the planner's Python driver
-calls :func:`descend` and :func:`backup` around a plain-Python model.
+calls :func:`descend` and :func:`backup` around a plain-Python model. Every kernel takes
+the tree's arrays as one record, ``tree`` (:class:`~._tree.ArraysRef`), and the configuration
+as another, ``params`` (a record of :data:`~._tree.PARAMS`): ``descend(tree, params, rng)``.
 """
 
 import math
@@ -57,298 +59,249 @@ from ._tree import (
     N_VISITS,
     NO_CELL,
     NO_NODE,
-    P_A_HI,
-    P_A_LO,
-    P_ACTION_NOISE,
-    P_BACKUP,
-    P_EXPLORE,
-    P_GAMMA,
-    P_STATE_ALPHA,
-    P_STATE_K,
-    P_UCB_C,
-    P_WIDEN_ALPHA,
-    P_WIDEN_K,
     PROPOSAL_HOO,
     PROPOSAL_UNTRIED,
-    Q_CELL_BYTES,
-    Q_DEPTH,
-    Q_HOLD,
-    Q_MAX_BYTES,
-    Q_MAX_CHILDREN,
-    Q_N_ACTIONS,
-    Q_NODE_BYTES,
-    Q_OPEN_LOOP,
-    Q_PROPOSAL,
-    Q_TAU_MAX,
-    Q_TAU_MIN,
     init_node,
 )
 
 
 @numba.njit(cache=True, nogil=True)
-def mean_return(node, node_i, node_f):
-    return node_f[node, N_VALUE]
+def mean_return(tree, node):
+    return tree.node_f[node, N_VALUE]
 
 
 @numba.njit(cache=True, nogil=True)
-def ucb1_select(node, node_i, node_f, kids, meta_f, params_f):
+def ucb1_select(tree, params, node):
     """The child maximizing X-bar_j + C sqrt(2 ln n / n_j) (paper eq. 1), X-bar normalized."""
-    c_ucb = params_f[P_UCB_C]
-    log_n = math.log(max(node_i[node, N_STATE_VISITS], 1))
+    c_ucb = params.ucb_c
+    log_n = math.log(max(tree.node_i[node, N_STATE_VISITS], 1))
     best = NO_NODE
     best_u = -np.inf
-    for k in range(node_i[node, N_CHILDREN]):
-        child = kids[node, k]
-        n_j = max(node_i[child, N_VISITS], 1)
-        u = normalize(mean_return(child, node_i, node_f), meta_f) + c_ucb * math.sqrt(
-            2.0 * log_n / n_j
-        )
+    for k in range(tree.node_i[node, N_CHILDREN]):
+        child = tree.kids[node, k]
+        n_j = max(tree.node_i[child, N_VISITS], 1)
+        u = normalize(tree, mean_return(tree, child)) + c_ucb * math.sqrt(2.0 * log_n / n_j)
         if u > best_u:
             best, best_u = child, u
     return best
 
 
 @numba.njit(cache=True, nogil=True)
-def widening_allows(node, node_i, params_f, params_i):
+def widening_allows(tree, params, node):
     """Progressive widening: at most ceil(k * N**alpha) edges proposed from a node."""
-    proposed = node_i[node, N_PROPOSED]
-    if params_i[Q_PROPOSAL] == PROPOSAL_UNTRIED and proposed >= params_i[Q_N_ACTIONS]:
+    proposed = tree.node_i[node, N_PROPOSED]
+    if params.proposal == PROPOSAL_UNTRIED and proposed >= params.n_actions:
         return False
-    k = params_f[P_WIDEN_K]
+    k = params.widen_k
     if k == np.inf:
         return True
-    visits = max(node_i[node, N_STATE_VISITS], 1)
-    return proposed < math.ceil(k * visits ** params_f[P_WIDEN_ALPHA])
+    visits = max(tree.node_i[node, N_STATE_VISITS], 1)
+    return proposed < math.ceil(k * visits**params.widen_alpha)
 
 
 @numba.njit(cache=True, nogil=True)
-def prune_worst(node, node_i, node_f, kids, cell_i, cell_f):
+def prune_worst(tree, node):
     """Drop the child with the lowest mean return; its HOO cell keeps the statistics."""
-    n = node_i[node, N_CHILDREN]
+    n = tree.node_i[node, N_CHILDREN]
     worst_k = 0
     worst_q = np.inf
     for k in range(n):
-        q = mean_return(kids[node, k], node_i, node_f)
+        q = mean_return(tree, tree.kids[node, k])
         if q < worst_q:
             worst_k, worst_q = k, q
-    child = kids[node, worst_k]
-    kids[node, worst_k] = kids[node, n - 1]
-    kids[node, n - 1] = NO_NODE
-    node_i[node, N_CHILDREN] = n - 1
+    child = tree.kids[node, worst_k]
+    tree.kids[node, worst_k] = tree.kids[node, n - 1]
+    tree.kids[node, n - 1] = NO_NODE
+    tree.node_i[node, N_CHILDREN] = n - 1
     outcome = child
     while outcome != NO_NODE:
-        node_i[outcome, N_PRUNED] = 1
-        outcome = node_i[outcome, N_NEXT_OUTCOME]
-    cell = node_i[child, N_HOO_CELL]
+        tree.node_i[outcome, N_PRUNED] = 1
+        outcome = tree.node_i[outcome, N_NEXT_OUTCOME]
+    cell = tree.node_i[child, N_HOO_CELL]
     if cell != NO_CELL:
-        cell_f[cell, C_X_RAW] = worst_q
-        cell_i[cell, C_EDGE] = NO_NODE
+        tree.cell_f[cell, C_X_RAW] = worst_q
+        tree.cell_i[cell, C_EDGE] = NO_NODE
 
 
 @numba.njit(cache=True, nogil=True)
-def propose_edge(
-    node, node_i, node_f, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch, plan
-):
+def propose_edge(tree, params, node, rng):
     """A new (action, tau) for ``node`` by the configured proposal; cell is NO_CELL outside HOO.
 
     Returns (action, tau, cell, ok).
     """
-    kind = params_i[Q_PROPOSAL]
+    kind = params.proposal
     if kind == PROPOSAL_HOO:
-        first = node_i[node, N_PROPOSED] == 0
-        a, tau, cell = propose(
-            node, node_i, node_f, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch
-        )
-        if first and cell != NO_CELL and params_i[Q_N_ACTIONS] == 0:
-            a, tau = plan_edge(node, node_i, meta_i, params_i, plan, a, tau)
+        first = tree.node_i[node, N_PROPOSED] == 0
+        a, tau, cell = propose(tree, params, node, rng)
+        if first and cell != NO_CELL and params.n_actions == 0:
+            a, tau = plan_edge(tree, params, node, a, tau)
         # Cells made before a lower hold limit (limit_tau) may still reach past it.
-        return a, min(tau, params_i[Q_TAU_MAX]), cell, cell != NO_CELL
-    t_lo = params_i[Q_TAU_MIN]
-    tau = t_lo + randint(rng, params_i[Q_TAU_MAX] - t_lo + 1)
-    n_act = params_i[Q_N_ACTIONS]
+        return a, min(tau, params.tau_max), cell, cell != NO_CELL
+    t_lo = params.tau_min
+    tau = t_lo + randint(rng, params.tau_max - t_lo + 1)
+    n_act = params.n_actions
     if kind == PROPOSAL_UNTRIED:
-        return float(node_i[node, N_PROPOSED]), tau, NO_CELL, True
+        return float(tree.node_i[node, N_PROPOSED]), tau, NO_CELL, True
     if n_act > 0:
         return float(randint(rng, n_act)), tau, NO_CELL, True
-    lo = params_f[P_A_LO]
-    return lo + uniform(rng) * (params_f[P_A_HI] - lo), tau, NO_CELL, True
+    lo = params.a_lo
+    return lo + uniform(rng) * (params.a_hi - lo), tau, NO_CELL, True
 
 
 @numba.njit(cache=True, nogil=True)
-def plan_edge(node, node_i, meta_i, params_i, plan, a, tau):
+def plan_edge(tree, params, node, a, tau):
     """The first edge of a box node's HOO: the incumbent plan's action at the node's time,
     held as long as the plan holds it (within the tau range), instead of a uniform point of
     the whole HOO root cell (which the split that follows still covers). Without a plan
     there, (a, tau) as proposed."""
-    t = node_i[node, N_TIME] - node_i[meta_i[M_ROOT], N_TIME]
-    plan_len = meta_i[M_PLAN_LEN]
+    t = tree.node_i[node, N_TIME] - tree.node_i[tree.meta_i[M_ROOT], N_TIME]
+    plan_len = tree.meta_i[M_PLAN_LEN]
     if t >= plan_len:
         return a, tau
-    action = plan[t]
+    action = tree.plan[t]
     run = 1
-    while t + run < plan_len and plan[t + run] == action:
+    while t + run < plan_len and tree.plan[t + run] == action:
         run += 1
-    return action, min(max(run, params_i[Q_TAU_MIN]), params_i[Q_TAU_MAX])
+    return action, min(max(run, params.tau_min), params.tau_max)
 
 
 @numba.njit(cache=True, nogil=True)
-def expand(
-    node, node_i, node_f, kids, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch,
-    plan,
-):  # fmt: skip
+def expand(tree, params, node, rng):
     """Add one child edge to ``node`` (pruning the worst child at the cap); NO_NODE if none."""
-    a, tau, cell, ok = propose_edge(
-        node, node_i, node_f, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch,
-        plan,
-    )  # fmt: skip
+    a, tau, cell, ok = propose_edge(tree, params, node, rng)
     if not ok:
         return NO_NODE
-    if node_i[node, N_CHILDREN] >= params_i[Q_MAX_CHILDREN]:
-        prune_worst(node, node_i, node_f, kids, cell_i, cell_f)
-    child = meta_i[M_NODES]
-    meta_i[M_NODES] = child + 1
-    init_node(node_i, node_f, child, node, a, tau, node_i[node, N_TIME] + tau)
-    node_i[child, N_HOO_CELL] = cell
+    if tree.node_i[node, N_CHILDREN] >= params.max_children:
+        prune_worst(tree, node)
+    child = tree.meta_i[M_NODES]
+    tree.meta_i[M_NODES] = child + 1
+    init_node(tree, child, node, a, tau, tree.node_i[node, N_TIME] + tau)
+    tree.node_i[child, N_HOO_CELL] = cell
     if cell != NO_CELL:
-        cell_i[cell, C_EDGE] = child
-    kids[node, node_i[node, N_CHILDREN]] = child
-    node_i[node, N_CHILDREN] += 1
-    node_i[node, N_PROPOSED] += 1
+        tree.cell_i[cell, C_EDGE] = child
+    tree.kids[node, tree.node_i[node, N_CHILDREN]] = child
+    tree.node_i[node, N_CHILDREN] += 1
+    tree.node_i[node, N_PROPOSED] += 1
     return child
 
 
 @numba.njit(cache=True, nogil=True)
-def descend(
-    node_i, node_f, kids, cell_i, cell_f, meta_i, meta_f, params_f, params_i, rng, scratch, plan,
-    path,
-):  # fmt: skip
+def descend(tree, params, rng):
     """Selection and expansion: walk down by UCB1 until a node may widen, and widen it.
 
     Returns:
         (path length, expanded): ``path[:length]`` holds the node ids from the root; the last
         one is a new child whose state is still to be computed when ``expanded`` is true.
     """
-    root = meta_i[M_ROOT]
-    horizon = node_i[root, N_TIME] + params_i[Q_DEPTH]
+    root = tree.meta_i[M_ROOT]
+    horizon = tree.node_i[root, N_TIME] + params.depth
     node = root
-    path[0] = root
+    tree.path[0] = root
     length = 1
     # A full tree (SSPConfig.max_tree_bytes) adds no node: simulations still run, from
     # the leaves there are.
-    room = has_room(node_i, cell_i, meta_i, params_i)
+    room = has_room(tree, params)
     if not room:
-        meta_i[M_NO_ROOM] += 1
-    while node_i[node, N_TERMINAL] == 0 and node_i[node, N_TIME] < horizon:
-        if room and widening_allows(node, node_i, params_f, params_i):
-            child = expand(
-                node,
-                node_i,
-                node_f,
-                kids,
-                cell_i,
-                cell_f,
-                meta_i,
-                meta_f,
-                params_f,
-                params_i,
-                rng,
-                scratch,
-                plan,
-            )
+        tree.meta_i[M_NO_ROOM] += 1
+    while tree.node_i[node, N_TERMINAL] == 0 and tree.node_i[node, N_TIME] < horizon:
+        if room and widening_allows(tree, params, node):
+            child = expand(tree, params, node, rng)
             if child != NO_NODE:
-                path[length] = child
+                tree.path[length] = child
                 return length + 1, True
-        if node_i[node, N_CHILDREN] == 0:
+        if tree.node_i[node, N_CHILDREN] == 0:
             break
-        edge = ucb1_select(node, node_i, node_f, kids, meta_f, params_f)
+        edge = ucb1_select(tree, params, node)
         node = edge
-        if params_f[P_STATE_K] > 0.0:
-            node, new = widen_state(edge, node_i, node_f, meta_i, params_f, rng, room)
+        if params.state_k > 0.0:
+            node, new = widen_state(tree, params, edge, rng, room)
             if new:
-                path[length] = node
+                tree.path[length] = node
                 return length + 1, True
-        path[length] = node
+        tree.path[length] = node
         length += 1
     return length, False
 
 
 @numba.njit(cache=True, nogil=True)
-def has_room(node_i, cell_i, meta_i, params_i):
+def has_room(tree, params):
     """Room for one more node and the HOO cells one expansion may add, in the arrays and
     in the byte budget, which nodes and cells share as the search needs them."""
-    nodes = meta_i[M_NODES] + 1
-    cells = meta_i[M_CELLS] + 5 + params_i[Q_N_ACTIONS]
-    used = nodes * params_i[Q_NODE_BYTES] + cells * params_i[Q_CELL_BYTES]
-    return nodes <= node_i.shape[0] and cells <= cell_i.shape[0] and used <= params_i[Q_MAX_BYTES]
+    nodes = tree.meta_i[M_NODES] + 1
+    cells = tree.meta_i[M_CELLS] + 5 + params.n_actions
+    used = nodes * params.node_bytes + cells * params.cell_bytes
+    return (
+        nodes <= tree.node_i.shape[0] and cells <= tree.cell_i.shape[0] and used <= params.max_bytes
+    )
 
 
 @numba.njit(cache=True, nogil=True)
-def widen_state(edge, node_i, node_f, meta_i, params_f, rng, room):
+def widen_state(tree, params, edge, rng, room):
     """State progressive widening (MCTS.jl's DPW) for a stochastic model: the edge's visit N
     allows ceil(k * N**alpha) sampled outcomes; below that a new outcome node is added (its
     state still to be sampled), else one of the outcomes is drawn uniformly.
 
     Returns (node, new).
     """
-    n_out = node_i[edge, N_OUTCOMES]
-    visits = max(node_i[edge, N_VISITS], 1)
-    if room and n_out < math.ceil(params_f[P_STATE_K] * visits ** params_f[P_STATE_ALPHA]):
-        node = meta_i[M_NODES]
-        meta_i[M_NODES] = node + 1
-        parent = node_i[edge, N_PARENT]
-        tau = node_i[edge, N_TAU]
-        time = node_i[parent, N_TIME] + tau
-        init_node(node_i, node_f, node, parent, node_f[edge, N_ACTION], tau, time)
-        node_i[node, N_PRIMARY] = edge
-        node_i[node, N_NEXT_OUTCOME] = node_i[edge, N_NEXT_OUTCOME]
-        node_i[edge, N_NEXT_OUTCOME] = node
-        node_i[edge, N_OUTCOMES] = n_out + 1
+    n_out = tree.node_i[edge, N_OUTCOMES]
+    visits = max(tree.node_i[edge, N_VISITS], 1)
+    if room and n_out < math.ceil(params.state_k * visits**params.state_alpha):
+        node = tree.meta_i[M_NODES]
+        tree.meta_i[M_NODES] = node + 1
+        parent = tree.node_i[edge, N_PARENT]
+        tau = tree.node_i[edge, N_TAU]
+        time = tree.node_i[parent, N_TIME] + tau
+        init_node(tree, node, parent, tree.node_f[edge, N_ACTION], tau, time)
+        tree.node_i[node, N_PRIMARY] = edge
+        tree.node_i[node, N_NEXT_OUTCOME] = tree.node_i[edge, N_NEXT_OUTCOME]
+        tree.node_i[edge, N_NEXT_OUTCOME] = node
+        tree.node_i[edge, N_OUTCOMES] = n_out + 1
         return node, True
     node = edge
     for _ in range(randint(rng, n_out)):
-        node = node_i[node, N_NEXT_OUTCOME]
+        node = tree.node_i[node, N_NEXT_OUTCOME]
     return node, False
 
 
 @numba.njit(cache=True, nogil=True)
-def record_transition(child, reward, steps, terminal, node_i, node_f):
+def record_transition(tree, child, reward, steps, terminal):
     """Store what the model said about a new edge: discounted reward and steps really run."""
-    node_f[child, N_REWARD] = reward
-    node_i[child, N_STEPPED] = steps
-    if not terminal and steps < node_i[child, N_TAU]:
-        node_i[child, N_TAU] = steps  # cut at the horizon: the edge is what was simulated
-    node_i[child, N_TIME] = node_i[node_i[child, N_PARENT], N_TIME] + steps
-    node_i[child, N_TERMINAL] = 1 if terminal else 0
+    tree.node_f[child, N_REWARD] = reward
+    tree.node_i[child, N_STEPPED] = steps
+    if not terminal and steps < tree.node_i[child, N_TAU]:
+        tree.node_i[child, N_TAU] = steps  # cut at the horizon: the edge is what was simulated
+    tree.node_i[child, N_TIME] = tree.node_i[tree.node_i[child, N_PARENT], N_TIME] + steps
+    tree.node_i[child, N_TERMINAL] = 1 if terminal else 0
 
 
 @numba.njit(cache=True, nogil=True)
-def rollout_steps(node, node_i, meta_i, params_i):
+def rollout_steps(tree, params, node):
     """Base steps left to the horizon below ``node`` (0 at a terminal)."""
-    if node_i[node, N_TERMINAL] == 1:
+    if tree.node_i[node, N_TERMINAL] == 1:
         return 0
-    root = meta_i[M_ROOT]
-    return max(node_i[root, N_TIME] + params_i[Q_DEPTH] - node_i[node, N_TIME], 0)
+    root = tree.meta_i[M_ROOT]
+    return max(tree.node_i[root, N_TIME] + params.depth - tree.node_i[node, N_TIME], 0)
 
 
 @numba.njit(cache=True, nogil=True)
-def hold_steps(node, node_i, meta_i, params_i):
+def hold_steps(tree, params, node):
     """Base steps to run for the new edge into ``node``: its tau, cut at the horizon."""
-    root = meta_i[M_ROOT]
-    horizon = node_i[root, N_TIME] + params_i[Q_DEPTH]
-    return min(node_i[node, N_TAU], horizon - node_i[node_i[node, N_PARENT], N_TIME])
+    root = tree.meta_i[M_ROOT]
+    horizon = tree.node_i[root, N_TIME] + params.depth
+    return min(tree.node_i[node, N_TAU], horizon - tree.node_i[tree.node_i[node, N_PARENT], N_TIME])
 
 
 @numba.njit(cache=True, nogil=True)
-def stored_rewards(path, length, node_i, node_f, path_r, path_n):
+def stored_rewards(tree, length):
     """This simulation's edge rewards and steps are the ones stored in the tree (a
     deterministic model from an unchanged root)."""
     for k in range(1, length):
-        path_r[k] = node_f[path[k], N_REWARD]
-        path_n[k] = node_i[path[k], N_STEPPED]
+        tree.path_r[k] = tree.node_f[tree.path[k], N_REWARD]
+        tree.path_n[k] = tree.node_i[tree.path[k], N_STEPPED]
 
 
 @numba.njit(cache=True, nogil=True)
-def backup(path, length, value, path_r, path_n, node_i, node_f, kids, meta_f, params_f):
+def backup(tree, params, length, value):
     """Propagate the leaf value up: G <- r_edge + gamma**steps * G at every edge of the path,
     with this simulation's edge rewards ``path_r`` and steps ``path_n``.
 
@@ -358,83 +311,85 @@ def backup(path, length, value, path_r, path_n, node_i, node_f, kids, meta_f, pa
 
     Returns the simulation's return from the root state.
     """
-    gamma = params_f[P_GAMMA]
-    mode = params_f[P_BACKUP]
+    gamma = params.gamma
+    mode = params.backup
     g = value
     below = value
     for k in range(length - 1, 0, -1):
-        node = path[k]
-        disc = gamma ** path_n[k]
-        g = path_r[k] + disc * g
-        edge = node_i[node, N_PRIMARY]
-        node_f[edge, N_VALUE_SUM] += path_r[k] + disc * below if mode == BACKUP_BELLMAN else g
-        n = node_i[edge, N_VISITS] + 1
-        node_i[edge, N_VISITS] = n
+        node = tree.path[k]
+        disc = gamma ** tree.path_n[k]
+        g = tree.path_r[k] + disc * g
+        edge = tree.node_i[node, N_PRIMARY]
+        tree.node_f[edge, N_VALUE_SUM] += (
+            tree.path_r[k] + disc * below if mode == BACKUP_BELLMAN else g
+        )
+        n = tree.node_i[edge, N_VISITS] + 1
+        tree.node_i[edge, N_VISITS] = n
         if mode == BACKUP_MAX:
-            node_f[edge, N_VALUE] = g if n == 1 else max(node_f[edge, N_VALUE], g)
+            tree.node_f[edge, N_VALUE] = g if n == 1 else max(tree.node_f[edge, N_VALUE], g)
         else:
-            node_f[edge, N_VALUE] = node_f[edge, N_VALUE_SUM] / n
-        node_i[node, N_STATE_VISITS] += 1
-        if g < meta_f[MF_Q_MIN]:
-            meta_f[MF_Q_MIN] = g
-        if g > meta_f[MF_Q_MAX]:
-            meta_f[MF_Q_MAX] = g
+            tree.node_f[edge, N_VALUE] = tree.node_f[edge, N_VALUE_SUM] / n
+        tree.node_i[node, N_STATE_VISITS] += 1
+        if g < tree.meta_f[MF_Q_MIN]:
+            tree.meta_f[MF_Q_MIN] = g
+        if g > tree.meta_f[MF_Q_MAX]:
+            tree.meta_f[MF_Q_MAX] = g
         if mode == BACKUP_BELLMAN and k > 1:  # the root's value is not backed up further
-            parent = node_i[node, N_PARENT]
+            parent = tree.node_i[node, N_PARENT]
             best = -np.inf
-            for j in range(node_i[parent, N_CHILDREN]):
-                best = max(best, node_f[kids[parent, j], N_VALUE])
+            for j in range(tree.node_i[parent, N_CHILDREN]):
+                best = max(best, tree.node_f[tree.kids[parent, j], N_VALUE])
             below = best
-    node_i[path[0], N_VISITS] += 1
-    node_i[path[0], N_STATE_VISITS] += 1
+    tree.node_i[tree.path[0], N_VISITS] += 1
+    tree.node_i[tree.path[0], N_STATE_VISITS] += 1
     return g
 
 
 @numba.njit(cache=True, nogil=True)
-def rollout_actions(rng, params_f, params_i, meta_i, plan, t0, steps, trace):
+def rollout_actions(tree, params, rng, t0, steps):
     """The rollout's action for each base step ``t0 .. t0 + steps - 1`` from the root, into
     ``trace``: the incumbent plan's where it has one (unless this rollout explores), else
     uniform actions held ``rollout_hold`` steps."""
-    plan_len = meta_i[M_PLAN_LEN]
-    follow = plan_len > t0 and uniform(rng) >= params_f[P_EXPLORE]
-    hold = params_i[Q_HOLD]
+    plan_len = tree.meta_i[M_PLAN_LEN]
+    follow = plan_len > t0 and uniform(rng) >= params.explore
+    hold = params.hold
     a = 0.0
     for j in range(steps):
         t = t0 + j
         if follow and t < plan_len:
-            a = plan[t]
+            a = tree.plan[t]
         elif j % hold == 0 or (follow and t == plan_len):
-            a = random_action(rng, params_f, params_i)
-        trace[t] = a
+            a = random_action(params, rng)
+        tree.trace[t] = a
 
 
 @numba.njit(cache=True, nogil=True)
-def offer_plan(path, length, g, end, node_i, node_f, meta_i, meta_f, plan, trace):
+def offer_plan(tree, length, g, end):
     """Make this simulation the incumbent plan if its return ``g`` beats the incumbent's.
 
     ``trace[t]`` already holds the rollout's actions; the tree edges of ``path`` fill the
     steps before it. ``end`` is the base step (from the root) where the simulation stopped.
     """
-    if not g > meta_f[MF_PLAN_VALUE]:
+    if not g > tree.meta_f[MF_PLAN_VALUE]:
         return
-    root_time = node_i[path[0], N_TIME]
+    root_time = tree.node_i[tree.path[0], N_TIME]
     for k in range(1, length):
-        node = path[k]
-        t = node_i[node_i[node, N_PARENT], N_TIME] - root_time
-        for j in range(node_i[node, N_STEPPED]):
-            trace[t + j] = node_f[node, N_ACTION]
-    plan[:end] = trace[:end]
-    meta_i[M_PLAN_LEN] = end
-    meta_f[MF_PLAN_VALUE] = g
+        node = tree.path[k]
+        t = tree.node_i[tree.node_i[node, N_PARENT], N_TIME] - root_time
+        for j in range(tree.node_i[node, N_STEPPED]):
+            tree.trace[t + j] = tree.node_f[node, N_ACTION]
+    tree.plan[:end] = tree.trace[:end]
+    tree.meta_i[M_PLAN_LEN] = end
+    tree.meta_f[MF_PLAN_VALUE] = g
 
 
 @numba.njit(cache=True, nogil=True)
-def random_action(rng, params_f, params_i):
-    n_act = params_i[Q_N_ACTIONS]
+def random_action(params, rng):
+    n_act = params.n_actions
     if n_act > 0:
         return float(randint(rng, n_act))
-    lo = params_f[P_A_LO]
-    return lo + uniform(rng) * (params_f[P_A_HI] - lo)
+    lo = params.a_lo
+    return lo + uniform(rng) * (params.a_hi - lo)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -489,48 +444,42 @@ def run_actions(step, state, actions, gamma):
 
 
 @numba.njit(nogil=True)
-def _resimulate(
-    step, path, length, expanded, node_i, node_f, meta_i, params_i, states, work, path_r,
-    path_n, gamma, rng, noise,
-):  # fmt: skip
+def _resimulate(tree, params, step, length, expanded, states, work, gamma, rng, noise):
     """Open loop: run the path's edges from the root state into ``work``, the new edge
     included, keeping each node's newest state. Returns (length simulated, terminated)."""
-    work[:] = states[path[0], :]
+    work[:] = states[tree.path[0], :]
     for k in range(1, length):
-        node = path[k]
+        node = tree.path[k]
         new = expanded and k == length - 1
-        steps = hold_steps(node, node_i, meta_i, params_i) if new else node_i[node, N_STEPPED]
-        r, ran, done = _hold(step, work, node_f[node, N_ACTION], steps, gamma, rng, noise)
+        steps = hold_steps(tree, params, node) if new else tree.node_i[node, N_STEPPED]
+        r, ran, done = _hold(step, work, tree.node_f[node, N_ACTION], steps, gamma, rng, noise)
         if new:
-            record_transition(node, r, ran, done, node_i, node_f)
-        path_r[k] = r
-        path_n[k] = ran
+            record_transition(tree, node, r, ran, done)
+        tree.path_r[k] = r
+        tree.path_n[k] = ran
         states[node, :] = work
-        meta_i[M_STEPS] += ran
+        tree.meta_i[M_STEPS] += ran
         if done:
             return k + 1, True
     return length, False
 
 
 @numba.njit(nogil=True)
-def _fresh_rewards(
-    step, path, length, expanded, node_i, node_f, meta_i, states, work, path_r, path_n, gamma,
-    rng, noise,
-):  # fmt: skip
+def _fresh_rewards(tree, step, length, expanded, states, work, gamma, rng, noise):
     """A stochastic model: every edge of the path is sampled anew from its parent's state for
     this simulation's reward, so an edge's value averages fresh noise instead of the few
     outcomes that state widening keeps (the continuation still comes from the outcome's
     subtree). The new edge's reward was just sampled."""
     last = length - 1 if expanded else length
     for k in range(1, last):
-        node = path[k]
-        work[:] = states[node_i[node, N_PARENT], :]
+        node = tree.path[k]
+        work[:] = states[tree.node_i[node, N_PARENT], :]
         r, ran, _ = _hold(
-            step, work, node_f[node, N_ACTION], node_i[node, N_STEPPED], gamma, rng, noise
+            step, work, tree.node_f[node, N_ACTION], tree.node_i[node, N_STEPPED], gamma, rng, noise
         )
-        path_r[k] = r
-        path_n[k] = ran
-        meta_i[M_STEPS] += ran
+        tree.path_r[k] = r
+        tree.path_n[k] = ran
+        tree.meta_i[M_STEPS] += ran
 
 
 def compiled_entry(kernel, args):
@@ -562,91 +511,52 @@ def finite(reward, state):
 
 
 @numba.njit(nogil=True)
-def simulate_compiled(
-    step,
-    n,
-    node_i,
-    node_f,
-    kids,
-    cell_i,
-    cell_f,
-    meta_i,
-    meta_f,
-    params_f,
-    params_i,
-    rng,
-    scratch,
-    path,
-    states,
-    work,
-    plan,
-    trace,
-    path_r,
-    path_n,
-):
+def simulate_compiled(tree, params, step, n, rng, states, work):
     """Run ``n`` simulations with a compiled model step ``step(state, action, out)``.
 
     Returns (BAD_NONE, 0) when all ran; else the simulation stopped before its backup
     because the model returned a non-finite reward or state: (BAD_TRANSITION, new node)
     for the new edge, (BAD_ROLLOUT, leaf) for the rollout below the leaf.
     """
-    gamma = params_f[P_GAMMA]
-    noise = params_f[P_ACTION_NOISE]
+    gamma = params.gamma
+    noise = params.action_noise
     for _ in range(n):
-        length, expanded = descend(
-            node_i,
-            node_f,
-            kids,
-            cell_i,
-            cell_f,
-            meta_i,
-            meta_f,
-            params_f,
-            params_i,
-            rng,
-            scratch,
-            plan,
-            path,
-        )
-        if params_i[Q_OPEN_LOOP] == 1:
+        length, expanded = descend(tree, params, rng)
+        if params.open_loop == 1:
             length, done = _resimulate(
-                step, path, length, expanded, node_i, node_f, meta_i, params_i, states, work,
-                path_r, path_n, gamma, rng, noise,
-            )  # fmt: skip
-            if not finite(path_r[length - 1], work):
-                return BAD_TRANSITION if expanded else BAD_ROLLOUT, path[length - 1]
+                tree, params, step, length, expanded, states, work, gamma, rng, noise
+            )
+            if not finite(tree.path_r[length - 1], work):
+                return BAD_TRANSITION if expanded else BAD_ROLLOUT, tree.path[length - 1]
         else:
-            leaf = path[length - 1]
+            leaf = tree.path[length - 1]
             if expanded:
-                parent = path[length - 2]
+                parent = tree.path[length - 2]
                 states[leaf, :] = states[parent, :]
-                k = hold_steps(leaf, node_i, meta_i, params_i)
-                a = node_f[leaf, N_ACTION]
+                k = hold_steps(tree, params, leaf)
+                a = tree.node_f[leaf, N_ACTION]
                 r, ran, done = _hold(step, states[leaf], a, k, gamma, rng, noise)
-                meta_i[M_STEPS] += ran
+                tree.meta_i[M_STEPS] += ran
                 if not finite(r, states[leaf]):
                     return BAD_TRANSITION, leaf
-                record_transition(leaf, r, ran, done, node_i, node_f)
-            stored_rewards(path, length, node_i, node_f, path_r, path_n)
+                record_transition(tree, leaf, r, ran, done)
+            stored_rewards(tree, length)
             if noise > 0.0:
-                _fresh_rewards(
-                    step, path, length, expanded, node_i, node_f, meta_i, states, work, path_r,
-                    path_n, gamma, rng, noise,
-                )  # fmt: skip
+                _fresh_rewards(tree, step, length, expanded, states, work, gamma, rng, noise)
             work[:] = states[leaf, :]
-            done = node_i[leaf, N_TERMINAL] == 1
-        leaf = path[length - 1]
+            done = tree.node_i[leaf, N_TERMINAL] == 1
+        leaf = tree.path[length - 1]
         value = 0.0
-        t0 = node_i[leaf, N_TIME] - node_i[path[0], N_TIME]
-        left = 0 if done else rollout_steps(leaf, node_i, meta_i, params_i)
+        t0 = tree.node_i[leaf, N_TIME] - tree.node_i[tree.path[0], N_TIME]
+        left = 0 if done else rollout_steps(tree, params, leaf)
         ran = 0
         if left > 0:
-            rollout_actions(rng, params_f, params_i, meta_i, plan, t0, left, trace)
-            actions = noisy_actions(trace[t0 : t0 + left], rng, noise)
+            rollout_actions(tree, params, rng, t0, left)
+            actions = noisy_actions(tree.trace[t0 : t0 + left], rng, noise)
             value, ran, _ = run_actions(step, work, actions, gamma)
-            meta_i[M_STEPS] += ran
+            tree.meta_i[M_STEPS] += ran
             if not finite(value, work):
                 return BAD_ROLLOUT + expanded, leaf
-        g = backup(path, length, value, path_r, path_n, node_i, node_f, kids, meta_f, params_f)
-        offer_plan(path, length, g, t0 + ran, node_i, node_f, meta_i, meta_f, plan, trace)
+        g = backup(tree, params, length, value)
+        offer_plan(tree, length, g, t0 + ran)
     return BAD_NONE, 0

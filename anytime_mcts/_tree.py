@@ -14,10 +14,12 @@ from __future__ import annotations
 import math
 import mmap
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple, cast
 
 import numba
 import numpy as np
+from numba.core import types
+from numba.experimental import structref
 
 NO_NODE = -1
 NO_CELL = -1
@@ -81,34 +83,38 @@ MF_Q_MAX = 1  # largest return backed up (reward units)
 MF_PLAN_VALUE = 2  # return of the incumbent plan from the root (-inf: not yet measured)
 META_FLOAT_FIELDS = 3
 
-# Configuration packed for the kernels: floats in params_f, integers in params_i.
-P_UCB_C = 0
-P_WIDEN_K = 1
-P_WIDEN_ALPHA = 2
-P_HOO_C = 3
-P_HOO_V1 = 4
-P_HOO_RHO = 5
-P_GAMMA = 6
-P_A_LO = 7
-P_A_HI = 8
-P_EXPLORE = 9  # probability that a rollout draws uniform actions instead of following the plan
-P_ACTION_NOISE = 10  # std of the Gaussian noise the model puts on every box action (0: none)
-P_STATE_K = 11  # state widening: an edge visited N times has at most ceil(k N**alpha) outcomes
-P_STATE_ALPHA = 12  # (P_STATE_K 0: one outcome per edge, a deterministic model)
-P_BACKUP = 13  # how an edge's value is backed up: BACKUP_MEAN, BACKUP_MAX or BACKUP_BELLMAN
-PARAM_FLOAT_FIELDS = 14
-Q_TAU_MIN = 0
-Q_TAU_MAX = 1
-Q_DEPTH = 2
-Q_MAX_CHILDREN = 3
-Q_PROPOSAL = 4
-Q_N_ACTIONS = 5  # 0 for a box action
-Q_HOLD = 6
-Q_OPEN_LOOP = 7  # 1: states are re-simulated from the root in every simulation
-Q_NODE_BYTES = 8  # bytes of one node row (row_bytes), for the tree's byte budget
-Q_CELL_BYTES = 9  # bytes of one cell row
-Q_MAX_BYTES = 10  # the budget: rows in use never take more (SSPConfig.max_tree_bytes)
-PARAM_INT_FIELDS = 11
+# The search's configuration as the kernels read it (``params``): one record with named
+# fields, made by ``_planner.pack_params``. Adding a parameter touches this list and that
+# function.
+PARAMS = np.dtype(
+    [
+        ("ucb_c", np.float64),  # UCB1's C (paper eq. 1)
+        ("widen_k", np.float64),  # progressive widening: ceil(k N**alpha) edges per node
+        ("widen_alpha", np.float64),
+        ("hoo_c", np.float64),  # HOO's exploration constant, v1 and rho (paper eqs. 2-3)
+        ("hoo_v1", np.float64),
+        ("hoo_rho", np.float64),
+        ("gamma", np.float64),  # discount per base step
+        ("a_lo", np.float64),  # the box of actions (0 .. n_actions - 1 for discrete ones)
+        ("a_hi", np.float64),
+        ("explore", np.float64),  # probability that a rollout draws uniform actions
+        ("action_noise", np.float64),  # std of the noise on every box action (0: none)
+        ("state_k", np.float64),  # state widening: at most ceil(k N**alpha) outcomes per edge
+        ("state_alpha", np.float64),  # (state_k 0: one outcome per edge, a deterministic model)
+        ("backup", np.float64),  # BACKUP_MEAN, BACKUP_MAX or BACKUP_BELLMAN
+        ("tau_min", np.int64),  # the hold range (base steps)
+        ("tau_max", np.int64),
+        ("depth", np.int64),  # horizon (base steps)
+        ("max_children", np.int64),  # live children per node
+        ("proposal", np.int64),  # PROPOSAL_HOO, PROPOSAL_UNIFORM or PROPOSAL_UNTRIED
+        ("n_actions", np.int64),  # 0 for a box action
+        ("hold", np.int64),  # base steps a random rollout action is held
+        ("open_loop", np.int64),  # 1: states are re-simulated from the root every simulation
+        ("node_bytes", np.int64),  # bytes of one node row (row_bytes), for the byte budget
+        ("cell_bytes", np.int64),  # bytes of one cell row
+        ("max_bytes", np.int64),  # the budget: rows in use never take more
+    ]
+)
 
 BACKUP_MEAN = 0.0
 BACKUP_MAX = 1.0
@@ -119,10 +125,10 @@ PROPOSAL_UNIFORM = 1
 PROPOSAL_UNTRIED = 2
 
 
-@dataclass(slots=True)
-class Tree:
-    """All arrays of one search tree. ``states`` is a 2-D float64 array for compiled models and
-    a list of opaque states for plain-Python ones."""
+class Arrays(NamedTuple):
+    """The arrays of one search tree, by name. The kernels take the same arrays as one
+    :class:`ArraysRef` (``tree``), whose fields are these: adding an array touches this
+    class and :func:`new_tree`."""
 
     node_i: np.ndarray  # (node capacity, NODE_INT_FIELDS) int32
     node_f: np.ndarray  # (node capacity, NODE_FLOAT_FIELDS) float64
@@ -139,9 +145,40 @@ class Tree:
     trace: np.ndarray  # (depth,) float64 actions of the current simulation per base step
     path_r: np.ndarray  # (depth + 2,) float64 this simulation's reward on each path edge
     path_n: np.ndarray  # (depth + 2,) int64 this simulation's base steps on each path edge
+
+
+@structref.register
+class _ArraysRefType(types.StructRef):
+    def preprocess_fields(self, fields: Any) -> tuple[Any, ...]:
+        return tuple((name, types.unliteral(typ)) for name, typ in fields)
+
+
+class ArraysRef(structref.StructRefProxy):
+    """The same arrays as :class:`Arrays`, in one record that the kernels take by reference
+    (a named tuple would be passed as its ~120 array fields to every kernel call: 17% of
+    the simulation rate). Made by :func:`new_tree`; Python code reads ``Tree.arrays``."""
+
+
+structref.define_proxy(ArraysRef, _ArraysRefType, list(Arrays._fields))
+
+
+@dataclass(slots=True)
+class Tree:
+    """One search tree: its arrays (``arrays``, which also read as the tree's own
+    attributes: ``tree.node_i``), the same arrays as the kernels take them (``ref``) and its
+    states, a 2-D float64 array for compiled models and a list of opaque states for
+    plain-Python ones."""
+
+    arrays: Arrays
+    ref: ArraysRef
     states: Any
     mapped_nodes: int = 0  # rows of node_map written since the tree was made
     mapped_cells: int = 0  # rows of cell_map written since the tree was made
+
+    def __getattr__(self, name: str) -> np.ndarray:
+        if name == "arrays":  # not set yet
+            raise AttributeError(name)
+        return cast(np.ndarray, getattr(self.arrays, name))
 
     @property
     def root(self) -> int:
@@ -180,7 +217,7 @@ def new_tree(
     states: Any = (
         [None] * node_cap if state_dim is None else _zeros((node_cap, state_dim), np.float64)
     )
-    tree = Tree(
+    arrays = Arrays(
         node_i=_zeros((node_cap, NODE_INT_FIELDS), np.int32),
         node_f=_zeros((node_cap, NODE_FLOAT_FIELDS), np.float64),
         kids=_zeros((node_cap, child_cap), np.int32),  # read only below N_CHILDREN
@@ -196,8 +233,8 @@ def new_tree(
         trace=np.zeros(depth),
         path_r=np.zeros(depth + 2),
         path_n=np.zeros(depth + 2, np.int64),
-        states=states,
     )
+    tree = Tree(arrays, ArraysRef(*arrays), states)
     return tree
 
 
@@ -226,31 +263,31 @@ def set_root(tree: Tree, state: Any, keep_plan: bool = False) -> None:
     tree.meta_f[:] = (np.inf, -np.inf, -np.inf)
     if not keep_plan:
         tree.meta_i[M_PLAN_LEN] = 0
-    init_node(tree.node_i, tree.node_f, 0, NO_NODE, 0.0, 0, 0)
+    init_node(tree.ref, 0, NO_NODE, 0.0, 0, 0)
     tree.meta_i[M_NODES] = 1
     tree.states[0] = state
 
 
 @numba.njit(cache=True, nogil=True)
-def init_node(node_i, node_f, node, parent, action, tau, time):
-    node_i[node, :] = 0
-    node_i[node, N_PARENT] = parent
-    node_i[node, N_HOO_ROOT] = NO_CELL
-    node_i[node, N_HOO_CELL] = NO_CELL
-    node_i[node, N_TAU] = tau
-    node_i[node, N_TIME] = time
-    node_i[node, N_STEPPED] = tau
-    node_i[node, N_PRIMARY] = node
-    node_i[node, N_NEXT_OUTCOME] = NO_NODE
-    node_i[node, N_OUTCOMES] = 1
-    node_f[node, N_ACTION] = action
-    node_f[node, N_REWARD] = 0.0
-    node_f[node, N_VALUE_SUM] = 0.0
-    node_f[node, N_VALUE] = 0.0
+def init_node(tree, node, parent, action, tau, time):
+    tree.node_i[node, :] = 0
+    tree.node_i[node, N_PARENT] = parent
+    tree.node_i[node, N_HOO_ROOT] = NO_CELL
+    tree.node_i[node, N_HOO_CELL] = NO_CELL
+    tree.node_i[node, N_TAU] = tau
+    tree.node_i[node, N_TIME] = time
+    tree.node_i[node, N_STEPPED] = tau
+    tree.node_i[node, N_PRIMARY] = node
+    tree.node_i[node, N_NEXT_OUTCOME] = NO_NODE
+    tree.node_i[node, N_OUTCOMES] = 1
+    tree.node_f[node, N_ACTION] = action
+    tree.node_f[node, N_REWARD] = 0.0
+    tree.node_f[node, N_VALUE_SUM] = 0.0
+    tree.node_f[node, N_VALUE] = 0.0
 
 
 @numba.njit(cache=True, nogil=True)
-def hoo_cells(cell_i, root, out, size):
+def hoo_cells(tree, root, out, size):
     """Append the cells of the HOO tree under ``root`` to ``out[size:]``, parents before
     children (breadth first); returns the new size."""
     k = size
@@ -259,8 +296,8 @@ def hoo_cells(cell_i, root, out, size):
     while k < size:
         c = out[k]
         k += 1
-        first = cell_i[c, C_FIRST_CHILD]
-        for j in range(cell_i[c, C_NUM_CHILDREN]):
+        first = tree.cell_i[c, C_FIRST_CHILD]
+        for j in range(tree.cell_i[c, C_NUM_CHILDREN]):
             out[size] = first + j
             size += 1
     return size
@@ -290,76 +327,74 @@ def _sorted_ids(ids, bound):
 
 
 @numba.njit(cache=True, nogil=True)
-def _kept(node_i, kids, cell_i, root, num_nodes, num_cells, node_map, cell_map):
+def _kept(tree, root, num_nodes, num_cells):
     """The old ids of ``root``'s live subtree and of its HOO cells, each in increasing order,
     with the old-to-new maps (``node_map``, ``cell_map``, the tree's own work space: a new
     array's first touch of each page would cost more than the walk) filled for the kept ids
     only. The walk visits only what is kept (live children, their sampled outcomes, each
     kept node's HOO tree)."""
-    order = node_map  # the walk's queue first, the map once the ids are sorted
+    order = tree.node_map  # the walk's queue first, the map once the ids are sorted
     order[0] = root
     size, k = 1, 0
     while k < size:
         node = order[k]
         k += 1
-        for j in range(node_i[node, N_CHILDREN]):
-            outcome = kids[node, j]
+        for j in range(tree.node_i[node, N_CHILDREN]):
+            outcome = tree.kids[node, j]
             while outcome != NO_NODE:
                 order[size] = outcome
                 size += 1
-                outcome = node_i[outcome, N_NEXT_OUTCOME]
+                outcome = tree.node_i[outcome, N_NEXT_OUTCOME]
     nodes = _sorted_ids(order[:size], num_nodes)
-    cells = cell_map
+    cells = tree.cell_map
     n_cells = 0
     for node in nodes:
-        if node_i[node, N_HOO_ROOT] != NO_CELL:
-            n_cells = hoo_cells(cell_i, node_i[node, N_HOO_ROOT], cells, n_cells)
+        if tree.node_i[node, N_HOO_ROOT] != NO_CELL:
+            n_cells = hoo_cells(tree, tree.node_i[node, N_HOO_ROOT], cells, n_cells)
     cells = _sorted_ids(cells[:n_cells], num_cells)
     # Only kept ids are ever looked up (a kept node's parent, primary, outcomes, children,
     # cells and its cells' edges are kept too; the new root's parent fields are reset), so
     # the maps are not filled: a fill would cost as much as the dropped tree.
-    node_map[nodes] = np.arange(size)
-    cell_map[cells] = np.arange(n_cells)
+    tree.node_map[nodes] = np.arange(size)
+    tree.cell_map[cells] = np.arange(n_cells)
     return nodes, cells
 
 
 @numba.njit(cache=True, nogil=True)
-def _move(
-    node_i, node_f, kids, cell_i, cell_f, states, move_states, nodes, cells, node_map, cell_map
-):
+def _move(tree, states, move_states, nodes, cells):
     """Move the kept rows to the front with their ids renumbered (new ids never exceed old
     ones, so the rows move in place in increasing order); ``states`` too if
     ``move_states`` (a 2-D array; the planner's Python driver keeps a list)."""
     for new in range(nodes.shape[0]):
         old = nodes[new]
-        for f in range(node_i.shape[1]):
-            node_i[new, f] = node_i[old, f]
-        for f in range(node_f.shape[1]):
-            node_f[new, f] = node_f[old, f]
+        for f in range(tree.node_i.shape[1]):
+            tree.node_i[new, f] = tree.node_i[old, f]
+        for f in range(tree.node_f.shape[1]):
+            tree.node_f[new, f] = tree.node_f[old, f]
         for f in (N_PARENT, N_PRIMARY, N_NEXT_OUTCOME):
-            if node_i[new, f] >= 0:
-                node_i[new, f] = node_map[node_i[new, f]]
+            if tree.node_i[new, f] >= 0:
+                tree.node_i[new, f] = tree.node_map[tree.node_i[new, f]]
         for f in (N_HOO_ROOT, N_HOO_CELL):
-            if node_i[new, f] >= 0:
-                node_i[new, f] = cell_map[node_i[new, f]]
-        live = node_i[new, N_CHILDREN]
-        for j in range(kids.shape[1]):
+            if tree.node_i[new, f] >= 0:
+                tree.node_i[new, f] = tree.cell_map[tree.node_i[new, f]]
+        live = tree.node_i[new, N_CHILDREN]
+        for j in range(tree.kids.shape[1]):
             # Slots past a node's live children hold stale ids (pruned, or from a reset).
-            kids[new, j] = node_map[kids[old, j]] if j < live else NO_NODE
+            tree.kids[new, j] = tree.node_map[tree.kids[old, j]] if j < live else NO_NODE
         if move_states:
             for f in range(states.shape[1]):
                 states[new, f] = states[old, f]
     for new in range(cells.shape[0]):
         old = cells[new]
-        for f in range(cell_i.shape[1]):
-            cell_i[new, f] = cell_i[old, f]
-        for f in range(cell_f.shape[1]):
-            cell_f[new, f] = cell_f[old, f]
-        if cell_i[new, C_FIRST_CHILD] >= 0 and cell_i[new, C_NUM_CHILDREN] > 0:
-            cell_i[new, C_FIRST_CHILD] = cell_map[cell_i[new, C_FIRST_CHILD]]
-        if cell_i[new, C_EDGE] >= 0:
-            cell_i[new, C_EDGE] = node_map[cell_i[new, C_EDGE]]
-        cell_i[new, C_OWNER] = node_map[cell_i[new, C_OWNER]]
+        for f in range(tree.cell_i.shape[1]):
+            tree.cell_i[new, f] = tree.cell_i[old, f]
+        for f in range(tree.cell_f.shape[1]):
+            tree.cell_f[new, f] = tree.cell_f[old, f]
+        if tree.cell_i[new, C_FIRST_CHILD] >= 0 and tree.cell_i[new, C_NUM_CHILDREN] > 0:
+            tree.cell_i[new, C_FIRST_CHILD] = tree.cell_map[tree.cell_i[new, C_FIRST_CHILD]]
+        if tree.cell_i[new, C_EDGE] >= 0:
+            tree.cell_i[new, C_EDGE] = tree.node_map[tree.cell_i[new, C_EDGE]]
+        tree.cell_i[new, C_OWNER] = tree.node_map[tree.cell_i[new, C_OWNER]]
 
 
 def compact(tree: Tree, new_root: int) -> None:
@@ -376,13 +411,10 @@ def compact(tree: Tree, new_root: int) -> None:
     tree.plan[:left] = tree.plan[shift : shift + left]
     tree.meta_i[M_PLAN_LEN] = left
     tree.meta_f[MF_PLAN_VALUE] = -np.inf
-    nodes, cells = _kept(
-        tree.node_i, tree.kids, tree.cell_i, new_root, n, c, tree.node_map, tree.cell_map
-    )
+    nodes, cells = _kept(tree.ref, new_root, n, c)
     listed = isinstance(tree.states, list)
     states = np.zeros((1, 1)) if listed else tree.states
-    _move(tree.node_i, tree.node_f, tree.kids, tree.cell_i, tree.cell_f, states, not listed,
-          nodes, cells, tree.node_map, tree.cell_map)  # fmt: skip
+    _move(tree.ref, states, not listed, nodes, cells)
     kn, kc = len(nodes), len(cells)
     ni = tree.node_i
     ni[0, N_PARENT] = NO_NODE

@@ -204,3 +204,43 @@ class PlannerContract:
         planner.improve(50)
         assert planner.can_decide
         assert abs(planner.decide().action - 0.3) < 0.3
+
+
+class ClockContract:
+    """Rules every clock obeys (the ``clocks.Clock`` protocol). A clock's test subclasses
+    this and defines ``make()`` and ``advance(clock, seconds)``, which lets at least
+    ``seconds`` of the clock's time pass (by simulations, or by waiting)."""
+
+    def make(self) -> Any:
+        raise NotImplementedError
+
+    def advance(self, clock: Any, seconds: float) -> None:
+        raise NotImplementedError
+
+    def test_it_is_a_clock_whose_time_never_goes_back(self):
+        from clocks import Clock
+
+        clock = self.make()
+        assert isinstance(clock, Clock)
+        times = []
+        for _ in range(5):
+            times.append(clock.now())
+            self.advance(clock, 0.01)
+        assert times == sorted(times) and times[-1] > times[0]
+
+    def test_a_deadline_expires_when_now_reaches_it(self):
+        clock = self.make()
+        deadline = clock.now() + 0.02
+        assert not clock.expired(deadline)
+        self.advance(clock, 0.03)
+        assert clock.now() >= deadline and clock.expired(deadline)
+
+    @pytest.mark.asyncio
+    async def test_sleep_until_returns_at_the_deadline_never_before(self):
+        clock = self.make()
+        deadline = clock.now() + 0.02
+        lateness = await clock.sleep_until(deadline)
+        assert clock.now() >= deadline and lateness >= 0.0
+        assert clock.expired(deadline)
+        # A deadline in the past returns at once, late by the time since.
+        assert await clock.sleep_until(deadline - 1.0) >= 0.0

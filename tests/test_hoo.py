@@ -19,35 +19,23 @@ def _run_hoo(f, n_pulls, *, tau=(1, 1), n_actions=0, a=(0.0, 1.0), seed=0):
     cfg = SSPConfig(tau_min=tau[0], tau_max=tau[1], depth=max(tau[1], 1), hoo_c=0.5, hoo_v1=1.0)
     tree = T.new_tree(n_pulls + 2, 8 * n_pulls + 64, n_pulls + 1, cfg.depth, 1)
     T.set_root(tree, np.zeros(1))
-    pf, pi = pack_params(cfg, n_actions, a[0], a[1], n_pulls)
+    params = pack_params(cfg, n_actions, a[0], a[1], n_pulls)
     rng = new_rng(seed)
     values = []
     for _ in range(n_pulls):
-        action, t, cell = propose(
-            0,
-            tree.node_i,
-            tree.node_f,
-            tree.cell_i,
-            tree.cell_f,
-            tree.meta_i,
-            tree.meta_f,
-            pf,
-            pi,
-            rng,
-            tree.scratch,
-        )
+        action, t, cell = propose(tree.ref, params, 0, rng)
         assert cell != T.NO_CELL
         child = int(tree.meta_i[T.M_NODES])
         tree.meta_i[T.M_NODES] += 1
-        T.init_node(tree.node_i, tree.node_f, child, 0, action, t, t)
+        T.init_node(tree.ref, child, 0, action, t, t)
         v = f(action, t)
         values.append(v)
         tree.node_i[child, T.N_VISITS] = 1
         tree.node_f[child, T.N_VALUE_SUM] = tree.node_f[child, T.N_VALUE] = v
         tree.cell_i[cell, T.C_EDGE] = child
         tree.meta_f[T.MF_Q_MIN], tree.meta_f[T.MF_Q_MAX] = min(values), max(values)
-    root = hoo_root(0, tree.node_i, tree.cell_i, tree.cell_f, tree.meta_i, pf, pi)
-    refresh(root, tree.node_i, tree.node_f, tree.cell_i, tree.cell_f, tree.meta_f, pf, tree.scratch)
+    root = hoo_root(tree.ref, params, 0)
+    refresh(tree.ref, params, root)
     return tree, int(root)
 
 
@@ -114,11 +102,9 @@ def test_hoo_invariants_r_hat_b_value_and_pulls(peak_model):
     planner.reset(np.zeros(1))
     planner.improve(3000)
     tree = planner._tree
-    pf = planner._params_f
+    params = planner._params
     root_cell = int(tree.node_i[tree.root, T.N_HOO_ROOT])
-    refresh(
-        root_cell, tree.node_i, tree.node_f, tree.cell_i, tree.cell_f, tree.meta_f, pf, tree.scratch
-    )
+    refresh(tree.ref, params, root_cell)
     ci, cf = tree.cell_i, tree.cell_f
     n_total = ci[root_cell, T.C_PULLS]
     cells = [c.pulls for c in planner.hoo_cells()]

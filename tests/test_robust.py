@@ -3,8 +3,10 @@ corrections, drift cuts an edge in both clocks, incumbent-plan rollouts, Predict
 
 from __future__ import annotations
 
+import pathlib
 import pickle
 import re
+import sys
 from typing import Any
 
 import numpy as np
@@ -44,6 +46,18 @@ class TestSSPStochasticModelContract(PlannerContract):
 class TestPSPlannerContract(PlannerContract):
     def make(self, model: Any, seed: int) -> Any:
         return PSPlanner(model, PSConfig(depth=5, knot_steps=1, samples=8), seed=seed)
+
+
+class TestRandomShootingExampleContract(PlannerContract):
+    """The README's example of a planner of your own obeys the same rules."""
+
+    def make(self, model: Any, seed: int) -> Any:
+        sys.path.insert(0, str(pathlib.Path(__file__).parents[1] / "scripts" / "examples"))
+        try:
+            import random_shooting
+        finally:
+            sys.path.pop(0)
+        return random_shooting.make(model, seed, horizon=5, tau_max=3)
 
 
 @pytest.mark.parametrize(

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from anytime_mcts import Box, PlannerStateError
+from anytime_mcts import Box, PlannerStateError, simulation_limit
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,10 +46,11 @@ class RandomShooting:
         self.reset(state)
 
     def improve(self, simulations: int | None = None, budget: Any = None) -> int:
+        if self.state is None:
+            raise PlannerStateError("no root yet: call reset(state) first")
+        limit = simulation_limit(simulations, budget)  # a ConfigError for a bad count
         done = 0
-        while (simulations is None or done < simulations) and not (
-            budget is not None and budget.exhausted(done)
-        ):
+        while done < limit and not (budget is not None and budget.exhausted(done)):
             first: tuple[Any, int] | None = None
             state, total, t = self.state, 0.0, 0
             while t < self.horizon:
