@@ -41,8 +41,6 @@ from ._search import (
 )
 from ._spaces import Box, Discrete
 
-_PROPOSALS = {"hoo": T.PROPOSAL_HOO, "uniform": T.PROPOSAL_UNIFORM, "untried": T.PROPOSAL_UNTRIED}
-
 
 class Budget(Protocol):
     """Says when an :meth:`SSPPlanner.improve` call must stop (a deadline, a count, ...)."""
@@ -141,7 +139,7 @@ class SSPPlanner:
         else:
             raise ConfigError(f"action_space must be a Box or Discrete, got {space!r}")
         self._space = space
-        self._params = pack_params(config, n_actions, a_lo, a_hi, child_cap)
+        self._params = T.pack_params(config, n_actions, a_lo, a_hi, child_cap)
         params = self._params
         self._noise = action_noise(model)
         params["action_noise"] = self._noise
@@ -656,35 +654,3 @@ def simulation_limit(simulations: Any, budget: Any) -> float:
     if simulations < 0:
         raise ConfigError(f"simulations is {simulations}; allowed: an integer >= 0")
     return int(simulations)
-
-
-def pack_params(
-    config: SSPConfig, n_actions: int, a_lo: float, a_hi: float, child_cap: int
-) -> np.void:
-    """The configuration as the kernels read it: a record of ``_tree.PARAMS`` (a view of a
-    one-element array, so writes to its fields stay; the noise, state widening, backup
-    and byte budget fields are the planner's to set)."""
-    params = np.zeros(1, T.PARAMS)
-    fields = {
-        "ucb_c": config.ucb_c,
-        "widen_k": config.widening_k,
-        "widen_alpha": config.widening_alpha,
-        "hoo_c": config.hoo_c,
-        "hoo_v1": config.hoo_v1,
-        "hoo_rho": config.hoo_rho,
-        "gamma": config.gamma,
-        "a_lo": a_lo,
-        "a_hi": a_hi,
-        "explore": config.rollout_explore,
-        "tau_min": config.tau_min,
-        "tau_max": config.tau_max,
-        "depth": config.depth,
-        "max_children": child_cap,
-        "proposal": _PROPOSALS[config.proposal],
-        "n_actions": n_actions,
-        "hold": config.rollout_hold,
-        "open_loop": int(config.open_loop),
-    }
-    for name, value in fields.items():
-        params[name] = value
-    return params[0]

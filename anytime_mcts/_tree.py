@@ -14,12 +14,15 @@ from __future__ import annotations
 import math
 import mmap
 from dataclasses import dataclass
-from typing import Any, NamedTuple, cast
+from typing import TYPE_CHECKING, Any, NamedTuple, cast
 
 import numba
 import numpy as np
 from numba.core import types
 from numba.experimental import structref
+
+if TYPE_CHECKING:
+    from ._config import SSPConfig
 
 NO_NODE = -1
 NO_CELL = -1
@@ -84,7 +87,7 @@ MF_PLAN_VALUE = 2  # return of the incumbent plan from the root (-inf: not yet m
 META_FLOAT_FIELDS = 3
 
 # The search's configuration as the kernels read it (``params``): one record with named
-# fields, made by ``_planner.pack_params``. Adding a parameter touches this list and that
+# fields, made by :func:`pack_params`. Adding a parameter touches this list and that
 # function.
 PARAMS = np.dtype(
     [
@@ -123,6 +126,41 @@ BACKUP_BELLMAN = 2.0
 PROPOSAL_HOO = 0
 PROPOSAL_UNIFORM = 1
 PROPOSAL_UNTRIED = 2
+
+
+_PROPOSALS = {"hoo": PROPOSAL_HOO, "uniform": PROPOSAL_UNIFORM, "untried": PROPOSAL_UNTRIED}
+
+
+def pack_params(
+    config: SSPConfig, n_actions: int, a_lo: float, a_hi: float, child_cap: int
+) -> np.void:
+    """The configuration as the kernels read it: a record of :data:`PARAMS` (a view of a
+    one-element array, so writes to its fields stay; the noise, state widening, backup
+    and byte budget fields are the planner's to set)."""
+    params = np.zeros(1, PARAMS)
+    fields = {
+        "ucb_c": config.ucb_c,
+        "widen_k": config.widening_k,
+        "widen_alpha": config.widening_alpha,
+        "hoo_c": config.hoo_c,
+        "hoo_v1": config.hoo_v1,
+        "hoo_rho": config.hoo_rho,
+        "gamma": config.gamma,
+        "a_lo": a_lo,
+        "a_hi": a_hi,
+        "explore": config.rollout_explore,
+        "tau_min": config.tau_min,
+        "tau_max": config.tau_max,
+        "depth": config.depth,
+        "max_children": child_cap,
+        "proposal": _PROPOSALS[config.proposal],
+        "n_actions": n_actions,
+        "hold": config.rollout_hold,
+        "open_loop": int(config.open_loop),
+    }
+    for name, value in fields.items():
+        params[name] = value
+    return params[0]
 
 
 class Arrays(NamedTuple):

@@ -10,8 +10,8 @@ import pytest
 from anytime_mcts import Discrete, SSPConfig, SSPPlanner
 from anytime_mcts import _tree as T
 from anytime_mcts._hoo import hoo_root, propose, refresh
-from anytime_mcts._planner import pack_params
 from anytime_mcts._rng import new_rng
+from anytime_mcts._tree import pack_params
 
 
 def _run_hoo(f, n_pulls, *, tau=(1, 1), n_actions=0, a=(0.0, 1.0), seed=0):
