@@ -11,9 +11,9 @@ from ._errors import (
     PlannerStateError,
     TelemetryError,
 )
-from ._model import ActionNoise, CompiledModel, Model
+from ._model import ActionNoise, CompiledModel, Holding, Model, RawFrames, RollingOut, WithPolicy
 from ._planner import Budget, Cell, Decision, Edge, SSPPlanner, simulation_limit
-from ._plant import ModelSpec, Plant, StepResult
+from ._plant import EpisodeCapped, FrameSkipping, ModelSpec, Plant, StepResult, WithPythonModel
 from ._ps import PSConfig, PSDecision, PSPlanner
 from ._rng import normals, uniforms
 from ._spaces import ActionSpace, Box, Discrete
@@ -31,6 +31,9 @@ __all__ = [
     "Decision",
     "Discrete",
     "Edge",
+    "EpisodeCapped",
+    "FrameSkipping",
+    "Holding",
     "Model",
     "ModelError",
     "ModelSpec",
@@ -39,10 +42,14 @@ __all__ = [
     "PSPlanner",
     "PlannerStateError",
     "Plant",
+    "RawFrames",
+    "RollingOut",
     "SSPConfig",
     "SSPPlanner",
     "StepResult",
     "TelemetryError",
+    "WithPolicy",
+    "WithPythonModel",
     "normals",
     "preset",
     "simulation_limit",

@@ -34,7 +34,8 @@ class Model(Protocol):
       runs in Python: it has no ``step_kernel``.
 
     Two optional methods let a model whose states are costly to load and save (an emulator)
-    do many steps per load; the planner uses them when present:
+    do many steps per load; the planner uses them when present (:class:`Holding`,
+    :class:`RollingOut`):
 
     - ``hold(state, action, steps, gamma) -> (state, discounted reward, steps run,
       terminated)``: apply one action for ``steps`` base steps, stopping at termination.
@@ -42,10 +43,11 @@ class Model(Protocol):
       ``actions`` in turn, each for ``hold`` base steps, ``steps`` in all or until termination.
 
     A model that knows a good closed-loop policy (a balancing controller, say) may offer it
-    as the leaf evaluation: ``default_rollout(state, steps, gamma, actions) -> (discounted
-    return, steps run)`` runs it from ``state`` for up to ``steps`` base steps and writes the
-    action of each step into ``actions``. The Python driver's rollouts below the tree then
-    use it instead of uniform random actions (the incumbent plan records its actions).
+    as the leaf evaluation (:class:`WithPolicy`): ``default_rollout(state, steps, gamma,
+    actions) -> (discounted return, steps run)`` runs it from ``state`` for up to ``steps``
+    base steps and writes the action of each step into ``actions``. The Python driver's
+    rollouts below the tree then use it instead of uniform random actions (the incumbent
+    plan records its actions).
     """
 
     @property
@@ -71,6 +73,55 @@ class CompiledModel(Model, Protocol):
 
     @property
     def step_kernel(self) -> Any: ...
+
+
+# Optional capabilities of a model, declared (see :class:`Model`): the planner and the
+# runtime's prediction use each one a model has (``isinstance(model, Holding)``).
+
+
+@runtime_checkable
+class Holding(Protocol):
+    """A model that holds one action for many base steps per call (one load of an emulator's
+    state for all of them)."""
+
+    def hold(
+        self, state: Any, action: Any, steps: int, gamma: float
+    ) -> tuple[Any, float, int, bool]:
+        """(state, discounted reward, steps run, terminated), stopping at termination."""
+        ...
+
+
+@runtime_checkable
+class RollingOut(Protocol):
+    """A model that runs a rollout's actions in one call."""
+
+    def rollout(
+        self, state: Any, actions: Any, hold: int, steps: int, gamma: float
+    ) -> tuple[float, int]:
+        """Each action for ``hold`` base steps, ``steps`` in all or until termination:
+        (discounted return, steps run)."""
+        ...
+
+
+@runtime_checkable
+class WithPolicy(Protocol):
+    """A model that knows a good closed-loop policy, the leaf evaluation of the search."""
+
+    def default_rollout(
+        self, state: Any, steps: int, gamma: float, actions: np.ndarray
+    ) -> tuple[float, int]:
+        """The policy from ``state`` for up to ``steps`` base steps, its actions written into
+        ``actions``: (discounted return, steps run)."""
+        ...
+
+
+@runtime_checkable
+class RawFrames(Protocol):
+    """An emulated model with a bare-emulator reference rate for the benchmarks."""
+
+    def raw_frames(self, frames: int, seed: int = 0) -> int:
+        """Run ``frames`` bare frames or physics steps; returns the number run."""
+        ...
 
 
 def same_state(a: Any, b: Any, tolerance: float = 0.0) -> bool:
@@ -100,7 +151,7 @@ class ActionNoise:
             raise ConfigError(f"action_noise is {std!r}; allowed: a finite number > 0")
         if not isinstance(model.action_space, Box):
             raise ConfigError(f"action_noise needs box actions; the model has {model.action_space}")
-        if hasattr(model, "hold") or hasattr(model, "rollout"):
+        if isinstance(model, Holding | RollingOut):
             raise ConfigError(
                 "action_noise cannot reach a model that steps many base steps per call "
                 "(it has hold/rollout)"
@@ -166,10 +217,8 @@ def hold(
     """``model`` holding ``action`` for ``steps`` base steps, with its own ``hold`` where it
     has one (one load and one save of an emulator's state): (state, discounted reward,
     steps run, terminated)."""
-    own = getattr(model, "hold", None)
-    if own is not None:
-        result: tuple[Any, float, int, bool] = own(state, action, steps, gamma)
-        return result
+    if isinstance(model, Holding):
+        return model.hold(state, action, steps, gamma)
     return run_hold(model.step, state, action, steps, gamma)
 
 

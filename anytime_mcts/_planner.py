@@ -14,7 +14,10 @@ from ._config import SSPConfig
 from ._errors import ConfigError, ModelError, PlannerStateError
 from ._model import (
     CompiledModel,
+    Holding,
     Model,
+    RollingOut,
+    WithPolicy,
     action_noise,
     draws_noise,
     run_hold,
@@ -459,20 +462,17 @@ class SSPPlanner:
         elif noise:
             step = lambda state, action: model.step(state, noisy(action, rng, noise))  # noqa: E731
         self._search_step = step
-        hold = getattr(model, "hold", None)
-        if hold is None:
-            hold = functools.partial(run_hold, step)
-        elif self._draws:
-            hold = functools.partial(hold, rng=rng)
-        self._search_hold = hold
-        rollout = getattr(model, "rollout", None)
-        if rollout is not None and self._draws:
-            rollout = functools.partial(rollout, rng=rng)
-        self._model_rollout = rollout
-        default = getattr(model, "default_rollout", None)
-        if default is not None and self._draws:
-            default = functools.partial(default, rng=rng)
-        self._default_rollout = default
+
+        def own(method: Any) -> Any:  # the model's own method, with the stream if it draws
+            return functools.partial(method, rng=rng) if self._draws else method
+
+        self._search_hold = (
+            own(model.hold) if isinstance(model, Holding) else functools.partial(run_hold, step)
+        )
+        self._model_rollout = own(model.rollout) if isinstance(model, RollingOut) else None
+        self._default_rollout = (
+            own(model.default_rollout) if isinstance(model, WithPolicy) else None
+        )
 
     def _simulate_python(self, tree: T.Tree, n: int) -> None:
         hold, default = self._search_hold, self._default_rollout

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
 from ._errors import ConfigError
 from ._model import ActionNoise, Model
@@ -99,3 +99,38 @@ class Plant(Protocol):
         ...
 
     def close(self) -> None: ...
+
+
+# Optional capabilities of a plant, declared: the benchmarks and sweeps use them where a
+# plant has them (``isinstance(plant, FrameSkipping)``), and a plant of your own needs none.
+
+
+@runtime_checkable
+class FrameSkipping(Protocol):
+    """A plant whose base step is several emulator frames or physics steps."""
+
+    @property
+    def frame_skip(self) -> int:
+        """Frames (ALE) or physics steps (MuJoCo) per base step."""
+        ...
+
+
+@runtime_checkable
+class EpisodeCapped(Protocol):
+    """A plant whose episodes end after a known number of base steps."""
+
+    @property
+    def max_steps(self) -> int:
+        """The episode cap (base steps)."""
+        ...
+
+
+@runtime_checkable
+class WithPythonModel(Protocol):
+    """A plant that also has a plain-Python model beside its compiled one (so that the
+    benchmarks can compare the planner's two drivers on one plant)."""
+
+    @property
+    def python_model_spec(self) -> ModelSpec | None:
+        """Builds the plain-Python model; None where there is none."""
+        ...

@@ -100,6 +100,18 @@ def test_bench_planner_smoke(capsys):
     assert out["config"]["depth"] == 50 and out["config"]["tau_max"] == 10
 
 
+def test_bench_planner_measures_an_emulated_plants_frames_against_the_bare_emulator(capsys):
+    """A model with raw_frames (MuJoCo's, ALE's) is measured against its bare rate, and the
+    plant's frame skip sets the decision budget (20 simulations, not 2,000)."""
+    out = _run_json(
+        capsys, "bench", "planner", "--plant", "InvertedPendulum-v5", "--seconds", "0.3",
+        "--json",
+    )  # fmt: skip
+    assert out["frames_per_s"] > 0 and out["raw_frames_per_s"] > 0
+    assert 0.0 < out["frames_ratio"] < 2.0
+    assert out["sims_per_decision"] == 20
+
+
 def test_bench_planner_python_driver(capsys):
     out = _run_json(
         capsys,

@@ -8,8 +8,9 @@ from typing import Any, Literal, cast
 from clocks import RealClock
 
 from .._config import SSPConfig
-from .._model import CompiledModel, Model
+from .._model import CompiledModel, Model, RawFrames
 from .._planner import SSPPlanner
+from .._plant import FrameSkipping, WithPythonModel
 from ..runtime import Plant, ci95, planner_spec, run_episode_inline
 from .compose import planner_config
 
@@ -35,20 +36,20 @@ def bench_planner(
     a segment of bare ``ale.act`` frames of the same length, and ``frames_ratio`` is the
     median ratio of the planner's frame rate to the bare rate over those pairs.
     """
-    frame_skip = int(getattr(plant, "frame_skip", 1))
+    frame_skip = plant.frame_skip if isinstance(plant, FrameSkipping) else 1
     if sims_per_decision is None:
         sims_per_decision = 20 if frame_skip > 1 else 2000
     clock = RealClock()
     model: Model = plant.model_spec.build()
     if driver == "python":
-        spec = getattr(plant, "python_model_spec", None)
+        spec = plant.python_model_spec if isinstance(plant, WithPythonModel) else None
         model = spec.build() if spec is not None else _PythonOnly(model)
     planner = SSPPlanner(model, config, seed=seed)
     planner.reset(plant.reset(seed))
     t0 = clock.now()
     planner.improve(1)
     warmup = clock.now() - t0
-    raw_frames = getattr(model, "raw_frames", None)
+    raw_frames = model.raw_frames if isinstance(model, RawFrames) else None
     rates, step_rates, raw_rates, ratios = [], [], [], []
     sims_total, steps_total, busy = 0, 0, 0.0
     start = clock.now()

@@ -24,6 +24,7 @@ from typing import Any
 from clocks import RealClock
 
 from .._errors import ConfigError
+from .._plant import EpisodeCapped
 from ..runtime import Interrupted, ci95, planner_spec, run_episode_inline, stop_on_signals
 from .compose import planner_config
 
@@ -276,7 +277,7 @@ def run_cell(cell: SweepCell, progress: Any = None) -> dict[str, Any]:
 
     plant = plants.make(cell.env, **cell.plant_options)
     cfg = cell_config(plant, cell)
-    total = cell.max_steps or getattr(plant, "max_steps", None) or 1000
+    total = cell.max_steps or (plant.max_steps if isinstance(plant, EpisodeCapped) else 1000)
 
     def on_step(step: int, action: Any, reward: float) -> None:
         if progress is not None and step % 20 == 0:
