@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -11,36 +10,18 @@ import numpy as np
 
 from . import _tree as T
 from ._config import SSPConfig
+from ._drivers import CompiledDriver, PythonDriver
 from ._errors import ConfigError, ModelError, PlannerStateError
 from ._model import (
     CompiledModel,
-    Holding,
     Model,
-    RollingOut,
-    WithPolicy,
     action_noise,
     draws_noise,
-    run_hold,
-    run_rollout,
     same_state,
 )
 from ._rng import new_rng
 from ._search import (
-    BAD_NONE,
-    BAD_ROLLOUT,
-    BAD_TRANSITION,
-    backup,
-    compiled_entry,
-    descend,
-    hold_steps,
     mean_return,
-    noisy,
-    offer_plan,
-    record_transition,
-    rollout_actions,
-    rollout_steps,
-    simulate_compiled,
-    stored_rewards,
 )
 from ._spaces import Box, Discrete
 
@@ -159,10 +140,8 @@ class SSPPlanner:
             "max": T.BACKUP_MAX,
             "bellman": T.BACKUP_BELLMAN,
         }[backup]
-        self._kernel: Any = None
         self._state_dim: int | None = None
         if isinstance(model, CompiledModel):
-            self._kernel = model.step_kernel
             self._state_dim = int(model.state_dim)
         # Nodes and cells share the byte budget as the search needs them (has_room): each
         # array is reserved for the whole budget, and only the rows written take memory.
@@ -174,15 +153,21 @@ class SSPPlanner:
         params["node_bytes"], params["cell_bytes"], params["max_bytes"] = per_node, per_cell, budget
         self._no_room_at_root = 0  # the tree's M_NO_ROOM when the root was last set
         self._rng = new_rng(seed)
-        self._checks_left = 64  # expansions whose input state is checked for mutation
-        self._work = np.zeros(self._state_dim or 1)
         self._tree: T.Tree | None = None
         self._sims_since_root = 0
-        # Simulations per kernel call: compiled ones are microseconds, Python ones may be
+        self._driver: CompiledDriver | PythonDriver
+        if isinstance(model, CompiledModel):
+            self._driver = CompiledDriver(
+                model.step_kernel, params, self._rng, int(model.state_dim), self._action_out
+            )
+        else:
+            self._driver = PythonDriver(
+                model, config, params, self._rng, self._noise, self._draws,
+                isinstance(space, Discrete), self._action_out,
+            )  # fmt: skip
+        # Simulations per driver call: compiled ones are microseconds, Python ones may be
         # milliseconds (an emulator), and a budget is checked between calls.
-        self._chunk = 64 if self._kernel is not None else 1
-        self._entry: Any = None  # simulate_compiled's compiled entry for this tree's types
-        self._bind_python_driver()
+        self._chunk = 64 if isinstance(self._driver, CompiledDriver) else 1
 
     # -- the anytime API -------------------------------------------------------------------
 
@@ -224,10 +209,7 @@ class SSPPlanner:
             if budget is not None and budget.exhausted(done):
                 break
             n = int(min(self._chunk, limit - done))
-            if self._kernel is not None:
-                self._simulate_compiled(tree, n)
-            else:
-                self._simulate_python(tree, n)
+            self._driver.simulate(tree, n)
             done += n
         T.map_rows_in_use(tree)
         self._sims_since_root += done
@@ -426,213 +408,6 @@ class SSPPlanner:
         raise PlannerStateError(
             f"no root edge (action={decision.action!r}, tau={decision.tau}) to advance along"
         )
-
-    def _simulate_compiled(self, tree: T.Tree, n: int) -> None:
-        args = (
-            tree.ref, self._params, self._kernel, n, self._rng, tree.states, self._work
-        )  # fmt: skip
-        if self._entry is None:  # the tree's arrays keep their types when they grow
-            self._entry = compiled_entry(simulate_compiled, args)
-        bad, node = self._entry(*args)
-        if bad != BAD_NONE:
-            new = bad == BAD_TRANSITION or bad == BAD_ROLLOUT + 1
-            what = "an edge" if bad == BAD_TRANSITION else "a rollout"
-            self._model_failed(tree, int(node), new, f"{what} gave a non-finite reward or state")
-
-    def _model_failed(self, tree: T.Tree, node: int, new: bool, what: str) -> None:
-        """Undo the simulation's new node (if ``new``) and raise a ModelError naming the
-        state and action the model was given; the tree is as before the simulation."""
-        ni = tree.node_i
-        parent = int(ni[node, T.N_PARENT])
-        state = tree.states[parent] if new else tree.states[node]
-        action = self._action_out(tree.node_f[node, T.N_ACTION])
-        if new:
-            _remove_node(tree, node)
-        given = f" with action {action!r}" if new else ""
-        raise ModelError(f"the model failed: {what} from state {_show(state)}{given}")
-
-    def _bind_python_driver(self) -> None:
-        """The model's step, hold and rollouts as the Python driver calls them, looked up
-        once: with the random stream for a model that draws its own noise, with the
-        planner's action noise for one that has it."""
-        model, rng, noise = self.model, self._rng, self._noise
-        step: Any = model.step  # a model that draws its own noise takes rng=
-        if self._draws:
-            step = functools.partial(step, rng=rng)
-        elif noise:
-            step = lambda state, action: model.step(state, noisy(action, rng, noise))  # noqa: E731
-        self._search_step = step
-
-        def own(method: Any) -> Any:  # the model's own method, with the stream if it draws
-            return functools.partial(method, rng=rng) if self._draws else method
-
-        self._search_hold = (
-            own(model.hold) if isinstance(model, Holding) else functools.partial(run_hold, step)
-        )
-        self._model_rollout = own(model.rollout) if isinstance(model, RollingOut) else None
-        self._default_rollout = (
-            own(model.default_rollout) if isinstance(model, WithPolicy) else None
-        )
-
-    def _simulate_python(self, tree: T.Tree, n: int) -> None:
-        hold, default = self._search_hold, self._default_rollout
-        arrays, params, rng = tree.ref, self._params, self._rng
-        for _ in range(n):
-            length, expanded = descend(arrays, params, rng)
-            if self.config.open_loop:
-                length, state, done = self._resimulate(tree, length, expanded, hold)
-            else:
-                leaf = int(tree.path[length - 1])
-                if expanded:
-                    state = tree.states[int(tree.path[length - 2])]
-                    a = self._action_out(tree.node_f[leaf, T.N_ACTION])
-                    k = int(hold_steps(arrays, params, leaf))
-                    state, r, ran, terminal = self._checked_hold(tree, leaf, hold, state, a, k)
-                    tree.states[leaf] = state
-                    record_transition(arrays, leaf, r, ran, terminal)
-                    tree.meta_i[T.M_STEPS] += ran
-                stored_rewards(arrays, length)
-                if self._stochastic:
-                    self._fresh_rewards(tree, length - 1 if expanded else length, hold)
-                state, done = tree.states[leaf], bool(tree.node_i[leaf, T.N_TERMINAL])
-            leaf = int(tree.path[length - 1])
-            t0 = int(tree.node_i[leaf, T.N_TIME] - tree.node_i[tree.root, T.N_TIME])
-            left = 0 if done else int(rollout_steps(arrays, params, leaf))
-            value, ran = 0.0, 0
-            if left > 0:
-                if default is None:
-                    rollout_actions(arrays, params, rng, t0, left)
-                try:
-                    if default is not None:  # the model's policy, its actions into the trace
-                        value, ran = default(state, left, self.config.gamma, tree.trace[t0:])
-                    else:
-                        value, ran = self._rollout_python(state, tree.trace[t0 : t0 + left])
-                except Exception as err:
-                    self._model_failed(tree, leaf, expanded, f"a rollout raised {_err(err)}")
-                if not math.isfinite(value):
-                    self._model_failed(tree, leaf, expanded, f"a rollout returned {value!r}")
-                tree.meta_i[T.M_STEPS] += ran
-            g = backup(arrays, params, length, value)
-            offer_plan(arrays, length, g, t0 + ran)
-
-    def _resimulate(
-        self, tree: T.Tree, length: int, expanded: bool, hold: Any
-    ) -> tuple[int, Any, bool]:
-        """Open loop: run the path's edges from the root state, the new edge included,
-        keeping each node's newest state. Returns (length simulated, state, terminated)."""
-        ni, nf, path = tree.node_i, tree.node_f, tree.path
-        state = tree.states[tree.root]
-        for k in range(1, length):
-            node = int(path[k])
-            new = expanded and k == length - 1
-            steps = int(hold_steps(tree.ref, self._params, node) if new else ni[node, T.N_STEPPED])
-            action = self._action_out(nf[node, T.N_ACTION])
-            if new:
-                state, r, ran, done = self._checked_hold(tree, node, hold, state, action, steps)
-            else:
-                state, r, ran, done = hold(state, action, steps, self.config.gamma)
-            if new:
-                record_transition(tree.ref, node, r, ran, done)
-            tree.path_r[k], tree.path_n[k] = r, ran
-            tree.states[node] = state
-            tree.meta_i[T.M_STEPS] += ran
-            if done:
-                return k + 1, state, True
-        return length, state, False
-
-    def _checked_hold(
-        self, tree: T.Tree, node: int, hold: Any, state: Any, action: Any, steps: int
-    ) -> tuple[Any, float, int, bool]:
-        """The new edge's transition, with the model's contract checked: no exception, a
-        finite reward, a next state like the root's, the input state left alone (checked
-        on the first expansions, while the cost of a copy is noticed least)."""
-        before = None
-        if self._checks_left > 0 and isinstance(state, np.ndarray):
-            self._checks_left -= 1
-            before = state.copy()
-        try:
-            out = hold(state, action, steps, self.config.gamma)
-        except Exception as err:
-            self._model_failed(tree, node, True, f"its step raised {_err(err)}")
-        nxt, r = out[0], out[1]
-        if before is not None and not np.array_equal(before, state, equal_nan=True):
-            changed = _show(state)
-            state[...] = before  # the tree's own state: put it back
-            self._model_failed(
-                tree, node, True, f"its step changed the state it was given to {changed}"
-            )
-        if not (isinstance(r, int | float | np.floating | np.integer) and math.isfinite(r)):
-            self._model_failed(tree, node, True, f"its step returned reward {r!r}")
-        root = tree.states[tree.root]
-        if isinstance(nxt, np.ndarray):
-            bad = (isinstance(root, np.ndarray) and nxt.shape != root.shape) or (
-                nxt.dtype.kind == "f" and not np.all(np.isfinite(nxt))
-            )
-        else:  # a tuple of floats, say; other states are the model's own business
-            bad = isinstance(nxt, tuple) and any(
-                isinstance(x, float) and not math.isfinite(x) for x in nxt
-            )
-        if bad:
-            self._model_failed(tree, node, True, f"its step returned state {_show(nxt)}")
-        return out
-
-    def _fresh_rewards(self, tree: T.Tree, last: int, hold: Any) -> None:
-        """A stochastic model: the path's edges sampled anew from their parents' states for
-        this simulation's rewards (as the compiled driver's ``_fresh_rewards``)."""
-        ni, nf = tree.node_i, tree.node_f
-        for k in range(1, last):
-            node = int(tree.path[k])
-            parent = tree.states[int(ni[node, T.N_PARENT])]
-            action = self._action_out(nf[node, T.N_ACTION])
-            _, r, ran, _ = hold(parent, action, int(ni[node, T.N_STEPPED]), self.config.gamma)
-            tree.path_r[k], tree.path_n[k] = r, ran
-            tree.meta_i[T.M_STEPS] += ran
-
-    def _rollout_python(self, state: Any, actions: np.ndarray) -> tuple[float, int]:
-        """Apply ``actions`` (one per base step) with the model's Python step; (discounted
-        return, steps run)."""
-        gamma = self.config.gamma
-        if isinstance(self._space, Discrete):
-            actions = actions.astype(np.int64)
-        if self._model_rollout is not None:
-            result: tuple[float, int] = self._model_rollout(state, actions, 1, len(actions), gamma)
-            return result
-        return run_rollout(self._search_step, state, actions.tolist(), gamma)
-
-
-def _show(state: Any) -> str:
-    """A state for an error message, cut to a line."""
-    text = repr(state.tolist() if isinstance(state, np.ndarray) else state)
-    return text if len(text) <= 120 else text[:117] + "..."
-
-
-def _err(err: BaseException) -> str:
-    return f"{type(err).__name__}: {err}"
-
-
-def _remove_node(tree: T.Tree, node: int) -> None:
-    """Take a node added by the current simulation out of the tree again (its row stays
-    allocated, marked pruned, and goes at the next compaction)."""
-    ni = tree.node_i
-    parent, primary = int(ni[node, T.N_PARENT]), int(ni[node, T.N_PRIMARY])
-    if primary != node:  # a sampled outcome, chained right after its primary
-        ni[primary, T.N_NEXT_OUTCOME] = ni[node, T.N_NEXT_OUTCOME]
-        ni[primary, T.N_OUTCOMES] -= 1
-    else:
-        n = int(ni[parent, T.N_CHILDREN])
-        kids = tree.kids[parent]
-        k = int(np.flatnonzero(kids[:n] == node)[0])
-        kids[k] = kids[n - 1]
-        kids[n - 1] = T.NO_NODE
-        ni[parent, T.N_CHILDREN] = n - 1
-        cell = int(ni[node, T.N_HOO_CELL])
-        if cell != T.NO_CELL:  # the cell keeps its pull, valued as the worst seen so far
-            lo = tree.meta_f[T.MF_Q_MIN]
-            tree.cell_i[cell, T.C_EDGE] = T.NO_NODE
-            tree.cell_f[cell, T.C_X_RAW] = lo if math.isfinite(lo) else 0.0
-    ni[node, T.N_PRUNED] = 1
-    if isinstance(tree.states, list):
-        tree.states[node] = None
 
 
 def _copy(state: Any) -> Any:

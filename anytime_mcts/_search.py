@@ -11,11 +11,10 @@ A stochastic model (``action_noise`` > 0) adds state widening (:func:`widen_stat
 rewards for every path edge (:func:`_fresh_rewards`) and Bellman backups; see
 ``SSPConfig.backup`` and ``SSPConfig.state_widening_k``.
 
-The same kernels serve two drivers: :func:`simulate_compiled` runs whole simulations in
-compiled code for models that provide a numba step kernel, and the planner's Python driver
-calls :func:`descend` and :func:`backup` around a plain-Python model. Every kernel takes
-the tree's arrays as one record, ``tree`` (:class:`~._tree.ArraysRef`), and the configuration
-as another, ``params`` (a record of :data:`~._tree.PARAMS`): ``descend(tree, params, rng)``.
+The same kernels serve the two simulation drivers of :mod:`._drivers` (whole simulations
+compiled, or around a plain-Python model). Every kernel takes the tree's arrays as one
+record, ``tree`` (:class:`~._tree.ArraysRef`), and the configuration as another,
+``params`` (a record of :data:`~._tree.PARAMS`): ``descend(tree, params, rng)``.
 """
 
 import math
@@ -35,7 +34,6 @@ from ._tree import (
     M_NODES,
     M_PLAN_LEN,
     M_ROOT,
-    M_STEPS,
     MF_PLAN_VALUE,
     MF_Q_MAX,
     MF_Q_MIN,
@@ -443,45 +441,6 @@ def run_actions(step, state, actions, gamma):
     return total, actions.shape[0], False
 
 
-@numba.njit(nogil=True)
-def _resimulate(tree, params, step, length, expanded, states, work, gamma, rng, noise):
-    """Open loop: run the path's edges from the root state into ``work``, the new edge
-    included, keeping each node's newest state. Returns (length simulated, terminated)."""
-    work[:] = states[tree.path[0], :]
-    for k in range(1, length):
-        node = tree.path[k]
-        new = expanded and k == length - 1
-        steps = hold_steps(tree, params, node) if new else tree.node_i[node, N_STEPPED]
-        r, ran, done = _hold(step, work, tree.node_f[node, N_ACTION], steps, gamma, rng, noise)
-        if new:
-            record_transition(tree, node, r, ran, done)
-        tree.path_r[k] = r
-        tree.path_n[k] = ran
-        states[node, :] = work
-        tree.meta_i[M_STEPS] += ran
-        if done:
-            return k + 1, True
-    return length, False
-
-
-@numba.njit(nogil=True)
-def _fresh_rewards(tree, step, length, expanded, states, work, gamma, rng, noise):
-    """A stochastic model: every edge of the path is sampled anew from its parent's state for
-    this simulation's reward, so an edge's value averages fresh noise instead of the few
-    outcomes that state widening keeps (the continuation still comes from the outcome's
-    subtree). The new edge's reward was just sampled."""
-    last = length - 1 if expanded else length
-    for k in range(1, last):
-        node = tree.path[k]
-        work[:] = states[tree.node_i[node, N_PARENT], :]
-        r, ran, _ = _hold(
-            step, work, tree.node_f[node, N_ACTION], tree.node_i[node, N_STEPPED], gamma, rng, noise
-        )
-        tree.path_r[k] = r
-        tree.path_n[k] = ran
-        tree.meta_i[M_STEPS] += ran
-
-
 def compiled_entry(kernel, args):
     """The compiled function that ``kernel(*args)`` dispatches to, to call directly.
 
@@ -492,71 +451,3 @@ def compiled_entry(kernel, args):
     and layout).
     """
     return kernel.compile(tuple(kernel.typeof_pyval(a) for a in args))
-
-
-BAD_NONE = 0
-BAD_TRANSITION = 1  # the new edge's reward or state is not finite (the node is new)
-BAD_ROLLOUT = 2  # the rollout's return or end state is not finite (+1: the leaf is new)
-
-
-@numba.njit(cache=True, nogil=True)
-def finite(reward, state):
-    """A reward and a state vector without NaN or infinity."""
-    if not math.isfinite(reward):
-        return False
-    for x in state:  # noqa: SIM110 (a compiled loop; all() over a generator is not)
-        if not math.isfinite(x):
-            return False
-    return True
-
-
-@numba.njit(nogil=True)
-def simulate_compiled(tree, params, step, n, rng, states, work):
-    """Run ``n`` simulations with a compiled model step ``step(state, action, out)``.
-
-    Returns (BAD_NONE, 0) when all ran; else the simulation stopped before its backup
-    because the model returned a non-finite reward or state: (BAD_TRANSITION, new node)
-    for the new edge, (BAD_ROLLOUT, leaf) for the rollout below the leaf.
-    """
-    gamma = params.gamma
-    noise = params.action_noise
-    for _ in range(n):
-        length, expanded = descend(tree, params, rng)
-        if params.open_loop == 1:
-            length, done = _resimulate(
-                tree, params, step, length, expanded, states, work, gamma, rng, noise
-            )
-            if not finite(tree.path_r[length - 1], work):
-                return BAD_TRANSITION if expanded else BAD_ROLLOUT, tree.path[length - 1]
-        else:
-            leaf = tree.path[length - 1]
-            if expanded:
-                parent = tree.path[length - 2]
-                states[leaf, :] = states[parent, :]
-                k = hold_steps(tree, params, leaf)
-                a = tree.node_f[leaf, N_ACTION]
-                r, ran, done = _hold(step, states[leaf], a, k, gamma, rng, noise)
-                tree.meta_i[M_STEPS] += ran
-                if not finite(r, states[leaf]):
-                    return BAD_TRANSITION, leaf
-                record_transition(tree, leaf, r, ran, done)
-            stored_rewards(tree, length)
-            if noise > 0.0:
-                _fresh_rewards(tree, step, length, expanded, states, work, gamma, rng, noise)
-            work[:] = states[leaf, :]
-            done = tree.node_i[leaf, N_TERMINAL] == 1
-        leaf = tree.path[length - 1]
-        value = 0.0
-        t0 = tree.node_i[leaf, N_TIME] - tree.node_i[tree.path[0], N_TIME]
-        left = 0 if done else rollout_steps(tree, params, leaf)
-        ran = 0
-        if left > 0:
-            rollout_actions(tree, params, rng, t0, left)
-            actions = noisy_actions(tree.trace[t0 : t0 + left], rng, noise)
-            value, ran, _ = run_actions(step, work, actions, gamma)
-            tree.meta_i[M_STEPS] += ran
-            if not finite(value, work):
-                return BAD_ROLLOUT + expanded, leaf
-        g = backup(tree, params, length, value)
-        offer_plan(tree, length, g, t0 + ran)
-    return BAD_NONE, 0
