@@ -328,14 +328,15 @@ def init_node(tree, node, parent, action, tau, time):
 def hoo_cells(tree, root, out, size):
     """Append the cells of the HOO tree under ``root`` to ``out[size:]``, parents before
     children (breadth first); returns the new size."""
+    cell_i = tree.cell_i  # a local: see _move
     k = size
     out[size] = root
     size += 1
     while k < size:
         c = out[k]
         k += 1
-        first = tree.cell_i[c, C_FIRST_CHILD]
-        for j in range(tree.cell_i[c, C_NUM_CHILDREN]):
+        first = cell_i[c, C_FIRST_CHILD]
+        for j in range(cell_i[c, C_NUM_CHILDREN]):
             out[size] = first + j
             size += 1
     return size
@@ -371,24 +372,25 @@ def _kept(tree, root, num_nodes, num_cells):
     array's first touch of each page would cost more than the walk) filled for the kept ids
     only. The walk visits only what is kept (live children, their sampled outcomes, each
     kept node's HOO tree)."""
+    node_i, kids = tree.node_i, tree.kids  # locals: see _move
     order = tree.node_map  # the walk's queue first, the map once the ids are sorted
     order[0] = root
     size, k = 1, 0
     while k < size:
         node = order[k]
         k += 1
-        for j in range(tree.node_i[node, N_CHILDREN]):
-            outcome = tree.kids[node, j]
+        for j in range(node_i[node, N_CHILDREN]):
+            outcome = kids[node, j]
             while outcome != NO_NODE:
                 order[size] = outcome
                 size += 1
-                outcome = tree.node_i[outcome, N_NEXT_OUTCOME]
+                outcome = node_i[outcome, N_NEXT_OUTCOME]
     nodes = _sorted_ids(order[:size], num_nodes)
     cells = tree.cell_map
     n_cells = 0
     for node in nodes:
-        if tree.node_i[node, N_HOO_ROOT] != NO_CELL:
-            n_cells = hoo_cells(tree, tree.node_i[node, N_HOO_ROOT], cells, n_cells)
+        if node_i[node, N_HOO_ROOT] != NO_CELL:
+            n_cells = hoo_cells(tree, node_i[node, N_HOO_ROOT], cells, n_cells)
     cells = _sorted_ids(cells[:n_cells], num_cells)
     # Only kept ids are ever looked up (a kept node's parent, primary, outcomes, children,
     # cells and its cells' edges are kept too; the new root's parent fields are reset), so
@@ -403,36 +405,41 @@ def _move(tree, states, move_states, nodes, cells):
     """Move the kept rows to the front with their ids renumbered (new ids never exceed old
     ones, so the rows move in place in increasing order); ``states`` too if
     ``move_states`` (a 2-D array; the planner's Python driver keeps a list)."""
+    # Locals, not tree.X: a store through an array could alias the record's fields for
+    # the compiler, which would then reload every array's pointer and strides after it.
+    node_i, node_f, kids = tree.node_i, tree.node_f, tree.kids
+    cell_i, cell_f = tree.cell_i, tree.cell_f
+    node_map, cell_map = tree.node_map, tree.cell_map
     for new in range(nodes.shape[0]):
         old = nodes[new]
-        for f in range(tree.node_i.shape[1]):
-            tree.node_i[new, f] = tree.node_i[old, f]
-        for f in range(tree.node_f.shape[1]):
-            tree.node_f[new, f] = tree.node_f[old, f]
+        for f in range(node_i.shape[1]):
+            node_i[new, f] = node_i[old, f]
+        for f in range(node_f.shape[1]):
+            node_f[new, f] = node_f[old, f]
         for f in (N_PARENT, N_PRIMARY, N_NEXT_OUTCOME):
-            if tree.node_i[new, f] >= 0:
-                tree.node_i[new, f] = tree.node_map[tree.node_i[new, f]]
+            if node_i[new, f] >= 0:
+                node_i[new, f] = node_map[node_i[new, f]]
         for f in (N_HOO_ROOT, N_HOO_CELL):
-            if tree.node_i[new, f] >= 0:
-                tree.node_i[new, f] = tree.cell_map[tree.node_i[new, f]]
-        live = tree.node_i[new, N_CHILDREN]
-        for j in range(tree.kids.shape[1]):
+            if node_i[new, f] >= 0:
+                node_i[new, f] = cell_map[node_i[new, f]]
+        live = node_i[new, N_CHILDREN]
+        for j in range(kids.shape[1]):
             # Slots past a node's live children hold stale ids (pruned, or from a reset).
-            tree.kids[new, j] = tree.node_map[tree.kids[old, j]] if j < live else NO_NODE
+            kids[new, j] = node_map[kids[old, j]] if j < live else NO_NODE
         if move_states:
             for f in range(states.shape[1]):
                 states[new, f] = states[old, f]
     for new in range(cells.shape[0]):
         old = cells[new]
-        for f in range(tree.cell_i.shape[1]):
-            tree.cell_i[new, f] = tree.cell_i[old, f]
-        for f in range(tree.cell_f.shape[1]):
-            tree.cell_f[new, f] = tree.cell_f[old, f]
-        if tree.cell_i[new, C_FIRST_CHILD] >= 0 and tree.cell_i[new, C_NUM_CHILDREN] > 0:
-            tree.cell_i[new, C_FIRST_CHILD] = tree.cell_map[tree.cell_i[new, C_FIRST_CHILD]]
-        if tree.cell_i[new, C_EDGE] >= 0:
-            tree.cell_i[new, C_EDGE] = tree.node_map[tree.cell_i[new, C_EDGE]]
-        tree.cell_i[new, C_OWNER] = tree.node_map[tree.cell_i[new, C_OWNER]]
+        for f in range(cell_i.shape[1]):
+            cell_i[new, f] = cell_i[old, f]
+        for f in range(cell_f.shape[1]):
+            cell_f[new, f] = cell_f[old, f]
+        if cell_i[new, C_FIRST_CHILD] >= 0 and cell_i[new, C_NUM_CHILDREN] > 0:
+            cell_i[new, C_FIRST_CHILD] = cell_map[cell_i[new, C_FIRST_CHILD]]
+        if cell_i[new, C_EDGE] >= 0:
+            cell_i[new, C_EDGE] = node_map[cell_i[new, C_EDGE]]
+        cell_i[new, C_OWNER] = node_map[cell_i[new, C_OWNER]]
 
 
 def compact(tree: Tree, new_root: int) -> None:
