@@ -156,14 +156,18 @@ class SSPPlanner:
         self._tree: T.Tree | None = None
         self._sims_since_root = 0
         self._driver: CompiledDriver | PythonDriver
+        # A plain function, not a bound method: the driver must not hold the planner, or the
+        # planner and its tree would wait for the cycle collector to be freed (mid-episode,
+        # tens of milliseconds of unmapping and collecting in a real-clock worker).
+        action_out = int if isinstance(space, Discrete) else float
         if isinstance(model, CompiledModel):
             self._driver = CompiledDriver(
-                model.step_kernel, params, self._rng, int(model.state_dim), self._action_out
+                model.step_kernel, params, self._rng, int(model.state_dim), action_out
             )
         else:
             self._driver = PythonDriver(
                 model, config, params, self._rng, self._noise, self._draws,
-                isinstance(space, Discrete), self._action_out,
+                isinstance(space, Discrete), action_out,
             )  # fmt: skip
         # Simulations per driver call: compiled ones are microseconds, Python ones may be
         # milliseconds (an emulator), and a budget is checked between calls.

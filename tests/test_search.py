@@ -486,3 +486,31 @@ def test_a_new_tree_is_kernel_zero_pages_and_touches_no_memory(peak_model):
         while isinstance(owner, np.ndarray | memoryview):
             owner = owner.base if isinstance(owner, np.ndarray) else owner.obj
         assert isinstance(owner, mmap.mmap), name
+
+
+@pytest.mark.parametrize("python_model", [False, True])
+def test_a_dropped_planner_is_freed_at_once_not_by_the_cycle_collector(peak_model, python_model):
+    """A planner whose last reference goes frees its tree then: a reference cycle (a driver
+    holding the planner) left it to the cycle collector, which freed it mid-episode in a
+    real-clock worker (a 94-183 ms stall)."""
+    import gc
+    import weakref
+
+    class PyPeak:
+        action_space = Box(-1.0, 1.0)
+
+        def step(self, s, a):
+            return s + 1, -((a - 0.3) ** 2), False
+
+    model = PyPeak() if python_model else peak_model
+    planner = SSPPlanner(model, SSPConfig(depth=5, tau_max=3), seed=0)
+    planner.reset(np.zeros(1))
+    planner.improve(50)
+    planner.advance(planner.decide())
+    gone = weakref.ref(planner)
+    gc.disable()
+    try:
+        del planner
+        assert gone() is None
+    finally:
+        gc.enable()

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import gc
 import math
 import os
 import signal
@@ -350,6 +351,12 @@ def worker_main(
         warm.improve(1)
         if warm.can_decide:  # compiles (or loads) the re-rooting kernels too
             warm.advance(warm.decide())
+        # numba's compiled kernels leave ~160k Python objects that live as long as the
+        # process. A full collection walked them all: 50-60 ms in one process, 150-180 ms
+        # in the worker beside the plant, one real-clock Pendulum episode in 20. Frozen,
+        # collections see only what the episodes make.
+        gc.collect()
+        gc.freeze()
         ready.set()
         worker.run()
     except (KeyboardInterrupt, SystemExit):
