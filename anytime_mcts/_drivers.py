@@ -221,37 +221,45 @@ class PythonDriver:
 
     def simulate(self, tree: T.Tree, n: int) -> None:
         hold, default = self._hold, self._default
-        arrays, params, rng = tree.ref, self._params, self._rng
+        ref, params, rng = tree.ref, self._params, self._rng
+        # The arrays once, not through Tree's attribute fallback at every use.
+        path, node_i, node_f, meta_i, trace = (
+            tree.path,
+            tree.node_i,
+            tree.node_f,
+            tree.meta_i,
+            tree.trace,
+        )
         for _ in range(n):
-            length, expanded = descend(arrays, params, rng)
+            length, expanded = descend(ref, params, rng)
             if self.config.open_loop:
                 length, state, done = self._resimulate(tree, length, expanded, hold)
             else:
-                leaf = int(tree.path[length - 1])
+                leaf = int(path[length - 1])
                 if expanded:
-                    state = tree.states[int(tree.path[length - 2])]
-                    a = self._action_out(tree.node_f[leaf, N_ACTION])
-                    k = int(hold_steps(arrays, params, leaf))
+                    state = tree.states[int(path[length - 2])]
+                    a = self._action_out(node_f[leaf, N_ACTION])
+                    k = int(hold_steps(ref, params, leaf))
                     state, r, ran, terminal = self._checked_hold(tree, leaf, hold, state, a, k)
                     tree.states[leaf] = state
-                    record_transition(arrays, leaf, r, ran, terminal)
-                    tree.meta_i[M_STEPS] += ran
-                stored_rewards(arrays, length)
+                    record_transition(ref, leaf, r, ran, terminal)
+                    meta_i[M_STEPS] += ran
+                stored_rewards(ref, length)
                 if self._stochastic:
                     self._fresh_rewards(tree, length - 1 if expanded else length, hold)
-                state, done = tree.states[leaf], bool(tree.node_i[leaf, N_TERMINAL])
-            leaf = int(tree.path[length - 1])
-            t0 = int(tree.node_i[leaf, N_TIME] - tree.node_i[tree.root, N_TIME])
-            left = 0 if done else int(rollout_steps(arrays, params, leaf))
+                state, done = tree.states[leaf], bool(node_i[leaf, N_TERMINAL])
+            leaf = int(path[length - 1])
+            t0 = int(node_i[leaf, N_TIME] - node_i[path[0], N_TIME])
+            left = 0 if done else int(rollout_steps(ref, params, leaf))
             value, ran = 0.0, 0
             if left > 0:
                 if default is None:
-                    rollout_actions(arrays, params, rng, t0, left)
+                    rollout_actions(ref, params, rng, t0, left)
                 try:
                     if default is not None:  # the model's policy, its actions into the trace
-                        value, ran = default(state, left, self.config.gamma, tree.trace[t0:])
+                        value, ran = default(state, left, self.config.gamma, trace[t0:])
                     else:
-                        value, ran = self._run_rollout(state, tree.trace[t0 : t0 + left])
+                        value, ran = self._run_rollout(state, trace[t0 : t0 + left])
                 except Exception as err:
                     model_failed(
                         tree, leaf, expanded, f"a rollout raised {_err(err)}", self._action_out
@@ -260,9 +268,9 @@ class PythonDriver:
                     model_failed(
                         tree, leaf, expanded, f"a rollout returned {value!r}", self._action_out
                     )
-                tree.meta_i[M_STEPS] += ran
-            g = backup(arrays, params, length, value)
-            offer_plan(arrays, length, g, t0 + ran)
+                meta_i[M_STEPS] += ran
+            g = backup(ref, params, length, value)
+            offer_plan(ref, length, g, t0 + ran)
 
     def _resimulate(
         self, tree: T.Tree, length: int, expanded: bool, hold: Any
