@@ -21,7 +21,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import IO, Any, Literal
 
 from clocks import RealClock, SimulatedClock
@@ -154,6 +154,34 @@ class RuntimeConfig:
             "miss_policy",
             "hold, noop, a function",
         )
+
+
+@dataclass(slots=True)
+class _Episode:
+    """What the plant loop knows in an episode: the edge in force and the counts so far."""
+
+    seed: int
+    action: float = math.nan
+    edge_id: int = 0  # the decision in force
+    edge_end: int = 0  # the tick at which its edge ends
+    edge_tau: int = 0
+    sims: int = 0
+    decisions: int = 0
+    misses: int = 0
+    corrections: int = 0
+    preemptions: int = 0
+    total: float = 0.0
+    stall: float = 0.0  # the worst stall a decision reported (ms)
+    takeover: bool = False  # a new worker is starting: it takes over once ready
+    taus: Counter[int] = field(default_factory=Counter)
+
+    def start(self, r: Reply, k: int) -> None:
+        """Decision ``r`` is in force from tick ``k``."""
+        self.action, self.edge_id, self.edge_tau, self.sims = r.action, r.decision_id, r.tau, r.sims
+        self.edge_end = k + r.tau
+        self.decisions += 1
+        self.taus[r.tau] += 1
+        self.stall = max(self.stall, r.stall_ms)
 
 
 class Runtime:
@@ -332,98 +360,81 @@ class Runtime:
         # Time of tick 0: the plant gives the first decision one period while it waits.
         self._publish(0, state, math.nan, False, 0, 0, clock.now() + self.period)
         self._control(CMD_RESET, seed, 0)
-        first = self._first_decision(0, seed)
-        taus: Counter[int] = Counter([first.tau])
-        action, edge_id, edge_end, edge_tau, sims = (
-            first.action,
-            first.decision_id,
-            first.tau,
-            first.tau,
-            first.sims,
-        )
-        decisions, misses, corrections, preemptions, total = 1, 0, 0, 0, 0.0
-        stall = first.stall_ms
+        ep = _Episode(seed)
+        ep.start(self._first_decision(0, seed), 0)
         t_start = clock.now()
         k = 0
-        takeover = False  # a new worker is starting: it takes over once ready
         next_yield = time.monotonic()
         while True:
             lateness = await clock.sleep_until(t_start + k * self.period)
             if real:
-                if not self.workers.alive():
-                    self.workers.replace(wait=False)
-                    takeover = True
-                if takeover and self.active is not None and self.active.ready.is_set():
-                    self._control(CMD_TAKEOVER, seed, k)
-                    self.telemetry.event(
-                        "takeover", worker=self.active.id, step=k, time=self.clock.now()
-                    )
-                    takeover = False
-                r = self._newest_decision(edge_id)
-                if r is not None:
-                    stall = max(stall, r.stall_ms)
-                # A decision starts at the end of the edge in force, or earlier when the
-                # worker cut the edge for it (it names the tick it is meant to start at).
-                if r is not None and (k == edge_end or r.start_step == k):
-                    preemptions += k < edge_end
-                    action, edge_id, edge_tau, sims = r.action, r.decision_id, r.tau, r.sims
-                    edge_end = k + r.tau
-                    decisions += 1
-                    taus[r.tau] += 1
-                    corrections = r.corrections
-                elif k == edge_end:
-                    misses += 1
-                    action = self._miss_action(action)
-                    edge_end = k + 1
-            result = plant.step(self._to_plant(action))
+                self._pick_up(ep, k)
+            result = plant.step(self._to_plant(ep.action))
             k += 1
-            total += result.reward
+            ep.total += result.reward
             done = result.terminated or result.truncated or k == self.config.max_steps
             state_after = plant.state()
             tick = t_start + k * self.period
-            self._publish(k, state_after, action, done, edge_id, edge_end, tick)
+            self._publish(k, state_after, ep.action, done, ep.edge_id, ep.edge_end, tick)
             row = StepRow(
-                self.episode_id,
-                tick,
-                k,
-                float(action),
-                edge_tau,
-                sims,
-                1000.0 * lateness,
-                result.reward,
-                misses,
-                corrections,
-                self.restarts,
-                preemptions,
-            )
+                self.episode_id, tick, k, float(ep.action), ep.edge_tau, ep.sims,
+                1000.0 * lateness, result.reward, ep.misses, ep.corrections, self.restarts,
+                ep.preemptions,
+            )  # fmt: skip
             self.telemetry.row(row)
             if self.on_step is not None:
                 self.on_step(row, state_after)
             if done:
                 return EpisodeResult(
-                    seed, total, k, decisions, dict(taus), corrections, misses,
-                    result.terminated, restarts=self.restarts, preemptions=preemptions,
-                    worst_stall_ms=stall if real else None,
+                    seed, ep.total, k, ep.decisions, dict(ep.taus), ep.corrections,
+                    ep.misses, result.terminated, restarts=self.restarts,
+                    preemptions=ep.preemptions, worst_stall_ms=ep.stall if real else None,
                 )  # fmt: skip
             if isinstance(clock, SimulatedClock):
-                r = self._wait_reply(k)
-                if r is None:  # the worker died: a new one starts from this state
-                    self.workers.replace()
-                    self._control(CMD_TAKEOVER, seed, k)
-                    r = self._first_decision(k, seed)
+                self._lockstep(ep, k)
                 clock.charge(self.config.sims_per_step)
-                corrections, preemptions = r.corrections, r.preemptions
-                if r.kind == REPLY_MISSED:
-                    misses += 1
-                    edge_end = k + 1
-                elif r.kind == REPLY_DECISION:
-                    action, edge_id, edge_tau, sims = r.action, r.decision_id, r.tau, r.sims
-                    edge_end = k + r.tau
-                    decisions += 1
-                    taus[r.tau] += 1
                 if time.monotonic() > next_yield:  # lockstep never sleeps: let signal
                     await asyncio.sleep(0)  # handlers run at least every 20 ms
                     next_yield = time.monotonic() + 0.02
+
+    def _pick_up(self, ep: _Episode, k: int) -> None:
+        """Real clock, tick ``k``: replace a lost worker, hand over to a ready one, and
+        start the newest decision if its edge begins now, or apply the miss policy."""
+        if not self.workers.alive():
+            self.workers.replace(wait=False)
+            ep.takeover = True
+        if ep.takeover and self.active is not None and self.active.ready.is_set():
+            self._control(CMD_TAKEOVER, ep.seed, k)
+            self.telemetry.event("takeover", worker=self.active.id, step=k, time=self.clock.now())
+            ep.takeover = False
+        r = self._newest_decision(ep.edge_id)
+        if r is not None:
+            ep.stall = max(ep.stall, r.stall_ms)
+        # A decision starts at the end of the edge in force, or earlier when the worker cut
+        # the edge for it (it names the tick it is meant to start at).
+        if r is not None and (k == ep.edge_end or r.start_step == k):
+            ep.preemptions += k < ep.edge_end
+            ep.start(r, k)
+            ep.corrections = r.corrections
+        elif k == ep.edge_end:
+            ep.misses += 1
+            ep.action = self._miss_action(ep.action)
+            ep.edge_end = k + 1
+
+    def _lockstep(self, ep: _Episode, k: int) -> None:
+        """Simulated clock, after tick ``k``: wait for the worker's answer (a decision, a
+        miss, or nothing new while the edge runs); a lost worker is replaced from here."""
+        r = self._wait_reply(k)
+        if r is None:  # the worker died: a new one starts from this state
+            self.workers.replace()
+            self._control(CMD_TAKEOVER, ep.seed, k)
+            r = self._first_decision(k, ep.seed)
+        ep.corrections, ep.preemptions = r.corrections, r.preemptions
+        if r.kind == REPLY_MISSED:
+            ep.misses += 1
+            ep.edge_end = k + 1
+        elif r.kind == REPLY_DECISION:
+            ep.start(r, k)
 
     def _first_decision(self, step: int, seed: int) -> Reply:
         """The plant waits for the decision that starts at ``step``."""
