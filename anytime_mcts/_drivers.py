@@ -26,6 +26,7 @@ from . import _tree as T
 from ._config import SSPConfig
 from ._errors import ModelError
 from ._model import Holding, Model, RollingOut, WithPolicy, run_hold, run_rollout
+from ._rng import normals
 from ._search import (
     _hold,
     backup,
@@ -41,9 +42,26 @@ from ._search import (
     run_actions,
     stored_rewards,
 )
+from ._spaces import Box
 from ._tree import M_STEPS, N_ACTION, N_PARENT, N_STEPPED, N_TERMINAL, N_TIME
 
-ActionOut = Callable[[float], float | int]  # a raw node action as the model takes it
+ActionOut = Callable[[np.ndarray], Any]  # a node's action fields as the model takes them
+
+
+def scalar_action(fields: np.ndarray) -> float:
+    """A scalar box action from a node's action fields."""
+    return float(fields[0])
+
+
+def index_action(fields: np.ndarray) -> int:
+    """A discrete action from a node's action fields."""
+    return int(fields[0])
+
+
+def vector_action(fields: np.ndarray) -> np.ndarray:
+    """A vector action from a node's action fields (a copy the tree will not change)."""
+    return fields.copy()
+
 
 # -- the compiled driver ---------------------------------------------------------------------
 
@@ -203,9 +221,17 @@ class PythonDriver:
             action_out,
         )
         self._checks_left = 64  # expansions whose input state is checked for mutation
+        space = model.action_space
+        self._dim = space.dim if isinstance(space, Box) else 1
+        self._vector = isinstance(space, Box) and not isinstance(space.low, float)
         step: Any = model.step  # a model that draws its own noise takes rng=
         if draws:
             step = functools.partial(step, rng=rng)
+        elif noise and self._vector:
+            dim = self._dim
+            step = lambda state, action: model.step(  # noqa: E731
+                state, action + noise * normals(rng, dim)
+            )
         elif noise:
             step = lambda state, action: model.step(state, noisy(action, rng, noise))  # noqa: E731
         self._step = step
@@ -223,13 +249,9 @@ class PythonDriver:
         hold, default = self._hold, self._default
         ref, params, rng = tree.ref, self._params, self._rng
         # The arrays once, not through Tree's attribute fallback at every use.
-        path, node_i, node_f, meta_i, trace = (
-            tree.path,
-            tree.node_i,
-            tree.node_f,
-            tree.meta_i,
-            tree.trace,
-        )
+        path, node_i, node_f, meta_i = tree.path, tree.node_i, tree.node_f, tree.meta_i
+        # The rollout's actions by base step: a float each, or a row of a vector action.
+        trace = tree.trace.reshape(-1, self._dim) if self._vector else tree.trace
         for _ in range(n):
             length, expanded = descend(ref, params, rng)
             if self.config.open_loop:
@@ -238,7 +260,7 @@ class PythonDriver:
                 leaf = int(path[length - 1])
                 if expanded:
                     state = tree.states[int(path[length - 2])]
-                    a = self._action_out(node_f[leaf, N_ACTION])
+                    a = self._action_out(node_f[leaf, N_ACTION:])
                     k = int(hold_steps(ref, params, leaf))
                     state, r, ran, terminal = self._checked_hold(tree, leaf, hold, state, a, k)
                     tree.states[leaf] = state
@@ -283,7 +305,7 @@ class PythonDriver:
             node = int(path[k])
             new = expanded and k == length - 1
             steps = int(hold_steps(tree.ref, self._params, node) if new else ni[node, N_STEPPED])
-            action = self._action_out(nf[node, N_ACTION])
+            action = self._action_out(nf[node, N_ACTION:])
             if new:
                 state, r, ran, done = self._checked_hold(tree, node, hold, state, action, steps)
             else:
@@ -341,7 +363,7 @@ class PythonDriver:
         for k in range(1, last):
             node = int(tree.path[k])
             parent = tree.states[int(ni[node, N_PARENT])]
-            action = self._action_out(nf[node, N_ACTION])
+            action = self._action_out(nf[node, N_ACTION:])
             _, r, ran, _ = hold(parent, action, int(ni[node, N_STEPPED]), self.config.gamma)
             tree.path_r[k], tree.path_n[k] = r, ran
             tree.meta_i[M_STEPS] += ran
@@ -355,7 +377,9 @@ class PythonDriver:
         if self._rollout is not None:
             result: tuple[float, int] = self._rollout(state, actions, 1, len(actions), gamma)
             return result
-        return run_rollout(self._step, state, actions.tolist(), gamma)
+        # Vector actions are rows of a copy; scalar ones Python floats or ints.
+        steps = list(actions.copy()) if self._vector else actions.tolist()
+        return run_rollout(self._step, state, steps, gamma)
 
 
 def model_failed(tree: T.Tree, node: int, new: bool, what: str, action_out: ActionOut) -> NoReturn:
@@ -364,7 +388,7 @@ def model_failed(tree: T.Tree, node: int, new: bool, what: str, action_out: Acti
     ni = tree.node_i
     parent = int(ni[node, N_PARENT])
     state = tree.states[parent] if new else tree.states[node]
-    action = action_out(tree.node_f[node, N_ACTION])
+    action = action_out(tree.node_f[node, N_ACTION:])
     if new:
         _remove_node(tree, node)
     given = f" with action {action!r}" if new else ""

@@ -1,7 +1,9 @@
 """HOO trees of the search nodes: lazy refresh of R-hat, U and B, and proposal of (a, tau).
 
-Box actions: a cell covers [a_lo, a_hi] x [tau_lo, tau_hi] and splits both at once into four
-children (two along a once tau is a single step). Discrete actions: the root has one child
+Box actions: a cell covers a box of actions times [tau_lo, tau_hi] and splits both at once
+into four children (two along a once tau is a single step), halving one component of the
+action: the component (depth mod action_dim), so that a vector action's cells shrink along
+every component in turn (the only one for a scalar action). Discrete actions: the root has one child
 per action, and each of those is a 1-D binary HOO over tau. A cell that holds a point is
 split when the next proposal passes through it.
 """
@@ -13,7 +15,6 @@ import numpy as np
 
 from ._rng import randint, uniform
 from ._tree import (
-    C_A_HI,
     C_A_LO,
     C_ACTION,
     C_B,
@@ -50,7 +51,10 @@ def normalize(tree, q):
 
 
 @numba.njit(cache=True, nogil=True)
-def _new_cell(tree, owner, depth, a_lo, a_hi, tau_lo, tau_hi, action):
+def _new_cell(tree, owner, depth, src, axis, upper, tau_lo, tau_hi, action):
+    """A new leaf cell over [tau_lo, tau_hi] whose action bounds are cell ``src``'s with
+    component ``axis`` halved (the upper half if ``upper``); ``src`` NO_CELL: the tree's
+    box, whole."""
     c = tree.meta_i[M_CELLS]
     tree.meta_i[M_CELLS] = c + 1
     tree.cell_i[c, :] = 0
@@ -61,8 +65,20 @@ def _new_cell(tree, owner, depth, a_lo, a_hi, tau_lo, tau_hi, action):
     tree.cell_i[c, C_TAU_HI] = tau_hi
     tree.cell_i[c, C_ACTION] = action
     tree.cell_i[c, C_OWNER] = owner
-    tree.cell_f[c, C_A_LO] = a_lo
-    tree.cell_f[c, C_A_HI] = a_hi
+    dim = tree.draw.shape[0]
+    for j in range(dim):
+        if src == NO_CELL:
+            lo, hi = tree.box[0, j], tree.box[1, j]
+        else:
+            lo, hi = tree.cell_f[src, C_A_LO + j], tree.cell_f[src, C_A_LO + dim + j]
+        if j == axis:
+            mid = 0.5 * (lo + hi)
+            if upper:
+                lo = mid
+            else:
+                hi = mid
+        tree.cell_f[c, C_A_LO + j] = lo
+        tree.cell_f[c, C_A_LO + dim + j] = hi
     tree.cell_f[c, C_X_RAW] = 0.0
     tree.cell_f[c, C_R] = 0.0
     tree.cell_f[c, C_B] = np.inf
@@ -78,13 +94,11 @@ def hoo_root(tree, params, node):
     t_lo = params.tau_min
     t_hi = params.tau_max
     n_act = params.n_actions
-    a_lo = params.a_lo
-    a_hi = params.a_hi
-    root = _new_cell(tree, node, 0, a_lo, a_hi, t_lo, t_hi, -1)
+    root = _new_cell(tree, node, 0, NO_CELL, -1, False, t_lo, t_hi, -1)
     if n_act > 0:
         first = tree.meta_i[M_CELLS]
         for a in range(n_act):
-            _new_cell(tree, node, 1, a, a, t_lo, t_hi, a)
+            _new_cell(tree, node, 1, root, -1, False, t_lo, t_hi, a)
         tree.cell_i[root, C_FIRST_CHILD] = first
         tree.cell_i[root, C_NUM_CHILDREN] = n_act
     tree.node_i[node, N_HOO_ROOT] = root
@@ -148,39 +162,35 @@ def _split(tree, c):
     t_lo = tree.cell_i[c, C_TAU_LO]
     t_hi = tree.cell_i[c, C_TAU_HI]
     act = tree.cell_i[c, C_ACTION]
-    a_lo = tree.cell_f[c, C_A_LO]
-    a_hi = tree.cell_f[c, C_A_HI]
     first = tree.meta_i[M_CELLS]
     t_mid = (t_lo + t_hi) // 2
     if act >= 0:
-        _new_cell(tree, owner, h, a_lo, a_hi, t_lo, t_mid, act)
-        _new_cell(tree, owner, h, a_lo, a_hi, t_mid + 1, t_hi, act)
+        _new_cell(tree, owner, h, c, -1, False, t_lo, t_mid, act)
+        _new_cell(tree, owner, h, c, -1, False, t_mid + 1, t_hi, act)
     else:
-        a_mid = 0.5 * (a_lo + a_hi)
-        if t_hi > t_lo:
-            _new_cell(tree, owner, h, a_lo, a_mid, t_lo, t_mid, act)
-            _new_cell(tree, owner, h, a_lo, a_mid, t_mid + 1, t_hi, act)
-            _new_cell(tree, owner, h, a_mid, a_hi, t_lo, t_mid, act)
-            _new_cell(tree, owner, h, a_mid, a_hi, t_mid + 1, t_hi, act)
-        else:
-            _new_cell(tree, owner, h, a_lo, a_mid, t_lo, t_hi, act)
-            _new_cell(tree, owner, h, a_mid, a_hi, t_lo, t_hi, act)
+        axis = (h - 1) % tree.draw.shape[0]
+        for upper in (False, True):
+            if t_hi > t_lo:
+                _new_cell(tree, owner, h, c, axis, upper, t_lo, t_mid, act)
+                _new_cell(tree, owner, h, c, axis, upper, t_mid + 1, t_hi, act)
+            else:
+                _new_cell(tree, owner, h, c, axis, upper, t_lo, t_hi, act)
     tree.cell_i[c, C_FIRST_CHILD] = first
     tree.cell_i[c, C_NUM_CHILDREN] = tree.meta_i[M_CELLS] - first
 
 
 @numba.njit(cache=True, nogil=True)
 def propose(tree, params, node, rng):
-    """Follow the largest B-values to a leaf cell without a point and sample (a, tau) in it;
-    a leaf that already holds one is split on the way.
+    """Follow the largest B-values to a leaf cell without a point and sample (a, tau) in it,
+    the action into ``tree.draw``; a leaf that already holds one is split on the way.
 
     Returns:
-        (action, tau, cell), or (0.0, 0, NO_CELL) when every point of the HOO is in the tree.
+        (tau, cell), or (0, NO_CELL) when every point of the HOO is in the tree.
     """
     root = hoo_root(tree, params, node)
     refresh(tree, params, root)
     if tree.cell_f[root, C_B] == -np.inf:
-        return 0.0, 0, NO_CELL
+        return 0, NO_CELL
     c = root
     while True:
         if tree.cell_i[c, C_NUM_CHILDREN] == 0:
@@ -210,8 +220,10 @@ def propose(tree, params, node, rng):
     t_lo = tree.cell_i[c, C_TAU_LO]
     tau = t_lo + randint(rng, tree.cell_i[c, C_TAU_HI] - t_lo + 1)
     if tree.cell_i[c, C_ACTION] >= 0:
-        action = float(tree.cell_i[c, C_ACTION])
+        tree.draw[0] = tree.cell_i[c, C_ACTION]
     else:
-        lo = tree.cell_f[c, C_A_LO]
-        action = lo + uniform(rng) * (tree.cell_f[c, C_A_HI] - lo)
-    return action, tau, c
+        dim = tree.draw.shape[0]
+        for j in range(dim):
+            lo = tree.cell_f[c, C_A_LO + j]
+            tree.draw[j] = lo + uniform(rng) * (tree.cell_f[c, C_A_LO + dim + j] - lo)
+    return tau, c

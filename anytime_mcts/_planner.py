@@ -10,7 +10,13 @@ import numpy as np
 
 from . import _tree as T
 from ._config import SSPConfig
-from ._drivers import CompiledDriver, PythonDriver
+from ._drivers import (
+    CompiledDriver,
+    PythonDriver,
+    index_action,
+    scalar_action,
+    vector_action,
+)
 from ._errors import ConfigError, ModelError, PlannerStateError
 from ._model import (
     CompiledModel,
@@ -38,7 +44,7 @@ class Budget(Protocol):
 class Edge:
     """One edge (a, tau) out of the root, as the search sees it now."""
 
-    action: float | int  # box value, or action index
+    action: float | int | np.ndarray  # box value (a float64 array for a vector), or index
     tau: int  # hold (base steps)
     visits: int  # simulations through the edge
     value: float  # mean discounted return through the edge (reward units)
@@ -50,8 +56,8 @@ class Edge:
 class Cell:
     """One cell of the root's HOO tree (for plots and tests)."""
 
-    a_lo: float  # box cells: action range; discrete cells: the action index twice
-    a_hi: float
+    a_lo: Any  # box cells: lowest action (float, or a float64 array for a vector action);
+    a_hi: Any  # its highest; discrete cells: the action index twice
     tau_lo: int  # tau range, base steps inclusive
     tau_hi: int
     depth: int  # h_i
@@ -66,7 +72,8 @@ class Decision:
     """What to do now: hold ``action`` for ``tau`` base steps.
 
     Attributes:
-        action: Box value (float) or action index (int).
+        action: Box value (a float, or a float64 array for a vector action) or action
+            index (int).
         tau: Hold (base steps).
         value: Mean discounted return of the edge (reward units).
         visits: Simulations through the chosen edge.
@@ -82,7 +89,7 @@ class Decision:
             stopped adding nodes.
     """
 
-    action: float | int
+    action: float | int | np.ndarray
     tau: int
     value: float
     visits: int
@@ -109,7 +116,7 @@ class SSPPlanner:
         self.config = config = config if config is not None else SSPConfig()
         space = model.action_space
         if isinstance(space, Box):
-            n_actions, a_lo, a_hi = 0, space.low, space.high
+            n_actions, box = 0, (tuple(space.lows), tuple(space.highs))
             if config.proposal == "untried":
                 raise ConfigError(
                     "proposal 'untried' (UCT) needs discrete actions; the model has a Box "
@@ -117,13 +124,20 @@ class SSPPlanner:
                 )
             child_cap = config.max_children
         elif isinstance(space, Discrete):
-            n_actions, a_lo, a_hi = space.n, 0.0, float(space.n - 1)
+            n_actions, box = space.n, ((0.0,), (float(space.n - 1),))
             pairs = space.n * (config.tau_max - config.tau_min + 1)
             child_cap = min(config.max_children, pairs)
         else:
             raise ConfigError(f"action_space must be a Box or Discrete, got {space!r}")
         self._space = space
-        self._params = T.pack_params(config, n_actions, a_lo, a_hi, child_cap)
+        self._box: Any = box
+        self._vector = isinstance(space, Box) and not isinstance(space.low, float)
+        if self._vector and isinstance(model, CompiledModel):
+            raise ConfigError(
+                f"a step_kernel takes a scalar action; the model has vector actions {space}: "
+                "drop the step_kernel (its Python step is planned), or use one component"
+            )
+        self._params = T.pack_params(config, n_actions, child_cap)
         params = self._params
         self._noise = action_noise(model)
         params["action_noise"] = self._noise
@@ -146,7 +160,8 @@ class SSPPlanner:
         # Nodes and cells share the byte budget as the search needs them (has_room): each
         # array is reserved for the whole budget, and only the rows written take memory.
         # Node and cell ids are int32: the caps keep them there whatever the budget says.
-        per_node, per_cell = T.row_bytes(child_cap, self._state_dim)
+        dim = space.dim if isinstance(space, Box) else 1
+        per_node, per_cell = T.row_bytes(child_cap, self._state_dim, dim)
         budget = config.max_tree_bytes
         self._max_nodes = min(max(budget // per_node, 64), 2**31 - 1)
         self._max_cells = min(max(budget // per_cell, 64), 2**31 - 1)
@@ -159,7 +174,14 @@ class SSPPlanner:
         # A plain function, not a bound method: the driver must not hold the planner, or the
         # planner and its tree would wait for the cycle collector to be freed (mid-episode,
         # tens of milliseconds of unmapping and collecting in a real-clock worker).
-        action_out = int if isinstance(space, Discrete) else float
+        action_out = (
+            index_action
+            if isinstance(space, Discrete)
+            else vector_action
+            if self._vector
+            else scalar_action
+        )
+        self._action_out = action_out
         if isinstance(model, CompiledModel):
             self._driver = CompiledDriver(
                 model.step_kernel, params, self._rng, int(model.state_dim), action_out
@@ -185,6 +207,7 @@ class SSPPlanner:
                 int(self._params["max_children"]),
                 self.config.depth,
                 self._state_dim,
+                self._box,
             )
         T.set_root(self._tree, state)
         self._new_root()
@@ -239,7 +262,7 @@ class SSPPlanner:
         child = self._best_child(tree)
         ni, nf = tree.node_i, tree.node_f
         return Decision(
-            action=self._action_out(nf[child, T.N_ACTION]),
+            action=self._action_out(nf[child, T.N_ACTION :]),
             tau=int(ni[child, T.N_TAU]),
             value=float(mean_return(tree.ref, child)),
             visits=int(ni[child, T.N_VISITS]),
@@ -311,7 +334,7 @@ class SSPPlanner:
         kids = sorted(tree.kids[root, : ni[root, T.N_CHILDREN]])
         return [
             Edge(
-                action=self._action_out(nf[c, T.N_ACTION]),
+                action=self._action_out(nf[c, T.N_ACTION :]),
                 tau=int(ni[c, T.N_TAU]),
                 visits=int(ni[c, T.N_VISITS]),
                 value=float(mean_return(tree.ref, c)),
@@ -328,16 +351,18 @@ class SSPPlanner:
         if root_cell == T.NO_CELL:
             return []
         ci, cf = tree.cell_i, tree.cell_f
+        dim = tree.draw.shape[0]
         out, todo = [], [root_cell]
         while todo:
             c = todo.pop(0)
             first, n = int(ci[c, T.C_FIRST_CHILD]), int(ci[c, T.C_NUM_CHILDREN])
             todo.extend(range(first, first + n))
             discrete = ci[c, T.C_ACTION] >= 0
+            lo, hi = cf[c, T.C_A_LO : T.C_A_LO + dim], cf[c, T.C_A_LO + dim : T.C_A_LO + 2 * dim]
             out.append(
                 Cell(
-                    a_lo=float(ci[c, T.C_ACTION] if discrete else cf[c, T.C_A_LO]),
-                    a_hi=float(ci[c, T.C_ACTION] if discrete else cf[c, T.C_A_HI]),
+                    a_lo=int(ci[c, T.C_ACTION]) if discrete else self._action_out(lo),
+                    a_hi=int(ci[c, T.C_ACTION]) if discrete else self._action_out(hi),
                     tau_lo=int(ci[c, T.C_TAU_LO]),
                     tau_hi=int(ci[c, T.C_TAU_HI]),
                     depth=int(ci[c, T.C_DEPTH]),
@@ -377,9 +402,6 @@ class SSPPlanner:
             raise ModelError(f"state has non-finite entries: {arr.tolist()}")
         return arr
 
-    def _action_out(self, raw: float) -> float | int:
-        return int(raw) if isinstance(self._space, Discrete) else float(raw)
-
     def _best_child(self, tree: T.Tree) -> int:
         ni, nf = tree.node_i, tree.node_f
         root = tree.root
@@ -403,11 +425,17 @@ class SSPPlanner:
         root = tree.root
         kids = tree.kids[root, : ni[root, T.N_CHILDREN]]
         node = getattr(decision, "node", -1)
-        same = node in kids and ni[node, T.N_TAU] == decision.tau
-        if same and nf[node, T.N_ACTION] == decision.action:
+        action = np.atleast_1d(np.asarray(decision.action, np.float64))
+
+        def same(c: int) -> bool:
+            return bool(
+                ni[c, T.N_TAU] == decision.tau and np.array_equal(nf[c, T.N_ACTION :], action)
+            )
+
+        if node in kids and same(node):
             return int(node)
         for c in kids:
-            if ni[c, T.N_TAU] == decision.tau and nf[c, T.N_ACTION] == decision.action:
+            if same(int(c)):
                 return int(c)
         raise PlannerStateError(
             f"no root edge (action={decision.action!r}, tau={decision.tau}) to advance along"

@@ -67,7 +67,7 @@ class PSConfig:
 class PSDecision:
     """Hold ``action`` for ``tau`` base steps; ``value`` is the nominal plan's return."""
 
-    action: float | int
+    action: float | int | np.ndarray
     tau: int
     value: float
     simulations: int
@@ -84,6 +84,8 @@ class PSPlanner:
         if not isinstance(space, Box | Discrete):
             raise ConfigError(f"action_space must be a Box or Discrete, got {space!r}")
         self._space = space
+        # A vector action's plan is (knots, dim); a scalar or discrete one's (knots,).
+        self._vector = isinstance(space, Box) and not isinstance(space.low, float)
         self._kernel = model.step_kernel if isinstance(model, CompiledModel) else None
         self._entry: Any = None  # run_actions' compiled entry for the kernel
         self._rng = np.random.default_rng(seed)
@@ -132,7 +134,9 @@ class PSPlanner:
         if not self.can_decide:
             raise PlannerStateError("no plan measured yet: run improve() with a simulation")
         a = self._nominal[0]
-        action: float | int = int(a) if isinstance(self._space, Discrete) else float(a)
+        action: float | int | np.ndarray = (
+            a.copy() if self._vector else int(a) if isinstance(self._space, Discrete) else float(a)
+        )
         return PSDecision(action, self.config.tau, float(self._value), self._sims)
 
     def advance(self, decision: Any, observed_state: Any = None) -> bool:
@@ -144,8 +148,8 @@ class PSPlanner:
             for _ in range(tau):
                 root, _, _ = self.model.step(root, decision.action)
         self._root = self._check(root if observed_state is None else observed_state)
-        steps = np.repeat(self._nominal, self.config.knot_steps)[tau:]
-        tail = np.full(self._knots * self.config.knot_steps - len(steps), steps[-1])
+        steps = np.repeat(self._nominal, self.config.knot_steps, axis=0)[tau:]
+        tail = np.repeat(steps[-1:], self._knots * self.config.knot_steps - len(steps), axis=0)
         self._nominal = np.concatenate([steps, tail])[:: self.config.knot_steps].copy()
         self._value = -math.inf
         self._sims = 0
@@ -170,7 +174,7 @@ class PSPlanner:
         space = self._space
         if isinstance(space, Discrete):
             return self._rng.integers(space.n, size=self._knots).astype(np.float64)
-        return np.full(self._knots, 0.5 * (space.low + space.high))
+        return np.full((self._knots, space.dim) if self._vector else self._knots, space.middle())
 
     def _perturb(self, plan: np.ndarray) -> np.ndarray:
         space, sigma = self._space, self.config.sigma
@@ -179,12 +183,13 @@ class PSPlanner:
             out = plan.copy()
             out[redraw] = self._rng.integers(space.n, size=int(redraw.sum()))
             return out
-        noise = self._rng.normal(0.0, sigma * (space.high - space.low), self._knots)
-        return np.clip(plan + noise, space.low, space.high)
+        lo, hi = (space.lows, space.highs) if self._vector else (space.low, space.high)
+        noise = self._rng.normal(0.0, sigma * np.subtract(hi, lo), plan.shape)
+        return np.clip(plan + noise, lo, hi)
 
     def _evaluate(self, plan: np.ndarray) -> float:
         cfg = self.config
-        actions = np.repeat(plan, cfg.knot_steps)[: cfg.depth]
+        actions = np.repeat(plan, cfg.knot_steps, axis=0)[: cfg.depth]
         if self._kernel is not None:
             # The nominal model: Predictive Sampling compares candidates on one deterministic
             # rollout each (a model's action_noise is not applied).
@@ -195,7 +200,7 @@ class PSPlanner:
             return float(value)
         state, total, disc = self._root, 0.0, 1.0
         discrete = isinstance(self._space, Discrete)
-        for a in actions.tolist():
+        for a in list(actions) if self._vector else actions.tolist():
             state, r, done = self.model.step(state, int(a) if discrete else a)
             total += disc * r
             disc *= cfg.gamma

@@ -123,57 +123,69 @@ def prune_worst(tree, node):
 
 @numba.njit(cache=True, nogil=True)
 def propose_edge(tree, params, node, rng):
-    """A new (action, tau) for ``node`` by the configured proposal; cell is NO_CELL outside HOO.
+    """A new (action, tau) for ``node`` by the configured proposal, the action into
+    ``tree.draw``; cell is NO_CELL outside HOO.
 
-    Returns (action, tau, cell, ok).
+    Returns (tau, cell, ok).
     """
     kind = params.proposal
     if kind == PROPOSAL_HOO:
         first = tree.node_i[node, N_PROPOSED] == 0
-        a, tau, cell = propose(tree, params, node, rng)
+        tau, cell = propose(tree, params, node, rng)
         if first and cell != NO_CELL and params.n_actions == 0:
-            a, tau = plan_edge(tree, params, node, a, tau)
+            tau = plan_edge(tree, params, node, tau)
         # Cells made before a lower hold limit (limit_tau) may still reach past it.
-        return a, min(tau, params.tau_max), cell, cell != NO_CELL
+        return min(tau, params.tau_max), cell, cell != NO_CELL
     t_lo = params.tau_min
     tau = t_lo + randint(rng, params.tau_max - t_lo + 1)
-    n_act = params.n_actions
     if kind == PROPOSAL_UNTRIED:
-        return float(tree.node_i[node, N_PROPOSED]), tau, NO_CELL, True
-    if n_act > 0:
-        return float(randint(rng, n_act)), tau, NO_CELL, True
-    lo = params.a_lo
-    return lo + uniform(rng) * (params.a_hi - lo), tau, NO_CELL, True
+        tree.draw[0] = tree.node_i[node, N_PROPOSED]
+    else:
+        random_action(params.n_actions, tree.box, rng, tree.draw, 0)
+    return tau, NO_CELL, True
 
 
 @numba.njit(cache=True, nogil=True)
-def plan_edge(tree, params, node, a, tau):
+def plan_edge(tree, params, node, tau):
     """The first edge of a box node's HOO: the incumbent plan's action at the node's time,
     held as long as the plan holds it (within the tau range), instead of a uniform point of
     the whole HOO root cell (which the split that follows still covers). Without a plan
-    there, (a, tau) as proposed."""
+    there, the proposed action and ``tau``. Returns the hold."""
     t = tree.node_i[node, N_TIME] - tree.node_i[tree.meta_i[M_ROOT], N_TIME]
     plan_len = tree.meta_i[M_PLAN_LEN]
     if t >= plan_len:
-        return a, tau
-    action = tree.plan[t]
+        return tau
+    dim = tree.draw.shape[0]
+    plan = tree.plan
+    tree.draw[:] = plan[t * dim : (t + 1) * dim]
     run = 1
-    while t + run < plan_len and tree.plan[t + run] == action:
+    while t + run < plan_len and _same_action(plan, t * dim, (t + run) * dim, dim):
         run += 1
-    return action, min(max(run, params.tau_min), params.tau_max)
+    return min(max(run, params.tau_min), params.tau_max)
+
+
+@numba.njit(cache=True, nogil=True)
+def _same_action(actions, i, j, dim):
+    """The actions at ``actions[i:i + dim]`` and ``actions[j:j + dim]`` are equal."""
+    for k in range(dim):  # noqa: SIM110 (a compiled loop; all() over a generator is not)
+        if actions[i + k] != actions[j + k]:
+            return False
+    return True
 
 
 @numba.njit(cache=True, nogil=True)
 def expand(tree, params, node, rng):
     """Add one child edge to ``node`` (pruning the worst child at the cap); NO_NODE if none."""
-    a, tau, cell, ok = propose_edge(tree, params, node, rng)
+    tau, cell, ok = propose_edge(tree, params, node, rng)
     if not ok:
         return NO_NODE
     if tree.node_i[node, N_CHILDREN] >= params.max_children:
         prune_worst(tree, node)
     child = tree.meta_i[M_NODES]
     tree.meta_i[M_NODES] = child + 1
-    init_node(tree, child, node, a, tau, tree.node_i[node, N_TIME] + tau)
+    init_node(tree, child, node, tau, tree.node_i[node, N_TIME] + tau)
+    for i in range(tree.draw.shape[0]):
+        tree.node_f[child, N_ACTION + i] = tree.draw[i]
     tree.node_i[child, N_HOO_CELL] = cell
     if cell != NO_CELL:
         tree.cell_i[cell, C_EDGE] = child
@@ -249,7 +261,8 @@ def widen_state(tree, params, edge, rng, room):
         parent = tree.node_i[edge, N_PARENT]
         tau = tree.node_i[edge, N_TAU]
         time = tree.node_i[parent, N_TIME] + tau
-        init_node(tree, node, parent, tree.node_f[edge, N_ACTION], tau, time)
+        init_node(tree, node, parent, tau, time)
+        tree.node_f[node, N_ACTION:] = tree.node_f[edge, N_ACTION:]
         tree.node_i[node, N_PRIMARY] = edge
         tree.node_i[node, N_NEXT_OUTCOME] = tree.node_i[edge, N_NEXT_OUTCOME]
         tree.node_i[edge, N_NEXT_OUTCOME] = node
@@ -351,14 +364,34 @@ def rollout_actions(tree, params, rng, t0, steps):
     plan_len = tree.meta_i[M_PLAN_LEN]
     follow = plan_len > t0 and uniform(rng) >= params.explore
     hold = params.hold
-    a = 0.0
+    n_act = params.n_actions
+    trace, plan, box = tree.trace, tree.plan, tree.box  # locals: see _tree._move
+    dim = box.shape[1]
+    if dim == 1:  # one component: the loop without the components' (8% more simulations)
+        a, lo, hi = 0.0, box[0, 0], box[1, 0]
+        for j in range(steps):
+            t = t0 + j
+            if follow and t < plan_len:
+                a = plan[t]
+            elif j % hold == 0 or (follow and t == plan_len):
+                if n_act > 0:  # noqa: SIM108 (kept apart: measured, not guessed)
+                    a = randint(rng, n_act)
+                else:
+                    a = lo + uniform(rng) * (hi - lo)
+            trace[t] = a
+        return
+    # Element loops, not slice copies: a slice is a new array view per base step.
     for j in range(steps):
         t = t0 + j
+        at = t * dim
         if follow and t < plan_len:
-            a = tree.plan[t]
+            for i in range(dim):
+                trace[at + i] = plan[at + i]
         elif j % hold == 0 or (follow and t == plan_len):
-            a = random_action(params, rng)
-        tree.trace[t] = a
+            random_action(n_act, box, rng, trace, at)
+        else:  # the previous step's action, held
+            for i in range(dim):
+                trace[at + i] = trace[at - dim + i]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -370,24 +403,30 @@ def offer_plan(tree, length, g, end):
     """
     if not g > tree.meta_f[MF_PLAN_VALUE]:
         return
+    dim = tree.draw.shape[0]
     root_time = tree.node_i[tree.path[0], N_TIME]
     for k in range(1, length):
         node = tree.path[k]
         t = tree.node_i[tree.node_i[node, N_PARENT], N_TIME] - root_time
         for j in range(tree.node_i[node, N_STEPPED]):
-            tree.trace[t + j] = tree.node_f[node, N_ACTION]
-    tree.plan[:end] = tree.trace[:end]
+            at = (t + j) * dim
+            for i in range(dim):
+                tree.trace[at + i] = tree.node_f[node, N_ACTION + i]
+    tree.plan[: end * dim] = tree.trace[: end * dim]
     tree.meta_i[M_PLAN_LEN] = end
     tree.meta_f[MF_PLAN_VALUE] = g
 
 
 @numba.njit(cache=True, nogil=True)
-def random_action(params, rng):
-    n_act = params.n_actions
+def random_action(n_act, box, rng, out, at):
+    """A uniform action into ``out[at:at + dim]``: one of ``n_act`` indices, or (``n_act``
+    0) a point of the ``box`` (2, dim)."""
     if n_act > 0:
-        return float(randint(rng, n_act))
-    lo = params.a_lo
-    return lo + uniform(rng) * (params.a_hi - lo)
+        out[at] = randint(rng, n_act)
+        return
+    for j in range(box.shape[1]):
+        lo = box[0, j]
+        out[at + j] = lo + uniform(rng) * (box[1, j] - lo)
 
 
 @numba.njit(cache=True, nogil=True)

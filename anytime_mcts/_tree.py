@@ -45,12 +45,13 @@ N_NEXT_OUTCOME = 13  # next sampled outcome of the same edge (state widening), o
 N_OUTCOMES = 14  # on a primary: outcomes sampled for its edge, itself included (count)
 NODE_INT_FIELDS = 15
 
-# Node float fields (node_f[:, F]).
-N_ACTION = 0  # action of the incoming edge (box value, or action index for discrete)
-N_REWARD = 1  # discounted reward collected on the incoming edge (reward units)
-N_VALUE_SUM = 2  # sum of returns backed up through the incoming edge, edge reward included
-N_VALUE = 3  # the edge's value estimate: mean return, or best return with backup "max"
-NODE_FLOAT_FIELDS = 4
+# Node float fields (node_f[:, F]). The row ends with the incoming edge's action: one
+# field for a scalar box action or an action index, ``action_dim`` for a vector action.
+N_REWARD = 0  # discounted reward collected on the incoming edge (reward units)
+N_VALUE_SUM = 1  # sum of returns backed up through the incoming edge, edge reward included
+N_VALUE = 2  # the edge's value estimate: mean return, or best return with backup "max"
+N_ACTION = 3  # first component of the incoming edge's action (box value, or action index)
+NODE_FLOAT_FIELDS = 3  # fields before the action's components
 
 # HOO cell integer fields (cell_i[:, F]).
 C_FIRST_CHILD = 0  # first child cell; children are contiguous
@@ -65,13 +66,13 @@ C_OWNER = 8  # search node whose HOO tree holds this cell
 C_HAS_X = 9  # 1 once an edge was proposed from this very cell
 CELL_INT_FIELDS = 10
 
-# HOO cell float fields (cell_f[:, F]).
-C_A_LO = 0  # box cells: lowest action of the cell
-C_A_HI = 1  # box cells: highest action of the cell
-C_X_RAW = 2  # frozen mean return of the cell's pruned edge (reward units)
-C_R = 3  # R-hat of paper eq. 4, normalized, as of the last refresh
-C_B = 4  # B-value of paper eq. 3, as of the last refresh
-CELL_FLOAT_FIELDS = 5
+# HOO cell float fields (cell_f[:, F]). The row ends with a box cell's bounds: the lowest
+# action's ``action_dim`` components from C_A_LO, then the highest action's.
+C_X_RAW = 0  # frozen mean return of the cell's pruned edge (reward units)
+C_R = 1  # R-hat of paper eq. 4, normalized, as of the last refresh
+C_B = 2  # B-value of paper eq. 3, as of the last refresh
+C_A_LO = 3  # box cells: the lowest action's first component (its highest: C_A_LO + dim)
+CELL_FLOAT_FIELDS = 3  # fields before the bounds
 
 # Tree-wide counters (meta_i) and value range (meta_f).
 M_NODES = 0  # nodes allocated
@@ -98,8 +99,6 @@ PARAMS = np.dtype(
         ("hoo_v1", np.float64),
         ("hoo_rho", np.float64),
         ("gamma", np.float64),  # discount per base step
-        ("a_lo", np.float64),  # the box of actions (0 .. n_actions - 1 for discrete ones)
-        ("a_hi", np.float64),
         ("explore", np.float64),  # probability that a rollout draws uniform actions
         ("action_noise", np.float64),  # std of the noise on every box action (0: none)
         ("state_k", np.float64),  # state widening: at most ceil(k N**alpha) outcomes per edge
@@ -131,9 +130,7 @@ PROPOSAL_UNTRIED = 2
 _PROPOSALS = {"hoo": PROPOSAL_HOO, "uniform": PROPOSAL_UNIFORM, "untried": PROPOSAL_UNTRIED}
 
 
-def pack_params(
-    config: SSPConfig, n_actions: int, a_lo: float, a_hi: float, child_cap: int
-) -> np.void:
+def pack_params(config: SSPConfig, n_actions: int, child_cap: int) -> np.void:
     """The configuration as the kernels read it: a record of :data:`PARAMS` (a view of a
     one-element array, so writes to its fields stay; the noise, state widening, backup
     and byte budget fields are the planner's to set)."""
@@ -146,8 +143,6 @@ def pack_params(
         "hoo_v1": config.hoo_v1,
         "hoo_rho": config.hoo_rho,
         "gamma": config.gamma,
-        "a_lo": a_lo,
-        "a_hi": a_hi,
         "explore": config.rollout_explore,
         "tau_min": config.tau_min,
         "tau_max": config.tau_max,
@@ -169,18 +164,21 @@ class Arrays(NamedTuple):
     class and :func:`new_tree`."""
 
     node_i: np.ndarray  # (node capacity, NODE_INT_FIELDS) int32
-    node_f: np.ndarray  # (node capacity, NODE_FLOAT_FIELDS) float64
+    node_f: np.ndarray  # (node capacity, NODE_FLOAT_FIELDS + action_dim) float64
     kids: np.ndarray  # (node capacity, child cap) int32 node ids
     cell_i: np.ndarray  # (cell capacity, CELL_INT_FIELDS) int32
-    cell_f: np.ndarray  # (cell capacity, CELL_FLOAT_FIELDS) float64
+    cell_f: np.ndarray  # (cell capacity, CELL_FLOAT_FIELDS + 2 action_dim) float64
     meta_i: np.ndarray  # (META_INT_FIELDS,) int64
     meta_f: np.ndarray  # (META_FLOAT_FIELDS,) float64
     scratch: np.ndarray  # (cell capacity,) int64 work space of the HOO refresh
     node_map: np.ndarray  # (node capacity,) int64 work space of the compaction
     cell_map: np.ndarray  # (cell capacity,) int64 work space of the compaction
     path: np.ndarray  # (depth + 2,) int64 node ids of the current simulation
-    plan: np.ndarray  # (depth,) float64 incumbent action per base step from the root
-    trace: np.ndarray  # (depth,) float64 actions of the current simulation per base step
+    plan: np.ndarray  # (depth * action_dim,) float64 incumbent action per base step from
+    # the root (step t's components at [t * action_dim, (t + 1) * action_dim))
+    trace: np.ndarray  # (depth * action_dim,) float64 this simulation's actions, the same way
+    box: np.ndarray  # (2, action_dim) float64 the actions' bounds (0 .. n - 1 for discrete)
+    draw: np.ndarray  # (action_dim,) float64 the action of the edge being proposed
     path_r: np.ndarray  # (depth + 2,) float64 this simulation's reward on each path edge
     path_n: np.ndarray  # (depth + 2,) int64 this simulation's base steps on each path edge
 
@@ -244,9 +242,16 @@ def _zeros(shape: tuple[int, ...], dtype: Any) -> np.ndarray:
 
 
 def new_tree(
-    node_cap: int, cell_cap: int, child_cap: int, depth: int, state_dim: int | None
+    node_cap: int,
+    cell_cap: int,
+    child_cap: int,
+    depth: int,
+    state_dim: int | None,
+    box: Any = ((-1.0,), (1.0,)),
 ) -> Tree:
     """An empty tree of fixed capacity; ``state_dim`` None keeps states in a Python list.
+    ``box`` holds the actions' lowest and highest components (one each for a scalar action
+    or an action index, whose box is 0 .. n - 1); their number is the tree's action_dim.
 
     The arrays are zero pages from the kernel (:func:`_zeros`), mapped when a row is first
     written, so a tree reserved at its cap takes memory only as it grows, and it never
@@ -255,20 +260,24 @@ def new_tree(
     states: Any = (
         [None] * node_cap if state_dim is None else _zeros((node_cap, state_dim), np.float64)
     )
+    bounds = np.array(box, np.float64).reshape(2, -1)
+    dim = bounds.shape[1]
     arrays = Arrays(
         node_i=_zeros((node_cap, NODE_INT_FIELDS), np.int32),
-        node_f=_zeros((node_cap, NODE_FLOAT_FIELDS), np.float64),
+        node_f=_zeros((node_cap, NODE_FLOAT_FIELDS + dim), np.float64),
         kids=_zeros((node_cap, child_cap), np.int32),  # read only below N_CHILDREN
         cell_i=_zeros((cell_cap, CELL_INT_FIELDS), np.int32),
-        cell_f=_zeros((cell_cap, CELL_FLOAT_FIELDS), np.float64),
+        cell_f=_zeros((cell_cap, CELL_FLOAT_FIELDS + 2 * dim), np.float64),
         meta_i=np.zeros(META_INT_FIELDS, np.int64),
         meta_f=np.array([np.inf, -np.inf, -np.inf]),
         scratch=_zeros((cell_cap,), np.int64),
         node_map=_zeros((node_cap,), np.int64),
         cell_map=_zeros((cell_cap,), np.int64),
         path=np.zeros(depth + 2, np.int64),
-        plan=np.zeros(depth),
-        trace=np.zeros(depth),
+        plan=np.zeros(depth * dim),
+        trace=np.zeros(depth * dim),
+        box=bounds,
+        draw=np.zeros(dim),
         path_r=np.zeros(depth + 2),
         path_n=np.zeros(depth + 2, np.int64),
     )
@@ -301,13 +310,15 @@ def set_root(tree: Tree, state: Any, keep_plan: bool = False) -> None:
     tree.meta_f[:] = (np.inf, -np.inf, -np.inf)
     if not keep_plan:
         tree.meta_i[M_PLAN_LEN] = 0
-    init_node(tree.ref, 0, NO_NODE, 0.0, 0, 0)
+    init_node(tree.ref, 0, NO_NODE, 0, 0)
+    tree.node_f[0, N_ACTION:] = 0.0
     tree.meta_i[M_NODES] = 1
     tree.states[0] = state
 
 
 @numba.njit(cache=True, nogil=True)
-def init_node(tree, node, parent, action, tau, time):
+def init_node(tree, node, parent, tau, time):
+    """A new node's fields, all but its action's (the caller's to write)."""
     tree.node_i[node, :] = 0
     tree.node_i[node, N_PARENT] = parent
     tree.node_i[node, N_HOO_ROOT] = NO_CELL
@@ -318,7 +329,6 @@ def init_node(tree, node, parent, action, tau, time):
     tree.node_i[node, N_PRIMARY] = node
     tree.node_i[node, N_NEXT_OUTCOME] = NO_NODE
     tree.node_i[node, N_OUTCOMES] = 1
-    tree.node_f[node, N_ACTION] = action
     tree.node_f[node, N_REWARD] = 0.0
     tree.node_f[node, N_VALUE_SUM] = 0.0
     tree.node_f[node, N_VALUE] = 0.0
@@ -453,7 +463,8 @@ def compact(tree: Tree, new_root: int) -> None:
     # The incumbent plan starts at the new root's time; its return is measured anew.
     shift = int(tree.node_i[new_root, N_TIME] - tree.node_i[tree.root, N_TIME])
     left = max(int(tree.meta_i[M_PLAN_LEN]) - shift, 0)
-    tree.plan[:left] = tree.plan[shift : shift + left]
+    dim = tree.draw.shape[0]
+    tree.plan[: left * dim] = tree.plan[shift * dim : (shift + left) * dim]
     tree.meta_i[M_PLAN_LEN] = left
     tree.meta_f[MF_PLAN_VALUE] = -np.inf
     nodes, cells = _kept(tree.ref, new_root, n, c)
@@ -482,17 +493,19 @@ def compact(tree: Tree, new_root: int) -> None:
         tree.meta_f[MF_Q_MIN], tree.meta_f[MF_Q_MAX] = np.inf, -np.inf
 
 
-def row_bytes(child_cap: int, state_dim: int | None) -> tuple[int, int]:
+def row_bytes(child_cap: int, state_dim: int | None, action_dim: int = 1) -> tuple[int, int]:
     """Bytes of one node row and of one cell row, work space included: a node's int32
-    fields and children, float64 fields, state (a pointer when states are a Python list)
-    and compaction map; a cell's int32 and float64 fields, HOO refresh scratch and map."""
-    node = 4 * (NODE_INT_FIELDS + child_cap) + 8 * (NODE_FLOAT_FIELDS + (state_dim or 1) + 1)
-    cell = 4 * CELL_INT_FIELDS + 8 * (CELL_FLOAT_FIELDS + 2)
+    fields and children, float64 fields and action, state (a pointer when states are a
+    Python list) and compaction map; a cell's int32 and float64 fields, bounds, HOO
+    refresh scratch and map."""
+    node_f = NODE_FLOAT_FIELDS + action_dim
+    node = 4 * (NODE_INT_FIELDS + child_cap) + 8 * (node_f + (state_dim or 1) + 1)
+    cell = 4 * CELL_INT_FIELDS + 8 * (CELL_FLOAT_FIELDS + 2 * action_dim + 2)
     return node, cell
 
 
 def tree_bytes(tree: Tree) -> int:
     """Bytes of the rows in use: what the tree holds of the memory reserved for it."""
     state_dim = None if isinstance(tree.states, list) else tree.states.shape[1]
-    node, cell = row_bytes(tree.kids.shape[1], state_dim)
+    node, cell = row_bytes(tree.kids.shape[1], state_dim, tree.draw.shape[0])
     return tree.num_nodes * node + tree.num_cells * cell

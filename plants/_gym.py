@@ -17,11 +17,13 @@ def spaces_of(env_id: str, space: Any) -> Box | Discrete:
     """The planner's view of a gymnasium action space, or a ConfigError naming what works."""
     if isinstance(space, gym.spaces.Box) and space.shape == (1,):
         return Box(float(space.low[0]), float(space.high[0]))
+    if isinstance(space, gym.spaces.Box) and len(space.shape) == 1 and space.is_bounded():
+        return Box(tuple(space.low.tolist()), tuple(space.high.tolist()))
     if isinstance(space, gym.spaces.Discrete) and space.start == 0:
         return Discrete(int(space.n))
     raise ConfigError(
-        f"{env_id} has action space {space}; plants support a Box of shape (1,) and a "
-        "Discrete starting at 0"
+        f"{env_id} has action space {space}; plants support a bounded Box of shape (n,) and "
+        "a Discrete starting at 0"
     )
 
 
@@ -188,11 +190,13 @@ class GymPlant:
     def step(self, action: Any) -> StepResult:
         if self._done:
             raise ModelError(f"{self.env_id}: step after the episode ended; call reset first")
-        action = self.action_space.check(action)
-        if isinstance(self.action_space, Box):
+        space = self.action_space
+        action = space.check(action)
+        if isinstance(space, Box):
             if self.actuator_noise:
-                action = action + self._noise.normal(0.0, self.actuator_noise)
-            a: Any = np.array([action], dtype=self._gym_space.dtype)
+                size = None if isinstance(space.low, float) else space.dim
+                action = action + self._noise.normal(0.0, self.actuator_noise, size)
+            a: Any = np.array(action, dtype=self._gym_space.dtype).reshape(self._gym_space.shape)
         else:
             a = int(action)
         _, reward, terminated, truncated, _ = self.env.step(a)

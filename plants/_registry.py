@@ -14,7 +14,7 @@ from anytime_mcts import ConfigError, ModelSpec, Plant
 
 from ._gym import GymPlant, vector_state
 from .atari import AtariPlant
-from .mujoco import MujocoPlant, check_actions, is_mujoco, mujoco_state, require_mujoco
+from .mujoco import MujocoPlant, is_mujoco, mujoco_state, require_mujoco
 
 
 class SlowModelWarning(UserWarning):
@@ -112,6 +112,22 @@ _REGISTRY["InvertedDoublePendulum-v5"] = Registration(
     planning={"depth": 20, "gamma": 0.99},
 )
 
+# Vector actions (two and six actuators): HOO halves one component of the action at each
+# level of a cell, in turn. Reacher's target is reached in about a second (50 steps of
+# 20 ms); HalfCheetah's reward is forward speed, so short holds and a short horizon.
+_REGISTRY["Reacher-v5"] = Registration(
+    ModelSpec("plants.mujoco:mujoco_model", {"env_id": "Reacher-v5", "policy": "rest"}),
+    state=mujoco_state,
+    tau_range=(1, 4),
+    planning={"depth": 20, "gamma": 0.99},
+)
+_REGISTRY["HalfCheetah-v5"] = Registration(
+    ModelSpec("plants.mujoco:mujoco_model", {"env_id": "HalfCheetah-v5"}),
+    state=mujoco_state,
+    tau_range=(1, 3),
+    planning={"depth": 15, "gamma": 0.99},
+)
+
 
 GYM_OPTIONS = ("max_episode_steps", "actuator_noise", "model_noise", "params", "push")
 ATARI_OPTIONS = ("frame_skip", "sticky", "model_noise", "max_frames", "full_action_space")
@@ -147,7 +163,6 @@ def make(env_id: str, **options: Any) -> Plant:
             return AtariPlant(env_id, **options)
         if is_mujoco(env_id):
             require_mujoco(env_id)
-            check_actions(env_id)
             reg = _REGISTRY.get(env_id) or Registration(
                 ModelSpec("plants.mujoco:mujoco_model", {"env_id": env_id}), state=mujoco_state
             )

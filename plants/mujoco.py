@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import sys
 import warnings
 from collections.abc import Callable
 from typing import Any, ClassVar, cast
@@ -40,7 +41,11 @@ class MujocoWarning(UserWarning):
 
 
 def _warn(message: str) -> None:
-    warnings.warn(f"MuJoCo: {message.strip()}", MujocoWarning, stacklevel=2)
+    text = f"MuJoCo: {message.strip()}"
+    try:
+        warnings.warn(text, MujocoWarning, stacklevel=2)
+    except Exception:  # warnings made errors (-W error): MuJoCo aborts if its callback raises
+        print(text, file=sys.stderr)
 
 
 INSTALL_HINT = "MuJoCo plants need the mujoco extra: pip install 'anytime-mcts[mujoco]'"
@@ -81,30 +86,51 @@ def full_state(model: Any, data: Any) -> np.ndarray:
     return out
 
 
-# -- reward and termination, from gymnasium's source ----------------------------------------
+# -- base steps, from gymnasium's source -----------------------------------------------------
+# Each makes the base step of one id: (env, data) -> step(ctrl) -> (reward, terminated),
+# where ctrl is the action as the plant sends env.step (the action space's dtype) and the
+# step sets data.ctrl, runs mj_step for the frame skip and computes the id's terms.
+# Python floats square with the C library's pow, as NumPy's float64 scalars do.
+
+BaseStep = Callable[[Any], tuple[float, bool]]
 
 
-def _inverted_pendulum(env: Any, data: Any) -> Callable[[], tuple[float, bool]]:
+def _physics(env: Any, data: Any) -> Callable[[Any], None]:
+    """MujocoEnv.do_simulation: ctrl in, mj_step for the frame skip (gymnasium then calls
+    mj_rnePostConstraint, for contact forces that none of these terms reads)."""
+    model, ctrl, skip = env.model, data.ctrl, int(env.frame_skip)
+
+    def run(u: Any) -> None:
+        ctrl[:] = u
+        mujoco.mj_step(model, data, skip)
+
+    return run
+
+
+def _inverted_pendulum(env: Any, data: Any) -> BaseStep:
     # inverted_pendulum_v5.py: obs = (qpos, qvel); terminated = not all finite or
     # |obs[1]| > 0.2; reward = int(not terminated)
     qpos, qvel = data.qpos, data.qvel  # views into the data, read after every mj_step
+    physics = _physics(env, data)
 
-    def terms() -> tuple[float, bool]:
+    def step(u: Any) -> tuple[float, bool]:
+        physics(u)
         obs = qpos.tolist() + qvel.tolist()
         terminated = not all(map(math.isfinite, obs)) or abs(obs[1]) > 0.2
         return float(not terminated), terminated
 
-    return terms
+    return step
 
 
-def _inverted_double_pendulum(env: Any, data: Any) -> Callable[[], tuple[float, bool]]:
+def _inverted_double_pendulum(env: Any, data: Any) -> BaseStep:
     # inverted_double_pendulum_v5.py: x, _, y = site_xpos[0] (after mj_step with RK4: the
     # kinematics of its last stage, which only the data holds); terminated = y <= 1;
     # reward = healthy_reward * alive - (0.01 x^2 + (y - 2)^2) - (1e-3 v1^2 + 5e-3 v2^2).
-    # Python floats square with the C library's pow, as NumPy's float64 scalars do.
     site, qvel, healthy = data.site_xpos, data.qvel, env._healthy_reward
+    physics = _physics(env, data)
 
-    def terms() -> tuple[float, bool]:
+    def step(u: Any) -> tuple[float, bool]:
+        physics(u)
         x, _, y = site[0].tolist()
         _, v1, v2 = qvel.tolist()
         terminated = y <= 1
@@ -113,16 +139,51 @@ def _inverted_double_pendulum(env: Any, data: Any) -> Callable[[], tuple[float, 
         alive_bonus = healthy * int(not terminated)
         return alive_bonus - dist_penalty - vel_penalty, terminated
 
-    return terms
+    return step
 
 
-NATIVE: dict[str, Callable[[Any, Any], Callable[[], tuple[float, bool]]]] = {
+def _reacher(env: Any, data: Any) -> BaseStep:
+    # reacher_v5.py: after do_simulation, vec = body_com(fingertip) - body_com(target);
+    # reward = -|vec| * reward_dist_weight - sum(action^2) * reward_control_weight (the
+    # action as env.step got it: float32 sums); never terminates.
+    tip, target = data.body("fingertip").xpos, data.body("target").xpos
+    w_dist, w_ctrl = env._reward_dist_weight, env._reward_control_weight
+    physics = _physics(env, data)
+
+    def step(u: Any) -> tuple[float, bool]:
+        physics(u)
+        reward_dist = -np.linalg.norm(tip - target) * w_dist
+        reward_ctrl = -np.square(u).sum() * w_ctrl
+        return float(reward_dist + reward_ctrl), False
+
+    return step
+
+
+def _half_cheetah(env: Any, data: Any) -> BaseStep:
+    # half_cheetah_v5.py: x_velocity = (qpos[0] after - before) / dt; reward =
+    # forward_reward_weight * x_velocity - ctrl_cost_weight * sum(action^2) (float32 sums);
+    # never terminates.
+    qpos, dt = data.qpos, env.dt
+    w_fwd, w_ctrl = env._forward_reward_weight, env._ctrl_cost_weight
+    physics = _physics(env, data)
+
+    def step(u: Any) -> tuple[float, bool]:
+        before = qpos[0]
+        physics(u)
+        x_velocity = (qpos[0] - before) / dt
+        return float(w_fwd * x_velocity - w_ctrl * np.sum(np.square(u))), False
+
+    return step
+
+
+NATIVE: dict[str, Callable[[Any, Any], BaseStep]] = {
     "InvertedPendulum-v5": _inverted_pendulum,
     "InvertedDoublePendulum-v5": _inverted_double_pendulum,
+    "Reacher-v5": _reacher,
+    "HalfCheetah-v5": _half_cheetah,
 }
-"""Ids whose reward and termination are written out here (read from gymnasium's source),
-so a base step is one ``mj_step`` call and a few reads; others call the environment's
-``step``."""
+"""Ids whose base step is written out here (read from gymnasium's source), so a base step
+is one ``mj_step`` call and a few reads; others call the environment's ``step``."""
 
 
 # -- the model -------------------------------------------------------------------------------
@@ -142,8 +203,8 @@ class MujocoModel:
 
     def __init__(self, env_id: str, policy: str | None = None, noise: float = 0.0) -> None:
         require_mujoco(env_id)
-        if policy not in (None, "lqr"):
-            raise ConfigError(f"policy is {policy!r}; allowed: 'lqr' or None")
+        if policy not in (None, "lqr", "rest"):
+            raise ConfigError(f"policy is {policy!r}; allowed: 'lqr', 'rest' or None")
         number = isinstance(noise, int | float) and not isinstance(noise, bool)
         if not (number and 0.0 <= noise < math.inf):
             raise ConfigError(f"noise is {noise!r}; allowed: a finite number >= 0")
@@ -161,13 +222,17 @@ class MujocoModel:
         self._model, self._data = self._env.model, self._env.data
         self._size = int(mujoco.mj_stateSize(self._model, STATE_SPEC))
         native = NATIVE.get(env_id)
-        self._terms = None if native is None else native(self._env, self._data)
-        self._ctrl = self._data.ctrl
+        self._native = None if native is None else native(self._env, self._data)
+        self._gym_shape = self._env.action_space.shape
+        self._nu = int(np.prod(self._gym_shape))
+        self._vector = not isinstance(cast(Box, self.action_space).low, float)
         self._raw_data: list[Any] | None = None  # raw_frames' own
         self._gain: np.ndarray | None = None
         if policy == "lqr":
             self._gain = self._lqr_gain()
             self.default_rollout = self._lqr_rollout
+        elif policy == "rest":
+            self.default_rollout = self._rest_rollout
 
     def _lqr_gain(self) -> np.ndarray:
         """The discrete LQR gain of one base step about the model's rest pose (``qpos0``,
@@ -219,7 +284,7 @@ class MujocoModel:
         self._load(state)
         gain, data = self._gain, self._data
         space = cast(Box, self.action_space)
-        lo, hi = space.low, space.high
+        lo, hi = float(space.lows[0]), float(space.highs[0])
         qpos0 = self._model.qpos0
         noise = self._draws(rng, steps)
         total, disc = 0.0, 1.0
@@ -234,6 +299,22 @@ class MujocoModel:
                 return total, t + 1
         return total, steps
 
+    def _rest_rollout(
+        self,
+        state: Any,
+        steps: int,
+        gamma: float,
+        actions: np.ndarray,
+        rng: np.ndarray | None = None,
+    ) -> tuple[float, int]:
+        """No control from ``state`` (the middle of the box, zero torque for the ids here)
+        for up to ``steps`` base steps, its actions into ``actions``: (discounted return,
+        steps run)."""
+        rest = cast(Box, self.action_space).middle()
+        _, total, ran, _ = self.hold(state, rest, steps, gamma, rng)
+        actions[:ran] = rest
+        return total, ran
+
     @property
     def state_size(self) -> int:
         return self._size
@@ -242,32 +323,46 @@ class MujocoModel:
         s = as_vector(state, (self._size,), self.env_id)
         mujoco.mj_setState(self._model, self._data, s, STATE_SPEC)
 
-    def _action(self, action: Any) -> float:
-        a = float(np.asarray(action).reshape(-1)[0]) if np.ndim(action) else float(action)
-        if not np.isfinite(a):
-            raise ModelError(f"{self.env_id} action must be finite, got {action!r}")
-        return a
+    def _action(self, action: Any) -> Any:
+        """``action`` as a float (one actuator) or a float64 vector of one entry per
+        actuator, or a ModelError saying what it was."""
+        if not self._vector:
+            a = float(np.asarray(action).reshape(-1)[0]) if np.ndim(action) else float(action)
+            if not np.isfinite(a):
+                raise ModelError(f"{self.env_id} action must be finite, got {action!r}")
+            return a
+        v = np.asarray(action, np.float64).reshape(-1)
+        if v.shape != (self._nu,) or not np.all(np.isfinite(v)):
+            raise ModelError(
+                f"{self.env_id} action must be {self._nu} finite numbers, got {action!r}"
+            )
+        return v
 
-    def _draws(self, rng: np.ndarray | None, steps: int) -> list[float]:
-        """The actuator noise of ``steps`` base steps: drawn from ``rng`` when the model is
-        stochastic and the planner passed its stream, zeros otherwise."""
+    def _draws(self, rng: np.ndarray | None, steps: int) -> Any:
+        """The actuator noise of ``steps`` base steps (a row of one per actuator for vector
+        actions): drawn from ``rng`` when the model is stochastic and the planner passed
+        its stream, zeros otherwise."""
+        width = self._nu if self._vector else 1
         if rng is None or not self.stochastic:
-            return [0.0] * steps
-        return (self.noise * normals(rng, steps)).tolist()
+            return np.zeros((steps, width)) if self._vector else [0.0] * steps
+        draws = self.noise * normals(rng, steps * width)
+        return draws.reshape(steps, width) if self._vector else draws.tolist()
 
-    def _controls(self, action: Any, steps: int, rng: np.ndarray | None) -> list[float]:
+    def _controls(self, action: Any, steps: int, rng: np.ndarray | None) -> list[Any]:
         """The ``ctrl`` of each of ``steps`` base steps holding ``action``: the action plus
         its noise, in the action space's dtype (what the plant sends ``env.step``)."""
-        a, cast_to = self._action(action), self._dtype.type
+        a = self._action(action)
+        if self._vector:
+            return list((a + self._draws(rng, steps)).astype(self._dtype))
+        cast_to = self._dtype.type
         return [float(cast_to(a + n)) for n in self._draws(rng, steps)]
 
-    def _base_step(self, ctrl: float) -> tuple[float, bool]:
-        if self._terms is None:
-            _, reward, terminated, _, _ = self._env.step(np.array([ctrl], self._dtype))
+    def _base_step(self, ctrl: Any) -> tuple[float, bool]:
+        if self._native is None:
+            u = np.asarray(ctrl, self._dtype).reshape(self._gym_shape)
+            _, reward, terminated, _, _ = self._env.step(u)
             return float(reward), bool(terminated)
-        self._ctrl[0] = ctrl
-        mujoco.mj_step(self._model, self._data, self.frame_skip)
-        return self._terms()
+        return self._native(ctrl)
 
     def step(
         self, state: Any, action: Any, rng: np.ndarray | None = None
@@ -325,8 +420,8 @@ class MujocoModel:
         physics = int(mujoco.mjtState.mjSTATE_FULLPHYSICS)  # rollout's state: no warm start
         s = np.empty(mujoco.mj_stateSize(self._model, physics))
         mujoco.mj_getState(self._model, self._data, s, physics)
-        low, high = float(self._env.action_space.low[0]), float(self._env.action_space.high[0])
-        controls = np.random.default_rng(seed).uniform(low, high, (1, frames, 1))
+        space = self._env.action_space
+        controls = np.random.default_rng(seed).uniform(space.low, space.high, (1, frames, self._nu))
         if self._raw_data is None:
             self._raw_data = [mujoco.MjData(self._model)]
         rollout.rollout(self._model, self._raw_data, s[None, :], controls)
@@ -440,23 +535,6 @@ def render_gif(
         raise RuntimeError(
             f"this machine cannot render MuJoCo offscreen (EGL): {lines[-1] if lines else '?'}"
         )
-
-
-def check_actions(env_id: str) -> None:
-    """MuJoCo ids with more than one actuator need vector actions, which the planner does
-    not search yet: one line that says so."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", MujocoWarning)  # the id's XML: shown if it is made
-        probe: Any = gym.make(env_id).unwrapped
-    try:
-        space = probe.action_space
-        if not (isinstance(space, gym.spaces.Box) and space.shape == (1,)):
-            raise ConfigError(
-                f"{env_id} has {space.shape[0]} actuators (action space {space}); the planner "
-                "searches one continuous action (a Box of shape (1,)) or a Discrete set"
-            )
-    finally:
-        probe.close()
 
 
 __all__ = [

@@ -30,6 +30,8 @@ def _build_and_describe(spec_bytes: bytes) -> str:
 
 def _random_actions(space: Box | Discrete, n: int, seed: int) -> list[Any]:
     rng = np.random.default_rng(seed)
+    if isinstance(space, Box) and space.dim > 1:  # vector actions: float64 rows
+        return list(rng.uniform(space.lows, space.highs, (n, space.dim)).astype(np.float32) * 1.0)
     if isinstance(space, Box):
         return [float(np.float32(rng.uniform(space.low, space.high))) for _ in range(n)]
     return [int(a) for a in rng.integers(space.n, size=n)]
@@ -63,11 +65,19 @@ class PlantContract:
     def test_actions_outside_the_space_are_rejected(self, plant):
         plant.reset(0)
         space = plant.action_space
-        bad = [float("nan")] + (
-            [space.high + 1.0, space.low - 1.0] if isinstance(space, Box) else [space.n, -1, 0.5]
-        )
+        if isinstance(space, Box) and space.dim > 1:
+            inside = space.middle()
+            bad = [float("nan"), inside[:-1], np.append(inside, 0.0), [np.nan] * space.dim]
+            bad += [np.where(np.arange(space.dim) == 0, space.highs + 1.0, inside)]
+            bad += [np.where(np.arange(space.dim) == space.dim - 1, space.lows - 1.0, inside)]
+        elif isinstance(space, Box):
+            bad = [float("nan"), space.high + 1.0, space.low - 1.0]
+        else:
+            bad = [float("nan"), space.n, -1, 0.5]
         for action in bad:
-            with pytest.raises(ModelError, match=r"outside the box|not one of the integers"):
+            with pytest.raises(
+                ModelError, match=r"outside the box|not one of the integers|numbers in the box"
+            ):
                 plant.step(action)
 
     def test_step_after_the_end_is_an_error(self, plant):

@@ -17,17 +17,20 @@ from anytime_mcts._tree import pack_params
 def _run_hoo(f, n_pulls, *, tau=(1, 1), n_actions=0, a=(0.0, 1.0), seed=0):
     """Drive one HOO tree alone: every proposal becomes an edge whose value is f(a, tau)."""
     cfg = SSPConfig(tau_min=tau[0], tau_max=tau[1], depth=max(tau[1], 1), hoo_c=0.5, hoo_v1=1.0)
-    tree = T.new_tree(n_pulls + 2, 8 * n_pulls + 64, n_pulls + 1, cfg.depth, 1)
+    box = ((a[0],), (a[1],))
+    tree = T.new_tree(n_pulls + 2, 8 * n_pulls + 64, n_pulls + 1, cfg.depth, 1, box)
     T.set_root(tree, np.zeros(1))
-    params = pack_params(cfg, n_actions, a[0], a[1], n_pulls)
+    params = pack_params(cfg, n_actions, n_pulls)
     rng = new_rng(seed)
     values = []
     for _ in range(n_pulls):
-        action, t, cell = propose(tree.ref, params, 0, rng)
+        t, cell = propose(tree.ref, params, 0, rng)
         assert cell != T.NO_CELL
+        action = float(tree.draw[0])
         child = int(tree.meta_i[T.M_NODES])
         tree.meta_i[T.M_NODES] += 1
-        T.init_node(tree.ref, child, 0, action, t, t)
+        T.init_node(tree.ref, child, 0, t, t)
+        tree.node_f[child, T.N_ACTION] = action
         v = f(action, t)
         values.append(v)
         tree.node_i[child, T.N_VISITS] = 1
@@ -54,7 +57,7 @@ def _most_pulled_leafward(tree, root, depth):
 def test_hoo_1d_concentrates_on_the_maximum():
     tree, root = _run_hoo(lambda a, t: -abs(a - 0.71), 400)
     c = _most_pulled_leafward(tree, root, 5)
-    lo, hi = tree.cell_f[c, T.C_A_LO], tree.cell_f[c, T.C_A_HI]
+    lo, hi = tree.cell_f[c, T.C_A_LO], tree.cell_f[c, T.C_A_LO + 1]
     assert tree.cell_i[c, T.C_DEPTH] == 5
     assert lo <= 0.71 <= hi, (lo, hi)
 
@@ -64,7 +67,7 @@ def test_hoo_2d_splits_four_ways_and_finds_the_peak():
     tree, root = _run_hoo(f, 600, tau=(1, 10))
     assert tree.cell_i[root, T.C_NUM_CHILDREN] == 4
     c = _most_pulled_leafward(tree, root, 3)
-    assert tree.cell_f[c, T.C_A_LO] <= 0.2 <= tree.cell_f[c, T.C_A_HI]
+    assert tree.cell_f[c, T.C_A_LO] <= 0.2 <= tree.cell_f[c, T.C_A_LO + 1]
     assert tree.cell_i[c, T.C_TAU_LO] <= 7 <= tree.cell_i[c, T.C_TAU_HI]
 
 
@@ -157,3 +160,57 @@ def test_discrete_actions_times_tau_partition():
         covered = [t for lo, hi in leaves for t in range(lo, hi + 1)]
         assert covered == list(range(1, 7)), (action, leaves)
     assert all(isinstance(e.action, int) and 1 <= e.tau <= 6 for e in planner.root_edges())
+
+
+def _run_hoo_box(f, n_pulls, low, high, seed=0):
+    """One HOO tree over a vector box (tau fixed at 1); every proposal's value is f(a)."""
+    cfg = SSPConfig(tau_min=1, tau_max=1, depth=1, hoo_c=0.5, hoo_v1=1.0)
+    tree = T.new_tree(n_pulls + 2, 8 * n_pulls + 64, n_pulls + 1, 1, 1, (low, high))
+    T.set_root(tree, np.zeros(1))
+    params = pack_params(cfg, 0, n_pulls)
+    rng, values, actions = new_rng(seed), [], []
+    for _ in range(n_pulls):
+        t, cell = propose(tree.ref, params, 0, rng)
+        a = tree.draw.copy()
+        child = int(tree.meta_i[T.M_NODES])
+        tree.meta_i[T.M_NODES] += 1
+        T.init_node(tree.ref, child, 0, t, t)
+        tree.node_f[child, T.N_ACTION :] = a
+        v = f(a)
+        values.append(v)
+        actions.append(a)
+        tree.node_i[child, T.N_VISITS] = 1
+        tree.node_f[child, T.N_VALUE_SUM] = tree.node_f[child, T.N_VALUE] = v
+        tree.cell_i[cell, T.C_EDGE] = child
+        tree.meta_f[T.MF_Q_MIN], tree.meta_f[T.MF_Q_MAX] = min(values), max(values)
+    return tree, np.array(actions)
+
+
+def test_a_vector_box_is_halved_one_component_at_a_time_and_the_peak_is_found():
+    """Three components: a cell at depth h is half its parent along component (h-1) mod 3,
+    every proposal lies in the box, and the proposals crowd around the peak (their median
+    distance to it 0.8, against 1.44 for uniform draws)."""
+    low, high = (-1.0, 0.0, 2.0), (1.0, 4.0, 3.0)
+    peak = np.array([0.4, 3.1, 2.2])
+    tree, actions = _run_hoo_box(lambda a: -float(np.sum((a - peak) ** 2)), 600, low, high)
+    assert np.all(actions >= low) and np.all(actions <= high)
+    n, dim = tree.num_cells, 3
+    lo = tree.cell_f[:n, T.C_A_LO : T.C_A_LO + dim]
+    hi = tree.cell_f[:n, T.C_A_LO + dim : T.C_A_LO + 2 * dim]
+    assert np.array_equal(lo[0], low) and np.array_equal(hi[0], high)
+    checked = 0
+    for c in range(n):
+        first, k = tree.cell_i[c, T.C_FIRST_CHILD], tree.cell_i[c, T.C_NUM_CHILDREN]
+        if k == 0:
+            continue
+        axis = tree.cell_i[c, T.C_DEPTH] % dim
+        for j in range(first, first + k):
+            widths = hi[j] - lo[j]
+            assert widths[axis] == pytest.approx(0.5 * (hi[c] - lo[c])[axis])
+            others = np.arange(dim) != axis
+            assert np.array_equal(widths[others], (hi[c] - lo[c])[others])
+            checked += 1
+    assert checked > 50
+    uniform = np.random.default_rng(0).uniform(low, high, (10_000, dim))
+    spread = np.median(np.linalg.norm(uniform - peak, axis=1))  # 1.44
+    assert np.median(np.linalg.norm(actions[-300:] - peak, axis=1)) < 0.65 * spread

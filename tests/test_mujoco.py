@@ -11,7 +11,7 @@ from contracts import ModelContract, PlantContract, _random_actions
 
 import plants
 import plants.mujoco as pm
-from anytime_mcts import ConfigError, normals, preset
+from anytime_mcts import ConfigError, ModelError, normals, preset
 from anytime_mcts import _tree as T
 from anytime_mcts._rng import new_rng
 from anytime_mcts.runtime import drift_of, planner_spec, run_episode_inline
@@ -27,14 +27,25 @@ class TestInvertedDoublePendulum(PlantContract, ModelContract):
     steps = 1000
 
 
-def _env_steps(plant: Any, state: np.ndarray, actions: list[float], gamma: float):
+class TestReacher(PlantContract, ModelContract):  # two actuators: vector actions
+    env_id = "Reacher-v5"
+    steps = 1000
+
+
+class TestHalfCheetah(PlantContract, ModelContract):  # six actuators
+    env_id = "HalfCheetah-v5"
+    steps = 1000
+    episode_steps = 1001
+
+
+def _env_steps(plant: Any, state: np.ndarray, actions: list[Any], gamma: float):
     """The plant's own env.step from ``state``, one base step per action: (states,
     discounted return, steps run, terminated)."""
     u = plant.env.unwrapped
     pm.mujoco.mj_setState(u.model, u.data, state, pm.STATE_SPEC)
     total, disc, states = 0.0, 1.0, []
     for t, a in enumerate(actions):
-        _, r, terminated, _, _ = u.step(np.array([a], np.float32))
+        _, r, terminated, _, _ = u.step(np.array(a, np.float32).reshape(u.action_space.shape))
         total += disc * r
         disc *= gamma
         states.append(pm.full_state(u.model, u.data))
@@ -43,26 +54,33 @@ def _env_steps(plant: Any, state: np.ndarray, actions: list[float], gamma: float
     return states, total, len(actions), False
 
 
-@pytest.mark.parametrize("env_id", ["InvertedPendulum-v5", "InvertedDoublePendulum-v5"])
+@pytest.mark.parametrize("env_id", sorted(pm.NATIVE))
 @pytest.mark.parametrize("generic", [False, True])
 def test_hold_and_rollout_are_the_environments_steps(env_id, generic, monkeypatch):
-    """``generic``: the reward written out here is taken away, so the model calls the
+    """``generic``: the base step written out here is taken away, so the model calls the
     environment's own step (the path of every other MuJoCo id)."""
     if generic:
         monkeypatch.setattr(pm, "NATIVE", {})
     plant = plants.make(env_id)
     model = plant.model_spec.build()
-    assert (model._terms is None) == generic
+    assert (model._native is None) == generic
+    dim = plant.action_space.dim
+    shape = () if dim == 1 and isinstance(plant.action_space.low, float) else (dim,)
     rng = np.random.default_rng(0)
+
+    def draw(*n: int) -> Any:  # actions the plant can send: float32 values
+        a = rng.uniform(-1, 1, n + shape).astype(np.float32).astype(np.float64)
+        return a if n or shape else float(a)
+
     for seed in range(20):
         start = plant.reset(seed)
-        a = float(np.float32(rng.uniform(-1, 1)))
+        a = draw()
         k = int(rng.integers(1, 8))
         state, total, ran, done = model.hold(start, a, k, 0.97)
         states, want, want_ran, want_done = _env_steps(plant, start, [a] * k, 0.97)
         assert (ran, done) == (want_ran, want_done)
         assert total == want and state.tobytes() == states[-1].tobytes()
-        actions = [float(np.float32(x)) for x in rng.uniform(-1, 1, 30)]
+        actions = list(draw(30))
         got = model.rollout(start, np.array(actions), 1, 30, 0.97)
         _, want, want_ran, _ = _env_steps(plant, start, actions, 0.97)
         assert got == (want, want_ran)
@@ -83,11 +101,15 @@ def test_the_state_carries_the_solvers_warm_start():
     assert np.any(state[size:] != 0.0)  # the solver ran: its warm start is in the state
 
 
-def test_multi_actuator_ids_and_a_missing_extra_are_one_line(monkeypatch):
-    with pytest.raises(ConfigError, match=r"^Reacher-v5 has 2 actuators .*one continuous action"):
-        plants.make("Reacher-v5")
-    with pytest.raises(ConfigError, match=r"^HalfCheetah-v5 has 6 actuators"):
-        plants.make("HalfCheetah-v5")
+def test_a_vector_action_of_the_wrong_size_and_a_missing_extra_are_one_line(monkeypatch):
+    plant = plants.make("Reacher-v5")
+    model = plant.model_spec.build()
+    start = plant.reset(0)
+    assert plant.action_space.dim == 2
+    for bad in ([0.1], [0.1, 0.2, 0.3], [0.1, np.nan], 0.5):
+        with pytest.raises(ModelError, match=r"^Reacher-v5 action must be 2 finite numbers, got"):
+            model.step(start, bad)
+    plant.close()
     monkeypatch.setattr(pm, "mujoco", None)
     monkeypatch.setitem(sys.modules, "mujoco", None)  # as if not installed: import fails
     with pytest.raises(
@@ -204,9 +226,25 @@ def test_the_lqr_rollout_balances_the_double_pendulum_and_reports_its_actions():
         assert model.rollout(start, actions[:50], 1, 50, 0.9) == model.default_rollout(
             start, 50, 0.9, np.empty(50)
         )
-    with pytest.raises(ConfigError, match=r"policy is 'pid'; allowed: 'lqr' or None"):
+    with pytest.raises(ConfigError, match=r"policy is 'pid'; allowed: 'lqr', 'rest' or None"):
         pm.MujocoModel("InvertedDoublePendulum-v5", "pid")
     assert not hasattr(pm.MujocoModel("InvertedDoublePendulum-v5"), "default_rollout")
+    plant.close()
+
+
+def test_the_rest_rollout_applies_no_torque_and_reports_it():
+    """Reacher's default rollout: the middle of the box (zero torque) on every actuator; its
+    return is that of those actions through the model's own rollout, and better than
+    uniform random torques, whose control cost is 0.67 a step on average."""
+    plant = plants.make("Reacher-v5")
+    model = plant.model_spec.build()
+    start = plant.reset(0)
+    actions = np.full((30, 2), np.nan)
+    total, ran = model.default_rollout(start, 30, 0.99, actions)
+    assert ran == 30 and np.array_equal(actions, np.zeros((30, 2)))
+    assert (total, ran) == model.rollout(start, np.zeros((30, 2)), 1, 30, 0.99)
+    random = np.random.default_rng(0).uniform(-1, 1, (30, 2))
+    assert total > model.rollout(start, random, 1, 30, 0.99)[0] + 10
     plant.close()
 
 
@@ -232,6 +270,19 @@ def test_ssp_with_the_lqr_rollout_balances_the_double_pendulum(options):
     plant.close()
 
 
+def test_a_mujoco_warning_made_an_error_does_not_abort_the_process():
+    """With -W error the warning cannot be raised out of MuJoCo's C callback (MuJoCo
+    aborts the process when it does): it is one line on stderr instead."""
+    import subprocess
+
+    code = "import plants; plants.make('HalfCheetah-v5').close(); print('ok')"
+    proc = subprocess.run(
+        [sys.executable, "-W", "error", "-c", code], capture_output=True, text=True, timeout=300
+    )
+    assert proc.returncode == 0 and proc.stdout == "ok\n", proc.stderr[-2000:]
+    assert proc.stderr.startswith("MuJoCo: compiler attribute 'settotalmass' is deprecated")
+
+
 def test_mujocos_warnings_are_pythons_and_leave_no_log_file(tmp_path, monkeypatch):
     import gymnasium as gym
 
@@ -240,3 +291,52 @@ def test_mujocos_warnings_are_pythons_and_leave_no_log_file(tmp_path, monkeypatc
     with pytest.warns(pm.MujocoWarning, match="MuJoCo: compiler attribute 'settotalmass'"):
         gym.make("HalfCheetah-v5").close()  # its XML uses a deprecated attribute
     assert list(tmp_path.iterdir()) == []  # MuJoCo's own handler appends to MUJOCO_LOG.TXT
+
+
+def _no_torque_returns(plant: Any, seeds: range) -> list[float]:
+    out = []
+    for seed in seeds:
+        plant.reset(seed)
+        total, done = 0.0, False
+        while not done:
+            result = plant.step(plant.action_space.middle())
+            total += result.reward
+            done = result.terminated or result.truncated
+        out.append(total)
+    return out
+
+
+@pytest.mark.parametrize("clock", ["sim", "real"])
+@pytest.mark.parametrize(
+    "options",
+    [{}, {"params": {"body_mass:body0": 0.1, "body_mass:body1": 0.1}}],
+    ids=["exact", "heavier-arm"],
+)
+def test_ssp_reaches_with_vector_actions_in_both_clocks(clock, options, tmp_path):
+    """Reacher's two torques through the whole runtime (worker process, shared memory,
+    telemetry): the search does better than no torque at all on the exact plant and on one
+    whose arm is 2.8 times heavier than the model's (measured: -7.7 against -12.0 on seeds
+    0-1, -6.8 heavier; uniform random torques give -44), and meets every deadline."""
+    from anytime_mcts.app.compose import planner_config
+    from anytime_mcts.runtime import Runtime, RuntimeConfig
+
+    plant = plants.make("Reacher-v5", **options)
+    rcfg = RuntimeConfig(clock=clock, sims_per_step=100, standby=False)
+    path = tmp_path / "telemetry.jsonl"
+    with (
+        open(path, "w") as stream,
+        Runtime(plant, planner_spec(planner_config(plant, "ssp")), rcfg, stream) as rt,
+    ):
+        episodes = rt.run(2, seed=0)
+    baseline = _no_torque_returns(plant, range(2))
+    plant.close()
+    assert all(e.steps == 50 and e.misses == 0 for e in episodes), episodes
+    got = [e.total_return for e in episodes]
+    assert np.mean(got) > np.mean(baseline) + 2.0, (got, baseline)
+    assert all((e.corrections > 0) == bool(options) for e in episodes)
+    import json
+
+    rows = [json.loads(line) for line in path.read_text().splitlines()]
+    actions = np.array([r["action"] for r in rows if "step" in r])
+    assert actions.shape == (100, 2) and np.all(np.abs(actions) <= 1.0)
+    assert len(np.unique(actions, axis=0)) > 3  # torques; no torque once at the target

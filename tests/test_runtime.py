@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gc
 import json
+import math
 import os
 import pathlib
 import re
@@ -367,6 +368,52 @@ def _hammer(name: str, stop) -> None:
     while not stop.is_set():
         i += 1
         ch.send_reply(Reply(1, 1, i, 1, i, i, i, float(i), i, 0.0, i, i, float(i)))
+    ch.close()
+
+
+def test_vector_actions_cross_the_channel_between_processes():
+    """A channel three actions wide, in real shared memory: a worker process reads the
+    observation's applied action and answers with a decision whose action is a vector."""
+    import multiprocessing
+
+    from anytime_mcts.runtime._channel import Observation
+
+    ch = Channel.create(64, action_dim=3)
+    ctx = multiprocessing.get_context("spawn")
+    worker = ctx.Process(target=_echo_vector, args=(ch.name,))
+    worker.start()
+    try:
+        applied = np.array([0.25, -1.5, 3.0])
+        ch.send_observation(Observation(7, 4, applied, False, 2, 6, 0.5, np.arange(3.0)))
+        deadline = time.monotonic() + 60.0
+        while ch.read_reply()[1].episode != 7 and time.monotonic() < deadline:
+            time.sleep(0.001)
+        r = ch.read_reply()[1]
+        assert isinstance(r.action, np.ndarray) and r.action.tolist() == [0.5, -3.0, 6.0]
+        assert (r.for_step, r.tau, r.sims, r.stall_ms) == (4, 2, 6, 0.5)
+        ch.send_observation(Observation(7, 5, math.nan, True, 2, 6, 0.6, np.zeros(3)))
+        o = ch.read_observation(7, 5)
+        assert o is not None and np.isnan(o.applied_action).all() and o.applied_action.shape == (3,)
+        worker.join(30)
+        assert worker.exitcode == 0
+    finally:
+        if worker.is_alive():
+            worker.kill()
+        ch.close()
+
+
+def _echo_vector(name: str) -> None:
+    from anytime_mcts.runtime._channel import Reply
+
+    ch = Channel.attach(name, 64, action_dim=3)
+    deadline = time.monotonic() + 60.0
+    while (o := ch.read_observation(7, 4)) is None and time.monotonic() < deadline:
+        time.sleep(0.001)
+    assert o is not None
+    ch.send_reply(
+        Reply(7, 1, o.step, 1, 1, o.step, o.edge_id, 2 * o.applied_action, o.edge_end, o.time,
+              0, 0, o.time)
+    )  # fmt: skip
     ch.close()
 
 

@@ -514,3 +514,86 @@ def test_a_dropped_planner_is_freed_at_once_not_by_the_cycle_collector(peak_mode
         assert gone() is None
     finally:
         gc.enable()
+
+
+class _Reach:
+    """A point in the plane pushed by a vector action: x <- x + 0.2 a, reward -|x - goal|
+    a step. ``action_noise`` (the planner's own) adds N(0, std^2) to each component."""
+
+    action_space = Box((-1.0, -1.0), (1.0, 1.0))
+    goal = np.array([0.7, -0.4])
+
+    def __init__(self, action_noise: float = 0.0) -> None:
+        self.action_noise = action_noise
+        self.seen: list[np.ndarray] = []
+
+    def step(self, s, a):
+        assert isinstance(a, np.ndarray) and a.shape == (2,), a
+        self.seen.append(a)
+        x = s + 0.2 * a
+        return x, -float(np.linalg.norm(x - self.goal)), False
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.3])
+def test_a_vector_action_is_searched_decided_and_followed(noise):
+    """Two components, exact and noisy: the decision heads for the goal (the direction
+    (0.7, -0.4) from the origin), every action the model saw is a float64 pair (inside
+    the box without noise), and advancing follows the decided edge's vector."""
+    model = _Reach(noise)
+    planner = SSPPlanner(model, SSPConfig(depth=8, tau_min=1, tau_max=3), seed=1)
+    planner.reset(np.zeros(2))
+    planner.improve(3000)
+    d = planner.decide()
+    assert isinstance(d.action, np.ndarray) and d.action.shape == (2,)
+    assert d.action[0] > 0.3 and d.action[1] < -0.1, d.action
+    if noise == 0.0:
+        seen = np.array(model.seen)
+        assert np.all(seen >= -1.0) and np.all(seen <= 1.0)
+        assert len(np.unique(seen, axis=0)) > 100  # sampled, not a grid
+    edges = planner.root_edges()
+    assert all(isinstance(e.action, np.ndarray) and e.action.shape == (2,) for e in edges)
+    cells = planner.hoo_cells()
+    assert np.array_equal(cells[0].a_lo, [-1.0, -1.0]) and np.array_equal(cells[0].a_hi, [1, 1])
+    predicted = planner.predicted_state(d)
+    d.action[:] = 9.0  # the caller's copy: the tree's edge is unchanged
+    assert planner.predicted_state(planner.decide()).tolist() == predicted.tolist()
+    assert planner.advance(planner.decide())
+    planner.improve(500)
+    assert planner.decide().action.shape == (2,)
+    with pytest.raises(PlannerStateError, match="no root edge"):
+        planner.advance(dataclasses.replace(planner.decide(), action=np.array([5.0, 5.0]), node=-1))
+
+
+def test_vector_actions_with_a_step_kernel_and_a_bad_box_are_one_line(peak_model):
+    class VectorKernel(type(peak_model)):
+        action_space = Box((-1.0, -1.0), (1.0, 1.0))
+
+    with pytest.raises(ConfigError, match=r"^a step_kernel takes a scalar action; the model"):
+        SSPPlanner(VectorKernel(), SSPConfig())
+    for low, high in [
+        ((0.0, 1.0), (1.0,)),
+        ((1.0, 0.0), (0.0, 1.0)),
+        ((), ()),
+        ([0, np.nan], [1, 1]),
+    ]:
+        with pytest.raises(ConfigError, match=r"^Box needs finite low < high"):
+            Box(low, high)
+    with pytest.raises(ModelError, match=r"is not 2 numbers in the box \[\[-1.0, -1.0\]"):
+        Box((-1.0, -1.0), (1.0, 1.0)).check([0.0, 2.0])
+
+
+def test_predictive_sampling_plans_vector_actions():
+    from anytime_mcts import PSConfig, PSPlanner
+
+    model = _Reach()
+    planner = PSPlanner(model, PSConfig(depth=8, knot_steps=2, samples=8, tau=2), seed=0)
+    planner.reset(np.zeros(2))
+    planner.improve(400)
+    d = planner.decide()
+    assert isinstance(d.action, np.ndarray) and d.action.shape == (2,)
+    assert d.action[0] > 0.3 and d.action[1] < -0.1, d.action
+    seen = np.array(model.seen)
+    assert np.all(seen >= -1.0) and np.all(seen <= 1.0)
+    assert planner.advance(d)
+    planner.improve(50)
+    assert planner.decide().action.shape == (2,)

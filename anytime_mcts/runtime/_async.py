@@ -24,12 +24,14 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import IO, Any, Literal
 
+import numpy as np
+
 from clocks import RealClock, SimulatedClock
 
 from .._config import integer, number, require
 from .._errors import AnytimeMCTSError
 from .._plant import Plant
-from .._spaces import Discrete
+from .._spaces import Box, Discrete
 from ._channel import (
     CMD_RESET,
     CMD_STOP,
@@ -211,11 +213,14 @@ class Runtime:
         # in this process rather than a traceback from every worker.
         planner.build(plant.model_spec.build(), 0)
         start_state = plant.reset(0)
+        space = plant.action_space
+        # Components of an action: the channel's width for actions (1: a scalar, an index).
+        self._action_dim = space.dim if isinstance(space, Box) else 1
         _kind, blob = pack_state(start_state)
         self._state_cap = max(64, 2 * len(blob))
         ctx = multiprocessing.get_context("spawn")
         with stop_signals_held():  # a resource is registered for clean-up once made
-            self.channel = Channel.create(self._state_cap)
+            self.channel = Channel.create(self._state_cap, self._action_dim)
             self.to_plant = ctx.Semaphore(0)
         self.workers = Workers(
             ctx, self._worker_config, self.to_plant, start_state, config.standby,
@@ -234,6 +239,7 @@ class Runtime:
         return WorkerConfig(
             channel=self.channel.name,
             state_cap=self._state_cap,
+            action_dim=self._action_dim,
             model=self.plant.model_spec,
             planner=self.planner,
             worker_id=worker_id,
@@ -331,18 +337,25 @@ class Runtime:
         )
         return r if ok else None
 
-    def _miss_action(self, previous: float) -> float:
+    def _miss_action(self, previous: Any) -> Any:
         policy = self.config.miss_policy
         if policy == "hold":
             return previous
         if policy == "noop":
             space = self.plant.action_space
-            return 0.0 if isinstance(space, Discrete) else 0.5 * (space.low + space.high)
+            return 0.0 if isinstance(space, Discrete) else space.middle()
         assert callable(policy)
-        return float(policy(previous))
+        return self.plant.action_space.check(policy(previous))
 
-    def _to_plant(self, action: float) -> Any:
-        return int(action) if isinstance(self.plant.action_space, Discrete) else float(action)
+    def _row_action(self, action: Any) -> Any:
+        """The action as a telemetry row holds it: a float, or a list for a vector."""
+        return float(action) if self._action_dim == 1 else np.asarray(action).tolist()
+
+    def _to_plant(self, action: Any) -> Any:
+        space = self.plant.action_space
+        if isinstance(space, Discrete):
+            return int(action)
+        return float(action) if self._action_dim == 1 else np.asarray(action, np.float64)
 
     # -- one episode -----------------------------------------------------------------------
 
@@ -377,7 +390,7 @@ class Runtime:
             tick = t_start + k * self.period
             self._publish(k, state_after, ep.action, done, ep.edge_id, ep.edge_end, tick)
             row = StepRow(
-                self.episode_id, tick, k, float(ep.action), ep.edge_tau, ep.sims,
+                self.episode_id, tick, k, self._row_action(ep.action), ep.edge_tau, ep.sims,
                 1000.0 * lateness, result.reward, ep.misses, ep.corrections, self.restarts,
                 ep.preemptions,
             )  # fmt: skip

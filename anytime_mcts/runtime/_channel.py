@@ -44,19 +44,27 @@ STATE_BYTES = 2  # opaque bytes (an emulator state)
 
 # episode, seed, command, worker id, clock (0 sim, 1 real), sims_per_step, step
 CONTROL = struct.Struct("<qqqqqqq")
-# episode, step, applied action, done, edge id, edge end, time (plant s), state kind
-OBSERVATION = struct.Struct("<qqdqqqdq")
-# episode, worker id, for step, kind, decision id, start step, tau, action, sims,
-# publish time (plant s), corrections and pre-emptions so far in the episode, the worker's
-# worst stall so far in the episode (ms)
-REPLY = struct.Struct("<qqqqqqqdqdqqd")
+
+
+def _observation_fields(action_dim: int) -> struct.Struct:
+    # episode, step, applied action (action_dim floats), done, edge id, edge end, time
+    # (plant s), state kind
+    return struct.Struct(f"<qq{action_dim}dqqqdq")
+
+
+def _reply_fields(action_dim: int) -> struct.Struct:
+    # episode, worker id, for step, kind, decision id, start step, tau, action (action_dim
+    # floats), sims, publish time (plant s), corrections and pre-emptions so far in the
+    # episode, the worker's worst stall so far in the episode (ms)
+    return struct.Struct(f"<qqqqqqq{action_dim}dqdqqd")
 
 
 @dataclass(frozen=True, slots=True)
 class Observation:
     episode: int
     step: int  # base steps since reset; the state is the one after them
-    applied_action: float  # action applied on the step that led here (nan at step 0)
+    applied_action: Any  # action applied on the step that led here (nan at step 0): a
+    # float, or a float64 array for a vector action
     done: bool
     edge_id: int  # decision in force for the next step
     edge_end: int  # step at which the plant takes its next decision
@@ -73,7 +81,7 @@ class Reply:
     decision_id: int
     start_step: int  # the step at which the decision is meant to start
     tau: int
-    action: float
+    action: Any  # a float, or a float64 array for a vector action
     sims: int
     time: float
     corrections: int
@@ -153,10 +161,6 @@ class _Slot:
         return 0, self._fields.unpack(bytes(self._fields.size)), b""
 
 
-def _observation(v: tuple[Any, ...], blob: bytes) -> Observation:
-    return Observation(v[0], v[1], v[2], bool(v[3]), v[4], v[5], v[6], unpack_state(v[7], blob))
-
-
 def pack_state(state: Any) -> tuple[int, bytes]:
     if isinstance(state, np.ndarray):
         return STATE_VECTOR, np.ascontiguousarray(state, dtype=np.float64).tobytes()
@@ -179,32 +183,48 @@ class Channel:
 
     RING = 64
 
-    def __init__(self, shm: shared_memory.SharedMemory, state_cap: int, owner: bool) -> None:
+    def __init__(
+        self, shm: shared_memory.SharedMemory, state_cap: int, owner: bool, action_dim: int = 1
+    ) -> None:
         self.shm = shm
         self.state_cap = state_cap
         self.owner = owner
+        self.action_dim = action_dim
         buf = shm.buf
         assert buf is not None
+        reply, observation = _reply_fields(action_dim), _observation_fields(action_dim)
         off = 0
         self.control = _Slot(buf, off, CONTROL, 0)
         off += _Slot.footprint(CONTROL, 0)
-        self.reply = _Slot(buf, off, REPLY, 0)
-        off += _Slot.footprint(REPLY, 0)
+        self.reply = _Slot(buf, off, reply, 0)
+        off += _Slot.footprint(reply, 0)
         self.ring = []
         for _ in range(self.RING):
-            self.ring.append(_Slot(buf, off, OBSERVATION, state_cap))
-            off += _Slot.footprint(OBSERVATION, state_cap)
+            self.ring.append(_Slot(buf, off, observation, state_cap))
+            off += _Slot.footprint(observation, state_cap)
 
     @staticmethod
-    def size(state_cap: int) -> int:
+    def size(state_cap: int, action_dim: int = 1) -> int:
         return (
             _Slot.footprint(CONTROL, 0)
-            + _Slot.footprint(REPLY, 0)
-            + Channel.RING * _Slot.footprint(OBSERVATION, state_cap)
+            + _Slot.footprint(_reply_fields(action_dim), 0)
+            + Channel.RING * _Slot.footprint(_observation_fields(action_dim), state_cap)
         )
 
+    def _action(self, values: tuple[Any, ...], at: int) -> Any:
+        """The action in ``values[at:]``: a float, or a float64 array of action_dim."""
+        d = self.action_dim
+        return values[at] if d == 1 else np.array(values[at : at + d])
+
+    def _action_values(self, action: Any) -> tuple[float, ...]:
+        """An action (a float, a vector, or nan for "none") as action_dim floats."""
+        if self.action_dim == 1:
+            return (action,)
+        v = np.broadcast_to(np.asarray(action, np.float64), (self.action_dim,))
+        return tuple(v.tolist())
+
     @classmethod
-    def create(cls, state_cap: int) -> Channel:
+    def create(cls, state_cap: int, action_dim: int = 1) -> Channel:
         machine = platform.machine()
         if machine.lower() not in SUPPORTED_MACHINES:
             raise ConfigError(
@@ -214,17 +234,17 @@ class Channel:
             )
         if state_cap < 8:
             raise ConfigError(f"state capacity is {state_cap} bytes; allowed: >= 8")
-        shm = shared_memory.SharedMemory(create=True, size=cls.size(state_cap))
+        shm = shared_memory.SharedMemory(create=True, size=cls.size(state_cap, action_dim))
         assert shm.buf is not None
         shm.buf[:] = bytes(len(shm.buf))
-        return cls(shm, state_cap, owner=True)
+        return cls(shm, state_cap, owner=True, action_dim=action_dim)
 
     @classmethod
-    def attach(cls, name: str, state_cap: int) -> Channel:
+    def attach(cls, name: str, state_cap: int, action_dim: int = 1) -> Channel:
         # Workers are spawned children and share the owner's resource tracker: attaching
         # registers the same name again (a no-op there), and only the owner unlinks.
         shm = shared_memory.SharedMemory(name=name)
-        return cls(shm, state_cap, owner=False)
+        return cls(shm, state_cap, owner=False, action_dim=action_dim)
 
     @property
     def name(self) -> str:
@@ -242,9 +262,17 @@ class Channel:
     def send_observation(self, o: Observation) -> None:
         kind, blob = pack_state(o.state)
         values = (
-            o.episode, o.step, o.applied_action, int(o.done), o.edge_id, o.edge_end, o.time, kind,
+            o.episode, o.step, *self._action_values(o.applied_action), int(o.done), o.edge_id,
+            o.edge_end, o.time, kind,
         )  # fmt: skip
         self.ring[o.step % self.RING].write(values, blob)
+
+    def _observation(self, v: tuple[Any, ...], blob: bytes) -> Observation:
+        e = 2 + self.action_dim  # the fields after the action
+        return Observation(
+            v[0], v[1], self._action(v, 2), bool(v[e]), v[e + 1], v[e + 2], v[e + 3],
+            unpack_state(v[e + 4], blob),
+        )  # fmt: skip
 
     def read_observation(self, episode: int, step: int) -> Observation | None:
         """The observation of ``step`` in ``episode``; None while it is not written yet.
@@ -257,7 +285,7 @@ class Channel:
             return None
         if v[1] > step:
             return self._newest(episode)
-        return _observation(v, blob)
+        return self._observation(v, blob)
 
     def _newest(self, episode: int) -> Observation | None:
         best = None
@@ -268,20 +296,27 @@ class Channel:
         if best is None:
             return None
         v, blob = best
-        return _observation(v, blob)
+        return self._observation(v, blob)
 
     def send_reply(self, r: Reply) -> None:
-        self.reply.write(_REPLY_VALUES(r))
+        v = _REPLY_VALUES(r)
+        if self.action_dim > 1:  # the action's components in its place
+            v = v[:7] + self._action_values(v[7]) + v[8:]
+        self.reply.write(v)
 
     def clear_reply(self) -> None:
         """Overwrite the reply slot with a blank message (episode 0 matches none), half-written
         ones included. The plant's process does it once the worker that wrote there is dead,
         so that its reads neither spin on an odd sequence word nor see its last message."""
-        self.reply.write((0,) * len(dataclasses.fields(Reply)))
+        self.reply.write((0,) * (len(dataclasses.fields(Reply)) + self.action_dim - 1))
 
     def read_reply(self) -> tuple[int, Reply]:
         seq, v, _ = self.reply.read()
-        return seq, Reply(*v)
+        if self.action_dim == 1:
+            return seq, Reply(*v)
+        d = self.action_dim
+        fields: tuple[Any, ...] = (*v[:7], self._action(v, 7), *v[7 + d :])
+        return seq, Reply(*fields)
 
     def close(self) -> None:
         # Views into the buffer must go before the mapping can close.

@@ -18,7 +18,7 @@ class StepRow:
     episode: int
     time: float  # plant time of the tick (seconds)
     step: int  # base steps done, this one included
-    action: float  # action applied on this step
+    action: Any  # action applied on this step: a float, or a list for a vector action
     tau: int  # hold of the edge in force (base steps)
     sims: int  # simulations behind the decision in force
     lateness_ms: float  # how late the tick ran against its absolute deadline (real clock)

@@ -22,6 +22,8 @@ import traceback
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from clocks import RealClock
 
 from .._model import Model
@@ -61,6 +63,7 @@ class WorkerConfig:
         margin: Plant seconds before a deadline at which the decision is published.
         tolerance: Largest state difference that is not a correction (0: any difference).
         drift: When to cut the edge in force (None: never).
+        action_dim: Components of an action (1 for a scalar or an index).
     """
 
     channel: str
@@ -74,6 +77,7 @@ class WorkerConfig:
     margin: float
     tolerance: float
     drift: Drift | None = None
+    action_dim: int = 1  # components of an action (the channel's width for actions)
 
 
 class _Deadline:
@@ -107,7 +111,7 @@ class _Superseded(Exception):
 class Worker:
     def __init__(self, cfg: WorkerConfig, to_worker: Any, to_plant: Any) -> None:
         self.cfg = cfg
-        self.channel = Channel.attach(cfg.channel, cfg.state_cap)
+        self.channel = Channel.attach(cfg.channel, cfg.state_cap, cfg.action_dim)
         self.to_worker, self.to_plant = to_worker, to_plant
         self.model: Model = cfg.model.build()
         self.clock = RealClock(cfg.scale, cfg.origin)
@@ -181,7 +185,7 @@ class Worker:
                 decision_id=self.decision_id if decision is not None else 0,
                 start_step=kw.get("start", for_step),
                 tau=int(decision.tau) if decision is not None else 0,
-                action=float(decision.action) if decision is not None else math.nan,
+                action=_action(decision.action) if decision is not None else math.nan,
                 sims=kw.get("sims", 0),
                 time=self.clock.now(),
                 corrections=self.corrections,
@@ -376,3 +380,8 @@ def worker_main(
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)
+
+
+def _action(action: Any) -> Any:
+    """A decision's action as the channel carries it: a float, or a vector's components."""
+    return float(action) if np.ndim(action) == 0 else np.asarray(action, np.float64)
