@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -160,12 +161,8 @@ class SSPPlanner:
         # Nodes and cells share the byte budget as the search needs them (has_room): each
         # array is reserved for the whole budget, and only the rows written take memory.
         # Node and cell ids are int32: the caps keep them there whatever the budget says.
-        dim = space.dim if isinstance(space, Box) else 1
-        per_node, per_cell = T.row_bytes(child_cap, self._state_dim, dim)
-        budget = config.max_tree_bytes
-        self._max_nodes = min(max(budget // per_node, 64), 2**31 - 1)
-        self._max_cells = min(max(budget // per_cell, 64), 2**31 - 1)
-        params["node_bytes"], params["cell_bytes"], params["max_bytes"] = per_node, per_cell, budget
+        self._child_cap, self._action_dim = child_cap, space.dim if isinstance(space, Box) else 1
+        self._size_rows(0)
         self._no_room_at_root = 0  # the tree's M_NO_ROOM when the root was last set
         self._rng = new_rng(seed)
         self._tree: T.Tree | None = None
@@ -201,6 +198,8 @@ class SSPPlanner:
         """Forget the tree and search from ``state``."""
         state = self._check_state(state)
         if self._tree is None:
+            state_bytes = 0 if self._state_dim is not None else _object_bytes(state)
+            self._size_rows(state_bytes)
             self._tree = T.new_tree(
                 self._max_nodes,
                 self._max_cells,
@@ -208,6 +207,7 @@ class SSPPlanner:
                 self.config.depth,
                 self._state_dim,
                 self._box,
+                state_bytes,
             )
         T.set_root(self._tree, state)
         self._new_root()
@@ -376,6 +376,18 @@ class SSPPlanner:
 
     # -- internals -------------------------------------------------------------------------
 
+    def _size_rows(self, state_bytes: int) -> None:
+        """The tree's capacities and the kernels' byte budget, with ``state_bytes`` the
+        memory of each Python state (the first root's: a model's states are alike)."""
+        per_node, per_cell = T.row_bytes(
+            self._child_cap, self._state_dim, self._action_dim, state_bytes
+        )
+        budget = self.config.max_tree_bytes
+        self._max_nodes = min(max(budget // per_node, 64), 2**31 - 1)
+        self._max_cells = min(max(budget // per_cell, 64), 2**31 - 1)
+        params = self._params
+        params["node_bytes"], params["cell_bytes"], params["max_bytes"] = per_node, per_cell, budget
+
     def _new_root(self) -> None:
         """Counters of the search from the current root start again."""
         self._sims_since_root = 0
@@ -440,6 +452,15 @@ class SSPPlanner:
         raise PlannerStateError(
             f"no root edge (action={decision.action!r}, tau={decision.tau}) to advance along"
         )
+
+
+def _object_bytes(state: Any) -> int:
+    """Memory a Python state holds of its own: an array's buffer and header, bytes, or the
+    object's shallow size (its parts are the model's to share)."""
+    size = sys.getsizeof(state)
+    if isinstance(state, np.ndarray) and not state.flags.owndata:
+        size += state.nbytes  # a view: its buffer is kept alive by the state
+    return size
 
 
 def _copy(state: Any) -> Any:

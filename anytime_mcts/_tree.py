@@ -210,6 +210,7 @@ class Tree:
     states: Any
     mapped_nodes: int = 0  # rows of node_map written since the tree was made
     mapped_cells: int = 0  # rows of cell_map written since the tree was made
+    state_bytes: int = 0  # a Python state's own memory (as the root's), counted per row
 
     def __getattr__(self, name: str) -> np.ndarray:
         if name == "arrays":  # not set yet
@@ -248,6 +249,7 @@ def new_tree(
     depth: int,
     state_dim: int | None,
     box: Any = ((-1.0,), (1.0,)),
+    state_bytes: int = 0,
 ) -> Tree:
     """An empty tree of fixed capacity; ``state_dim`` None keeps states in a Python list.
     ``box`` holds the actions' lowest and highest components (one each for a scalar action
@@ -281,7 +283,7 @@ def new_tree(
         path_r=np.zeros(depth + 2),
         path_n=np.zeros(depth + 2, np.int64),
     )
-    tree = Tree(arrays, ArraysRef(*arrays), states)
+    tree = Tree(arrays, ArraysRef(*arrays), states, state_bytes=state_bytes)
     return tree
 
 
@@ -493,13 +495,15 @@ def compact(tree: Tree, new_root: int) -> None:
         tree.meta_f[MF_Q_MIN], tree.meta_f[MF_Q_MAX] = np.inf, -np.inf
 
 
-def row_bytes(child_cap: int, state_dim: int | None, action_dim: int = 1) -> tuple[int, int]:
+def row_bytes(
+    child_cap: int, state_dim: int | None, action_dim: int = 1, state_bytes: int = 0
+) -> tuple[int, int]:
     """Bytes of one node row and of one cell row, work space included: a node's int32
-    fields and children, float64 fields and action, state (a pointer when states are a
-    Python list) and compaction map; a cell's int32 and float64 fields, bounds, HOO
-    refresh scratch and map."""
+    fields and children, float64 fields and action, state (a pointer and the object's
+    ``state_bytes`` when states are a Python list) and compaction map; a cell's int32 and
+    float64 fields, bounds, HOO refresh scratch and map."""
     node_f = NODE_FLOAT_FIELDS + action_dim
-    node = 4 * (NODE_INT_FIELDS + child_cap) + 8 * (node_f + (state_dim or 1) + 1)
+    node = 4 * (NODE_INT_FIELDS + child_cap) + 8 * (node_f + (state_dim or 1) + 1) + state_bytes
     cell = 4 * CELL_INT_FIELDS + 8 * (CELL_FLOAT_FIELDS + 2 * action_dim + 2)
     return node, cell
 
@@ -507,5 +511,5 @@ def row_bytes(child_cap: int, state_dim: int | None, action_dim: int = 1) -> tup
 def tree_bytes(tree: Tree) -> int:
     """Bytes of the rows in use: what the tree holds of the memory reserved for it."""
     state_dim = None if isinstance(tree.states, list) else tree.states.shape[1]
-    node, cell = row_bytes(tree.kids.shape[1], state_dim, tree.draw.shape[0])
+    node, cell = row_bytes(tree.kids.shape[1], state_dim, tree.draw.shape[0], tree.state_bytes)
     return tree.num_nodes * node + tree.num_cells * cell

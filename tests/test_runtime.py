@@ -174,6 +174,17 @@ def test_a_plant_exception_stops_the_run_cleanly():
     assert not worker.is_alive()
 
 
+def test_the_spare_is_ready_before_the_first_episode():
+    """A spare that still compiles while the first real-clock episode runs takes the
+    worker's core: the runtime starts both workers together and waits for both."""
+    plant = plants.make("Pendulum-v1")
+    rcfg = RuntimeConfig(clock="real", max_steps=5, standby=True)
+    with Runtime(plant, planner_spec(planner_config(plant, "ssp")), rcfg) as rt:
+        assert rt.active is not None and rt.spare is not None
+        assert rt.active.ready.is_set() and rt.spare.ready.is_set()
+        assert rt.active.process.is_alive() and rt.spare.process.is_alive()
+
+
 def _children(pid: int) -> list[int]:
     out = []
     for task in pathlib.Path(f"/proc/{pid}/task").iterdir():
@@ -534,5 +545,5 @@ def test_the_mujoco_demo_plans_in_real_time_and_renders_a_gif(tmp_path):
     )  # fmt: skip
     assert bad.returncode == 2 and bad.stderr.strip() == (
         "anytime-mcts: error: demo --plant is 'CartPole-v1'; allowed: Pendulum-v1 or a MuJoCo id "
-        "(InvertedPendulum-v5, InvertedDoublePendulum-v5)"
+        "(InvertedPendulum-v5, InvertedDoublePendulum-v5, Reacher-v5, HalfCheetah-v5, ...)"
     )

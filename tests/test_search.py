@@ -460,6 +460,28 @@ def test_the_tree_stops_growing_at_its_memory_cap_and_keeps_searching(peak_model
         preset("ssp", max_tree_bytes=1000)
 
 
+def test_python_states_count_against_the_memory_cap():
+    """A plain-Python model whose states are 8 KB arrays (an emulator's, a MuJoCo
+    state's): the budget holds their memory too, so a 1 MiB tree stops near 120 nodes
+    instead of holding 1 GiB of states for the pointers it counted."""
+
+    class BigState:
+        action_space = Box(-1.0, 1.0)
+
+        def step(self, s, a):
+            return s + a, -((a - 0.3) ** 2), False
+
+    planner = SSPPlanner(
+        BigState(), preset("ssp", depth=5, tau_max=3, max_tree_bytes=2**20), seed=0
+    )
+    planner.reset(np.zeros(1024))
+    planner.improve(2000)
+    d = planner.decide()
+    states = sum(s.nbytes for s in planner._tree.states if s is not None)
+    assert d.tree_full and 100 < d.tree_nodes < 130, d.tree_nodes
+    assert states < 2**20 and d.tree_bytes <= 2**20
+
+
 def test_a_new_tree_is_kernel_zero_pages_and_touches_no_memory(peak_model):
     """A planner's tree is reserved at its cap (256 MiB here) and takes memory only as its
     rows are used. Its arrays are anonymous mmaps of their own: from the C allocator's heap

@@ -91,6 +91,13 @@ def _run_episode(
     return result
 
 
+def _action_text(action: Any) -> str:
+    """A scalar action as +0.12, a vector one as [+0.12 -0.40]."""
+    if isinstance(action, list):
+        return "[" + " ".join(f"{a:+.2f}" for a in action) + "]"
+    return f"{action:+.2f}"
+
+
 def _mujoco_view(env_id: str, hz: float, row: StepRow, total: float) -> Table:
     table = Table(title=f"anytime-mcts: {env_id}, SSP-MCTS, real time ({hz:g} Hz)")
     for name in (
@@ -99,7 +106,7 @@ def _mujoco_view(env_id: str, hz: float, row: StepRow, total: float) -> Table:
     ):  # fmt: skip
         table.add_column(name, justify="right")
     table.add_row(
-        str(row.step), f"{row.action:+.2f}", str(row.tau), str(row.sims), str(row.misses),
+        str(row.step), _action_text(row.action), str(row.tau), str(row.sims), str(row.misses),
         str(row.corrections), str(row.preemptions), f"{total:.1f}",
     )  # fmt: skip
     return table
@@ -139,8 +146,8 @@ def run_mujoco_demo(args: argparse.Namespace) -> int:
             live.update(_mujoco_view(args.plant, hz, row, total))
         elif row.step % 50 == 0:
             console.print(
-                f"step {row.step:4d}  action {row.action:+.2f}  tau {row.tau:2d}  sims "
-                f"{row.sims:6d}  misses {row.misses}  return {total:.1f}"
+                f"step {row.step:4d}  action {_action_text(row.action)}  tau {row.tau:2d}  "
+                f"sims {row.sims:6d}  misses {row.misses}  return {total:.1f}"
             )
 
     console.print(
@@ -173,7 +180,7 @@ def run_demo(args: argparse.Namespace) -> int:
         if not is_mujoco(args.plant):
             raise ConfigError(
                 f"demo --plant is {args.plant!r}; allowed: Pendulum-v1 or a MuJoCo id "
-                "(InvertedPendulum-v5, InvertedDoublePendulum-v5)"
+                "(InvertedPendulum-v5, InvertedDoublePendulum-v5, Reacher-v5, HalfCheetah-v5, ...)"
             )
         if args.no_push:
             raise ConfigError("--no-push is for Pendulum-v1's push; the MuJoCo demo has none")

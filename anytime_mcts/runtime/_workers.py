@@ -110,11 +110,16 @@ class Workers:
         self.episode_restarts = 0
 
     def start(self) -> None:
-        """The first worker (and the spare), and wait until the first is ready."""
+        """The first worker and the spare, started together, and wait until both are ready:
+        a spare still compiling while the first episode runs takes the worker's core away
+        (Reacher-v5, real clock: a decision 2.2 ms past its deadline and a miss in the
+        first episode of one run in three; none with the spare ready first)."""
         self.active = self.spawn()
         if self._standby:
             self.spare = self.spawn()
         self.await_ready(self.active)
+        if self.spare is not None:
+            self.await_ready(self.spare)
 
     def spawn(self) -> WorkerProc:
         """Start a worker (it builds its model and planner; see :meth:`await_ready`)."""
