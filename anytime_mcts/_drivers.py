@@ -42,7 +42,6 @@ from ._search import (
     run_actions,
     stored_rewards,
 )
-from ._spaces import Box
 from ._tree import M_STEPS, N_ACTION, N_PARENT, N_STEPPED, N_TERMINAL, N_TIME
 
 ActionOut = Callable[[np.ndarray], Any]  # a node's action fields as the model takes them
@@ -221,9 +220,8 @@ class PythonDriver:
             action_out,
         )
         self._checks_left = 64  # expansions whose input state is checked for mutation
-        space = model.action_space
-        self._dim = space.dim if isinstance(space, Box) else 1
-        self._vector = isinstance(space, Box) and not isinstance(space.low, float)
+        self._dim = model.action_space.dim
+        self._vector = self._dim > 1
         step: Any = model.step  # a model that draws its own noise takes rng=
         if draws:
             step = functools.partial(step, rng=rng)

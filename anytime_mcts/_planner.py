@@ -132,8 +132,8 @@ class SSPPlanner:
             raise ConfigError(f"action_space must be a Box or Discrete, got {space!r}")
         self._space = space
         self._box: Any = box
-        self._vector = isinstance(space, Box) and not isinstance(space.low, float)
-        if self._vector and isinstance(model, CompiledModel):
+        vector = space.dim > 1
+        if vector and isinstance(model, CompiledModel):
             raise ConfigError(
                 f"a step_kernel takes a scalar action; the model has vector actions {space}: "
                 "drop the step_kernel (its Python step is planned), or use one component"
@@ -161,7 +161,7 @@ class SSPPlanner:
         # Nodes and cells share the byte budget as the search needs them (has_room): each
         # array is reserved for the whole budget, and only the rows written take memory.
         # Node and cell ids are int32: the caps keep them there whatever the budget says.
-        self._child_cap, self._action_dim = child_cap, space.dim if isinstance(space, Box) else 1
+        self._child_cap, self._action_dim = child_cap, space.dim
         self._size_rows(0)
         self._no_room_at_root = 0  # the tree's M_NO_ROOM when the root was last set
         self._rng = new_rng(seed)
@@ -175,7 +175,7 @@ class SSPPlanner:
             index_action
             if isinstance(space, Discrete)
             else vector_action
-            if self._vector
+            if vector
             else scalar_action
         )
         self._action_out = action_out

@@ -85,7 +85,7 @@ class PSPlanner:
             raise ConfigError(f"action_space must be a Box or Discrete, got {space!r}")
         self._space = space
         # A vector action's plan is (knots, dim); a scalar or discrete one's (knots,).
-        self._vector = isinstance(space, Box) and not isinstance(space.low, float)
+        self._vector = space.dim > 1
         self._kernel = model.step_kernel if isinstance(model, CompiledModel) else None
         self._entry: Any = None  # run_actions' compiled entry for the kernel
         self._rng = np.random.default_rng(seed)

@@ -15,19 +15,20 @@ from ._errors import ConfigError, ModelError
 @dataclass(frozen=True, slots=True)
 class Box:
     """Continuous actions in [low, high] (the model's own units): a scalar action when
-    ``low`` and ``high`` are numbers, a vector of ``dim`` components when they are
-    sequences (one bound per component; a model then takes float64 arrays of that shape)."""
+    ``low`` and ``high`` are numbers (or sequences of one), a vector of ``dim`` components
+    when they are longer sequences (one bound per component; a model then takes float64
+    arrays of that shape)."""
 
     low: float | tuple[float, ...]
     high: float | tuple[float, ...]
 
     def __post_init__(self) -> None:
-        scalar = _is_number(self.low) and _is_number(self.high)
         lo, hi = _bounds(self.low), _bounds(self.high)
         if (
             lo is None
             or hi is None
-            or (not scalar and (len(lo) != len(hi) or not lo))
+            or len(lo) != len(hi)
+            or not lo
             or not all(
                 math.isfinite(x) and math.isfinite(y) and x < y
                 for x, y in zip(lo, hi, strict=False)
@@ -37,12 +38,12 @@ class Box:
                 "Box needs finite low < high, numbers or sequences of the same length, got "
                 f"low={self.low!r}, high={self.high!r}"
             )
-        object.__setattr__(self, "low", lo[0] if scalar else lo)
-        object.__setattr__(self, "high", hi[0] if scalar else hi)
+        object.__setattr__(self, "low", lo[0] if len(lo) == 1 else lo)
+        object.__setattr__(self, "high", hi[0] if len(hi) == 1 else hi)
 
     @property
     def dim(self) -> int:
-        """Components of an action (1 for a scalar one)."""
+        """Components of an action (1 for a scalar one, the only kind with one)."""
         return 1 if isinstance(self.low, float) else len(self.low)
 
     @property
@@ -58,7 +59,7 @@ class Box:
     def middle(self) -> float | np.ndarray:
         """The action in the middle of the box."""
         mid = 0.5 * (self.lows + self.highs)
-        return float(mid[0]) if isinstance(self.low, float) else mid
+        return float(mid[0]) if self.dim == 1 else mid
 
     def check(self, action: Any) -> float | np.ndarray:
         """``action`` as the model takes it (a float, or a float64 array of ``dim``
@@ -113,6 +114,11 @@ class Discrete:
     def __post_init__(self) -> None:
         if int(self.n) != self.n or self.n < 1:
             raise ConfigError(f"Discrete needs n >= 1 actions, got n={self.n!r}")
+
+    @property
+    def dim(self) -> int:
+        """Components of an action: one, the index."""
+        return 1
 
     def check(self, action: float) -> int:
         a = float(action)

@@ -248,7 +248,7 @@ def new_tree(
     child_cap: int,
     depth: int,
     state_dim: int | None,
-    box: Any = ((-1.0,), (1.0,)),
+    box: Any,
     state_bytes: int = 0,
 ) -> Tree:
     """An empty tree of fixed capacity; ``state_dim`` None keeps states in a Python list.

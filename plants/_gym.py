@@ -194,7 +194,7 @@ class GymPlant:
         action = space.check(action)
         if isinstance(space, Box):
             if self.actuator_noise:
-                size = None if isinstance(space.low, float) else space.dim
+                size = space.dim if space.dim > 1 else None
                 action = action + self._noise.normal(0.0, self.actuator_noise, size)
             a: Any = np.array(action, dtype=self._gym_space.dtype).reshape(self._gym_space.shape)
         else:

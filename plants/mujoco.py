@@ -225,7 +225,7 @@ class MujocoModel:
         self._native = None if native is None else native(self._env, self._data)
         self._gym_shape = self._env.action_space.shape
         self._nu = int(np.prod(self._gym_shape))
-        self._vector = not isinstance(cast(Box, self.action_space).low, float)
+        self._vector = self.action_space.dim > 1
         self._raw_data: list[Any] | None = None  # raw_frames' own
         self._gain: np.ndarray | None = None
         if policy == "lqr":

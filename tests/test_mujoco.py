@@ -65,7 +65,7 @@ def test_hold_and_rollout_are_the_environments_steps(env_id, generic, monkeypatc
     model = plant.model_spec.build()
     assert (model._native is None) == generic
     dim = plant.action_space.dim
-    shape = () if dim == 1 and isinstance(plant.action_space.low, float) else (dim,)
+    shape = () if dim == 1 else (dim,)
     rng = np.random.default_rng(0)
 
     def draw(*n: int) -> Any:  # actions the plant can send: float32 values

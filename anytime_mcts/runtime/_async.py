@@ -31,7 +31,7 @@ from clocks import RealClock, SimulatedClock
 from .._config import integer, number, require
 from .._errors import AnytimeMCTSError
 from .._plant import Plant
-from .._spaces import Box, Discrete
+from .._spaces import Discrete
 from ._channel import (
     CMD_RESET,
     CMD_STOP,
@@ -183,7 +183,6 @@ class _Episode:
         self.edge_end = k + r.tau
         self.decisions += 1
         self.taus[r.tau] += 1
-        self.stall = max(self.stall, r.stall_ms)
 
 
 class Runtime:
@@ -215,7 +214,7 @@ class Runtime:
         start_state = plant.reset(0)
         space = plant.action_space
         # Components of an action: the channel's width for actions (1: a scalar, an index).
-        self._action_dim = space.dim if isinstance(space, Box) else 1
+        self._action_dim = space.dim
         _kind, blob = pack_state(start_state)
         self._state_cap = max(64, 2 * len(blob))
         ctx = multiprocessing.get_context("spawn")
@@ -373,8 +372,9 @@ class Runtime:
         # Time of tick 0: the plant gives the first decision one period while it waits.
         self._publish(0, state, math.nan, False, 0, 0, clock.now() + self.period)
         self._control(CMD_RESET, seed, 0)
-        ep = _Episode(seed)
-        ep.start(self._first_decision(0, seed), 0)
+        first = self._first_decision(0, seed)
+        ep = _Episode(seed, stall=first.stall_ms)
+        ep.start(first, 0)
         t_start = clock.now()
         k = 0
         next_yield = time.monotonic()
