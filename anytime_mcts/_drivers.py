@@ -3,8 +3,8 @@ UCB1 and widen (:func:`~._search.descend`), run the new edge's transition, sampl
 rewards anew for a stochastic model, roll out below the leaf, back up, and offer the
 simulation as the incumbent plan.
 
-- :func:`simulate_compiled` (:class:`CompiledDriver`) runs whole simulations in one numba
-  kernel, for a model with a step kernel.
+- :class:`CompiledDriver` runs whole simulations in one numba kernel (``simulate`` of
+  :mod:`._stepped`), for a model with a step kernel.
 - :class:`PythonDriver` calls the same kernels around a plain-Python model's ``step``,
   ``hold`` and rollouts, and checks the model's contract on every new edge.
 
@@ -19,27 +19,23 @@ import math
 from collections.abc import Callable
 from typing import Any, NoReturn
 
-import numba
 import numpy as np
 
+from . import _kernels
 from . import _tree as T
 from ._config import SSPConfig
 from ._errors import ModelError
 from ._model import Holding, Model, RollingOut, WithPolicy, run_hold, run_rollout
 from ._rng import normals
 from ._search import (
-    _hold,
     backup,
-    compiled_entry,
     descend,
     hold_steps,
     noisy,
-    noisy_actions,
     offer_plan,
     record_transition,
     rollout_actions,
     rollout_steps,
-    run_actions,
     stored_rewards,
 )
 from ._tree import M_STEPS, N_ACTION, N_PARENT, N_STEPPED, N_TERMINAL, N_TIME
@@ -64,131 +60,29 @@ def vector_action(fields: np.ndarray) -> np.ndarray:
 
 # -- the compiled driver ---------------------------------------------------------------------
 
-BAD_NONE = 0
-BAD_TRANSITION = 1  # the new edge's reward or state is not finite (the node is new)
-BAD_ROLLOUT = 2  # the rollout's return or end state is not finite (+1: the leaf is new)
-
-
-@numba.njit(cache=True, nogil=True)
-def finite(reward, state):
-    """A reward and a state vector without NaN or infinity."""
-    if not math.isfinite(reward):
-        return False
-    for x in state:  # noqa: SIM110 (a compiled loop; all() over a generator is not)
-        if not math.isfinite(x):
-            return False
-    return True
-
-
-@numba.njit(nogil=True)
-def simulate_compiled(tree, params, step, n, rng, states, work):
-    """Run ``n`` simulations with a compiled model step ``step(state, action, out)``.
-
-    Returns (BAD_NONE, 0) when all ran; else the simulation stopped before its backup
-    because the model returned a non-finite reward or state: (BAD_TRANSITION, new node)
-    for the new edge, (BAD_ROLLOUT, leaf) for the rollout below the leaf.
-    """
-    gamma = params.gamma
-    noise = params.action_noise
-    for _ in range(n):
-        length, expanded = descend(tree, params, rng)
-        if params.open_loop == 1:
-            length, done = _resimulate(
-                tree, params, step, length, expanded, states, work, gamma, rng, noise
-            )
-            if not finite(tree.path_r[length - 1], work):
-                return BAD_TRANSITION if expanded else BAD_ROLLOUT, tree.path[length - 1]
-        else:
-            leaf = tree.path[length - 1]
-            if expanded:
-                parent = tree.path[length - 2]
-                states[leaf, :] = states[parent, :]
-                k = hold_steps(tree, params, leaf)
-                a = tree.node_f[leaf, N_ACTION]
-                r, ran, done = _hold(step, states[leaf], a, k, gamma, rng, noise)
-                tree.meta_i[M_STEPS] += ran
-                if not finite(r, states[leaf]):
-                    return BAD_TRANSITION, leaf
-                record_transition(tree, leaf, r, ran, done)
-            stored_rewards(tree, length)
-            if noise > 0.0:
-                _fresh_rewards(tree, step, length, expanded, states, work, gamma, rng, noise)
-            work[:] = states[leaf, :]
-            done = tree.node_i[leaf, N_TERMINAL] == 1
-        leaf = tree.path[length - 1]
-        value = 0.0
-        t0 = tree.node_i[leaf, N_TIME] - tree.node_i[tree.path[0], N_TIME]
-        left = 0 if done else rollout_steps(tree, params, leaf)
-        ran = 0
-        if left > 0:
-            rollout_actions(tree, params, rng, t0, left)
-            actions = noisy_actions(tree.trace[t0 : t0 + left], rng, noise)
-            value, ran, _ = run_actions(step, work, actions, gamma)
-            tree.meta_i[M_STEPS] += ran
-            if not finite(value, work):
-                return BAD_ROLLOUT + expanded, leaf
-        g = backup(tree, params, length, value)
-        offer_plan(tree, length, g, t0 + ran)
-    return BAD_NONE, 0
-
-
-@numba.njit(nogil=True)
-def _resimulate(tree, params, step, length, expanded, states, work, gamma, rng, noise):
-    """Open loop: run the path's edges from the root state into ``work``, the new edge
-    included, keeping each node's newest state. Returns (length simulated, terminated)."""
-    work[:] = states[tree.path[0], :]
-    for k in range(1, length):
-        node = tree.path[k]
-        new = expanded and k == length - 1
-        steps = hold_steps(tree, params, node) if new else tree.node_i[node, N_STEPPED]
-        r, ran, done = _hold(step, work, tree.node_f[node, N_ACTION], steps, gamma, rng, noise)
-        if new:
-            record_transition(tree, node, r, ran, done)
-        tree.path_r[k] = r
-        tree.path_n[k] = ran
-        states[node, :] = work
-        tree.meta_i[M_STEPS] += ran
-        if done:
-            return k + 1, True
-    return length, False
-
-
-@numba.njit(nogil=True)
-def _fresh_rewards(tree, step, length, expanded, states, work, gamma, rng, noise):
-    """A stochastic model: every edge of the path is sampled anew from its parent's state for
-    this simulation's reward, so an edge's value averages fresh noise instead of the few
-    outcomes that state widening keeps (the continuation still comes from the outcome's
-    subtree). The new edge's reward was just sampled."""
-    last = length - 1 if expanded else length
-    for k in range(1, last):
-        node = tree.path[k]
-        work[:] = states[tree.node_i[node, N_PARENT], :]
-        r, ran, _ = _hold(
-            step, work, tree.node_f[node, N_ACTION], tree.node_i[node, N_STEPPED], gamma, rng, noise
-        )
-        tree.path_r[k] = r
-        tree.path_n[k] = ran
-        tree.meta_i[M_STEPS] += ran
-
 
 class CompiledDriver:
-    """Simulations of a model with a step kernel, whole in compiled code."""
+    """Simulations of a model with a step kernel, whole in compiled code: the kernels of
+    the model's copy of :mod:`._stepped`, compiled once per machine (:mod:`._kernels`)."""
 
     def __init__(self, kernel: Any, params: np.void, rng: np.ndarray, state_dim: int,
-                 action_out: ActionOut) -> None:  # fmt: skip
-        self._kernel, self._params, self._rng = kernel, params, rng
+                 action_out: ActionOut, name: str) -> None:  # fmt: skip
+        self._kernels = _kernels.specialise(kernel)
+        self._params, self._rng, self._name = params, rng, name
         self._action_out = action_out
         self._work = np.zeros(state_dim)
-        self._entry: Any = None  # simulate_compiled's compiled entry for this tree's types
+        self._entry: Any = None  # the simulate kernel's compiled entry for this tree's types
 
     def simulate(self, tree: T.Tree, n: int) -> None:
-        args = (tree.ref, self._params, self._kernel, n, self._rng, tree.states, self._work)
+        args = (tree.ref, self._params, n, self._rng, tree.states, self._work)
         if self._entry is None:  # the tree's arrays keep their types
-            self._entry = compiled_entry(simulate_compiled, args)
+            what = f"the search for {self._name}"
+            self._entry = _kernels.compiled_entry(self._kernels.simulate, args, what)
         bad, node = self._entry(*args)
-        if bad != BAD_NONE:
-            new = bad == BAD_TRANSITION or bad == BAD_ROLLOUT + 1
-            what = "an edge" if bad == BAD_TRANSITION else "a rollout"
+        if bad != self._kernels.BAD_NONE:
+            k = self._kernels
+            new = bad == k.BAD_TRANSITION or bad == k.BAD_ROLLOUT + 1
+            what = "an edge" if bad == k.BAD_TRANSITION else "a rollout"
             model_failed(
                 tree, int(node), new, f"{what} gave a non-finite reward or state", self._action_out
             )
@@ -356,7 +250,7 @@ class PythonDriver:
 
     def _fresh_rewards(self, tree: T.Tree, last: int, hold: Any) -> None:
         """A stochastic model: the path's edges sampled anew from their parents' states for
-        this simulation's rewards (as the compiled driver's ``_fresh_rewards``)."""
+        this simulation's rewards (as the compiled kernels' ``_fresh_rewards``)."""
         ni, nf = tree.node_i, tree.node_f
         for k in range(1, last):
             node = int(tree.path[k])

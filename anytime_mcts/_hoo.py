@@ -51,20 +51,24 @@ def normalize(tree, q):
 
 
 @numba.njit(cache=True, nogil=True)
-def _new_cell(tree, owner, depth, src, axis, upper, tau_lo, tau_hi, action):
-    """A new leaf cell over [tau_lo, tau_hi] whose action bounds are cell ``src``'s with
-    component ``axis`` halved (the upper half if ``upper``); ``src`` NO_CELL: the tree's
-    box, whole."""
+def _new_cell(tree, src, axis, upper, tau_lo, tau_hi):
+    """A new leaf cell below cell ``src`` (its owner, its action, a level deeper) over
+    [tau_lo, tau_hi], with ``src``'s action bounds and component ``axis`` of them halved
+    (the upper half if ``upper``; axis -1: none). ``src`` NO_CELL: a HOO root over the
+    tree's whole box, whose owner the caller sets."""
     c = tree.meta_i[M_CELLS]
     tree.meta_i[M_CELLS] = c + 1
     tree.cell_i[c, :] = 0
     tree.cell_i[c, C_FIRST_CHILD] = NO_CELL
-    tree.cell_i[c, C_DEPTH] = depth
     tree.cell_i[c, C_EDGE] = NO_NODE
     tree.cell_i[c, C_TAU_LO] = tau_lo
     tree.cell_i[c, C_TAU_HI] = tau_hi
-    tree.cell_i[c, C_ACTION] = action
-    tree.cell_i[c, C_OWNER] = owner
+    if src == NO_CELL:
+        tree.cell_i[c, C_ACTION] = -1
+    else:
+        tree.cell_i[c, C_DEPTH] = tree.cell_i[src, C_DEPTH] + 1
+        tree.cell_i[c, C_ACTION] = tree.cell_i[src, C_ACTION]
+        tree.cell_i[c, C_OWNER] = tree.cell_i[src, C_OWNER]
     dim = tree.draw.shape[0]
     for j in range(dim):
         if src == NO_CELL:
@@ -94,11 +98,13 @@ def hoo_root(tree, params, node):
     t_lo = params.tau_min
     t_hi = params.tau_max
     n_act = params.n_actions
-    root = _new_cell(tree, node, 0, NO_CELL, -1, False, t_lo, t_hi, -1)
+    root = _new_cell(tree, NO_CELL, -1, False, t_lo, t_hi)
+    tree.cell_i[root, C_OWNER] = node
     if n_act > 0:
         first = tree.meta_i[M_CELLS]
         for a in range(n_act):
-            _new_cell(tree, node, 1, root, -1, False, t_lo, t_hi, a)
+            child = _new_cell(tree, root, -1, False, t_lo, t_hi)
+            tree.cell_i[child, C_ACTION] = a
         tree.cell_i[root, C_FIRST_CHILD] = first
         tree.cell_i[root, C_NUM_CHILDREN] = n_act
     tree.node_i[node, N_HOO_ROOT] = root
@@ -157,24 +163,21 @@ def refresh(tree, params, root):
 
 @numba.njit(cache=True, nogil=True)
 def _split(tree, c):
-    owner = tree.cell_i[c, C_OWNER]
-    h = tree.cell_i[c, C_DEPTH] + 1
     t_lo = tree.cell_i[c, C_TAU_LO]
     t_hi = tree.cell_i[c, C_TAU_HI]
-    act = tree.cell_i[c, C_ACTION]
     first = tree.meta_i[M_CELLS]
     t_mid = (t_lo + t_hi) // 2
-    if act >= 0:
-        _new_cell(tree, owner, h, c, -1, False, t_lo, t_mid, act)
-        _new_cell(tree, owner, h, c, -1, False, t_mid + 1, t_hi, act)
+    if tree.cell_i[c, C_ACTION] >= 0:
+        _new_cell(tree, c, -1, False, t_lo, t_mid)
+        _new_cell(tree, c, -1, False, t_mid + 1, t_hi)
     else:
-        axis = (h - 1) % tree.draw.shape[0]
+        axis = tree.cell_i[c, C_DEPTH] % tree.draw.shape[0]
         for upper in (False, True):
             if t_hi > t_lo:
-                _new_cell(tree, owner, h, c, axis, upper, t_lo, t_mid, act)
-                _new_cell(tree, owner, h, c, axis, upper, t_mid + 1, t_hi, act)
+                _new_cell(tree, c, axis, upper, t_lo, t_mid)
+                _new_cell(tree, c, axis, upper, t_mid + 1, t_hi)
             else:
-                _new_cell(tree, owner, h, c, axis, upper, t_lo, t_hi, act)
+                _new_cell(tree, c, axis, upper, t_lo, t_hi)
     tree.cell_i[c, C_FIRST_CHILD] = first
     tree.cell_i[c, C_NUM_CHILDREN] = tree.meta_i[M_CELLS] - first
 

@@ -233,3 +233,10 @@ def run_rollout(step: Any, state: Any, actions: Any, gamma: float) -> tuple[floa
         if done:
             return total, t + 1
     return total, len(actions)
+
+
+def model_name(model: Any) -> str:
+    """A model's name for messages: its ``name`` attribute (a plant id, say), else its
+    class's name."""
+    name = getattr(model, "name", None)
+    return name if isinstance(name, str) and name else type(model).__name__

@@ -24,6 +24,7 @@ from ._model import (
     Model,
     action_noise,
     draws_noise,
+    model_name,
     same_state,
 )
 from ._rng import new_rng
@@ -181,8 +182,9 @@ class SSPPlanner:
         self._action_out = action_out
         if isinstance(model, CompiledModel):
             self._driver = CompiledDriver(
-                model.step_kernel, params, self._rng, int(model.state_dim), action_out
-            )
+                model.step_kernel, params, self._rng, int(model.state_dim), action_out,
+                model_name(model),
+            )  # fmt: skip
         else:
             self._driver = PythonDriver(
                 model, config, params, self._rng, self._noise, self._draws,

@@ -16,11 +16,11 @@ from typing import Any
 
 import numpy as np
 
+from . import _kernels
 from ._config import integer, number, require
 from ._errors import ConfigError, ModelError, PlannerStateError
-from ._model import CompiledModel, Model
+from ._model import CompiledModel, Model, model_name
 from ._planner import simulation_limit
-from ._search import compiled_entry, run_actions
 from ._spaces import Box, Discrete
 
 
@@ -86,8 +86,10 @@ class PSPlanner:
         self._space = space
         # A vector action's plan is (knots, dim); a scalar or discrete one's (knots,).
         self._vector = space.dim > 1
-        self._kernel = model.step_kernel if isinstance(model, CompiledModel) else None
-        self._entry: Any = None  # run_actions' compiled entry for the kernel
+        self._kernel = (
+            _kernels.specialise(model.step_kernel) if isinstance(model, CompiledModel) else None
+        )
+        self._entry: Any = None  # the copy's run_actions, compiled
         self._rng = np.random.default_rng(seed)
         self._knots = -(-cfg.depth // cfg.knot_steps)
         self._nominal = self._random_plan()
@@ -193,9 +195,10 @@ class PSPlanner:
         if self._kernel is not None:
             # The nominal model: Predictive Sampling compares candidates on one deterministic
             # rollout each (a model's action_noise is not applied).
-            args = (self._kernel, self._root.copy(), actions, float(cfg.gamma))
+            args = (self._root.copy(), actions, float(cfg.gamma))
             if self._entry is None:
-                self._entry = compiled_entry(run_actions, args)
+                what = f"the rollouts for {model_name(self.model)}"
+                self._entry = _kernels.compiled_entry(self._kernel.run_actions, args, what)
             value, _, _ = self._entry(*args)
             return float(value)
         state, total, disc = self._root, 0.0, 1.0

@@ -161,7 +161,7 @@ def pack_params(config: SSPConfig, n_actions: int, child_cap: int) -> np.void:
 class Arrays(NamedTuple):
     """The arrays of one search tree, by name. The kernels take the same arrays as one
     :class:`ArraysRef` (``tree``), whose fields are these: adding an array touches this
-    class and :func:`new_tree`."""
+    class, :func:`_new_ref` and :func:`new_tree`."""
 
     node_i: np.ndarray  # (node capacity, NODE_INT_FIELDS) int32
     node_f: np.ndarray  # (node capacity, NODE_FLOAT_FIELDS + action_dim) float64
@@ -196,6 +196,19 @@ class ArraysRef(structref.StructRefProxy):
 
 
 structref.define_proxy(ArraysRef, _ArraysRefType, list(Arrays._fields))
+
+
+@numba.njit(cache=True)
+def _new_ref(
+    node_i, node_f, kids, cell_i, cell_f, meta_i, meta_f, scratch, node_map, cell_map, path,
+    plan, trace, box, draw, path_r, path_n,
+):  # fmt: skip
+    """An :class:`ArraysRef` of the arrays, made in compiled code that numba caches
+    (``ArraysRef(*arrays)`` compiles its constructor anew in every process: 2.3 s)."""
+    return ArraysRef(
+        node_i, node_f, kids, cell_i, cell_f, meta_i, meta_f, scratch, node_map, cell_map, path,
+        plan, trace, box, draw, path_r, path_n,
+    )  # fmt: skip
 
 
 @dataclass(slots=True)
@@ -283,7 +296,7 @@ def new_tree(
         path_r=np.zeros(depth + 2),
         path_n=np.zeros(depth + 2, np.int64),
     )
-    tree = Tree(arrays, ArraysRef(*arrays), states, state_bytes=state_bytes)
+    tree = Tree(arrays, _new_ref(*arrays), states, state_bytes=state_bytes)
     return tree
 
 

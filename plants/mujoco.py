@@ -40,8 +40,18 @@ class MujocoWarning(UserWarning):
     """A warning of MuJoCo's own (e.g. a deprecated attribute in an environment's XML)."""
 
 
+# Deprecations in gymnasium's own XML files, not shown: the plant and the model load the
+# same file, and the attribute still takes effect (HalfCheetah's settotalmass="14": the
+# compiled model's masses add up to 14).
+_UPSTREAM = ("compiler attribute 'settotalmass' is deprecated",)
+_shown: set[str] = set()  # every other warning once per process
+
+
 def _warn(message: str) -> None:
     text = f"MuJoCo: {message.strip()}"
+    if text in _shown or any(known in text for known in _UPSTREAM):
+        return
+    _shown.add(text)
     try:
         warnings.warn(text, MujocoWarning, stacklevel=2)
     except Exception:  # warnings made errors (-W error): MuJoCo aborts if its callback raises

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+import warnings
 from typing import Any
 
 import numpy as np
@@ -270,27 +271,62 @@ def test_ssp_with_the_lqr_rollout_balances_the_double_pendulum(options):
     plant.close()
 
 
+_UNSTABLE = """
+import numpy as np
+import plants.mujoco as pm
+pm.require_mujoco("InvertedPendulum-v5")  # MuJoCo's warnings become Python's
+m = pm.mujoco.MjModel.from_xml_string(
+    '<mujoco><worldbody><body><joint type="hinge"/><geom size="0.1"/></body></worldbody></mujoco>'
+)
+for _ in range(2):  # the same warning twice
+    d = pm.mujoco.MjData(m)
+    d.qvel[:] = np.nan
+    pm.mujoco.mj_step(m, d)
+"""
+
+
 def test_a_mujoco_warning_made_an_error_does_not_abort_the_process():
     """With -W error the warning cannot be raised out of MuJoCo's C callback (MuJoCo
     aborts the process when it does): it is one line on stderr instead."""
     import subprocess
 
-    code = "import plants; plants.make('HalfCheetah-v5').close(); print('ok')"
+    code = _UNSTABLE + "print('ok')"
     proc = subprocess.run(
         [sys.executable, "-W", "error", "-c", code], capture_output=True, text=True, timeout=300
     )
     assert proc.returncode == 0 and proc.stdout == "ok\n", proc.stderr[-2000:]
-    assert proc.stderr.startswith("MuJoCo: compiler attribute 'settotalmass' is deprecated")
+    assert proc.stderr.splitlines() == [
+        "MuJoCo: Nan, Inf or huge value in QVEL at DOF 0. The simulation is unstable. "
+        "Time = 0.0000."
+    ]  # once, though it happened twice
 
 
-def test_mujocos_warnings_are_pythons_and_leave_no_log_file(tmp_path, monkeypatch):
+def test_mujocos_warnings_are_pythons_once_each_and_leave_no_log_file(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(pm, "_shown", set())
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        exec(_UNSTABLE, {})
+    assert [str(w.message) for w in seen if w.category is pm.MujocoWarning] == [
+        "MuJoCo: Nan, Inf or huge value in QVEL at DOF 0. The simulation is unstable. "
+        "Time = 0.0000."
+    ]
+    assert list(tmp_path.iterdir()) == []  # MuJoCo's own handler appends to MUJOCO_LOG.TXT
+
+
+def test_half_cheetahs_upstream_deprecation_is_not_shown(tmp_path, monkeypatch):
+    """gymnasium's half_cheetah.xml sets settotalmass, deprecated in MuJoCo but in force
+    (the masses add up to 14): plant and model load the same file, nothing to tell."""
     import gymnasium as gym
 
     monkeypatch.chdir(tmp_path)
     pm.require_mujoco("HalfCheetah-v5")  # what plants.make does before gym.make
-    with pytest.warns(pm.MujocoWarning, match="MuJoCo: compiler attribute 'settotalmass'"):
-        gym.make("HalfCheetah-v5").close()  # its XML uses a deprecated attribute
-    assert list(tmp_path.iterdir()) == []  # MuJoCo's own handler appends to MUJOCO_LOG.TXT
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        env = gym.make("HalfCheetah-v5")
+    assert abs(env.unwrapped.model.body_mass.sum() - 14.0) < 1e-9
+    env.close()
+    assert [w for w in seen if w.category is pm.MujocoWarning] == []
 
 
 def _no_torque_returns(plant: Any, seeds: range) -> list[float]:

@@ -297,7 +297,9 @@ def test_a_signal_stops_the_run_within_a_second_and_releases_everything(tmp_path
     assert _shm_names() <= before
     lines = tel.read_text().splitlines()
     assert json.loads(lines[-2]) == {"event": "stopped", "signal": signal.Signals(sig).name}
-    assert json.loads(lines[-1])["summary"]["episodes"] >= 0  # written when stopped too
+    summary = json.loads(lines[-1])["summary"]  # written when stopped too
+    assert summary["stopped_by"] == signal.Signals(sig).name
+    assert summary["stopped_in"] == f"episode {summary['episodes'] + 1}"
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
@@ -305,8 +307,12 @@ def test_a_signal_while_starting_is_one_line_and_leaves_nothing(tmp_path, sig):
     import psutil
 
     before = _shm_names()
-    proc = _cli("run", "--plant", "Pendulum-v1", "--clock", "real", "--max-steps", "5")
-    # Wait for the workers to be spawned (they compile for a few seconds before ready).
+    tel = tmp_path / "telemetry.jsonl"
+    proc = _cli(
+        "run", "--plant", "Pendulum-v1", "--clock", "real", "--max-steps", "5",
+        "--telemetry", str(tel),
+    )  # fmt: skip
+    # Wait for the workers to be spawned (they load the search before they are ready).
     end = time.monotonic() + 60
     while time.monotonic() < end and len(psutil.Process(proc.pid).children()) < 2:
         time.sleep(0.02)
@@ -318,6 +324,11 @@ def test_a_signal_while_starting_is_one_line_and_leaves_nothing(tmp_path, sig):
     _, alive = psutil.wait_procs(children, timeout=5.0)
     assert not [p for p in alive if _status(p) not in (psutil.STATUS_ZOMBIE, None)]
     assert _shm_names() <= before
+    # The telemetry ends with the summary: no episode, and where the run stopped.
+    summary = json.loads(tel.read_text().splitlines()[-1])["summary"]
+    assert summary["episodes"] == 0
+    assert summary["stopped_by"] == signal.Signals(sig).name
+    assert summary["stopped_in"] == "start-up"
 
 
 @pytest.mark.skipif(not pathlib.Path("/dev/full").exists(), reason="needs Linux's /dev/full")

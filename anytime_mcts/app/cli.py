@@ -7,6 +7,7 @@ import contextlib
 import dataclasses
 import json
 import math
+import signal
 import statistics
 import sys
 import warnings
@@ -25,8 +26,10 @@ from ..runtime import (
     drift_of,
     planner_spec,
     run_episode_inline,
+    show_compiles,
     stop_on_signals,
 )
+from ..runtime._telemetry import Telemetry
 from .compose import PLANNERS, make_plant, planner_config, preempt_threshold, ssp_config
 
 
@@ -75,14 +78,21 @@ def cmd_run(args: argparse.Namespace) -> int:
             stream = None
             if args.telemetry:
                 stream = stack.enter_context(_open_telemetry(args.telemetry))
-            runtime = stack.enter_context(Runtime(plant, planner_spec(cfg), rcfg, stream))
+            runtime: Runtime | None = None
+            stopped: dict[str, Any] = {}
             try:
+                runtime = stack.enter_context(Runtime(plant, planner_spec(cfg), rcfg, stream))
                 for k in range(args.episodes):
                     (ep,) = runtime.run(1, args.seed + k)
                     episodes.append(ep)
                     report(k, ep)
-            finally:  # a stopped run too: what it finished
-                runtime.telemetry.summary(episodes=len(episodes), **_summary(episodes))
+            except Interrupted as err:
+                during = "start-up" if runtime is None else f"episode {len(episodes) + 1}"
+                stopped = {"stopped_by": signal.Signals(err.signum).name, "stopped_in": during}
+                raise
+            finally:  # a stopped run too: what it finished, and where it stopped
+                telemetry = runtime.telemetry if runtime is not None else Telemetry(stream)
+                telemetry.summary(episodes=len(episodes), **_summary(episodes), **stopped)
     plant.close()
     out = {
         "plant": args.plant,
@@ -442,6 +452,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if argv is None:  # the console script: warnings as one line each, no source excerpt
         warnings.showwarning = _show_warning
+    show_compiles()
     try:
         with stop_on_signals():  # also while starting: one line, nothing left behind
             code: int = args.func(args)

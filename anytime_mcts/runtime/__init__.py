@@ -4,6 +4,7 @@ with a planner worker process over shared memory."""
 from .._plant import ModelSpec, Plant, StepResult
 from ._async import Interrupted, Runtime, RuntimeConfig, stop_on_signals
 from ._inline import EpisodeResult, PlannerFactory, ci95, run_episode_inline
+from ._progress import show_compiles
 from ._protocol import (
     AnytimePlanner,
     DecisionLike,
@@ -36,5 +37,6 @@ __all__ = [
     "drift_of",
     "planner_spec",
     "run_episode_inline",
+    "show_compiles",
     "stop_on_signals",
 ]

@@ -41,6 +41,7 @@ from ._channel import (
     Reply,
     spin_then_wait,
 )
+from ._progress import show_compiles
 from ._protocol import AnytimePlanner, PlannerSpec
 from ._session import Drift, EdgeWatch, HoldCap, Missed, PlannerSession, predict
 
@@ -346,6 +347,7 @@ def worker_main(
     to the plant's process through ``errors``."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the plant's process stops the workers
     _die_with_parent()
+    show_compiles()
     worker = None
     code = 0
     try:
