@@ -37,7 +37,6 @@ import os
 import re
 import sys
 import tempfile
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 from types import ModuleType
@@ -53,24 +52,25 @@ log = logging.getLogger("anytime_mcts.compile")
 
 _TEMPLATE = Path(__file__).with_name("_stepped.py")
 _KEEP = 3  # copies of one step kernel kept in the cache (the newest), for other checkouts
-_loading = threading.RLock()  # one copy loads at a time: bound_step reads _pending
-_pending: list[Any] = []
+_pending: dict[str, Any] = {}  # module name -> the step kernel of the copy being loaded
 _copies: dict[Any, ModuleType] = {}  # step kernel -> its loaded copy, in this process
 _scratch: tempfile.TemporaryDirectory[str] | None = None
 
 
-def bound_step() -> Any:
-    """The step kernel of the copy of :mod:`._stepped` being loaded."""
-    if not _pending:
+def bound_step(module: str) -> Any:
+    """The step kernel of the copy of :mod:`._stepped` named ``module``, being loaded."""
+    step = _pending.get(module)
+    if step is None:
         raise ConfigError(
             "anytime_mcts._stepped is the template of a model's kernels, not a module to "
             "import: use anytime_mcts._kernels.specialise(step_kernel)"
         )
-    return _pending[-1]
+    return step
 
 
 def specialise(step: Any) -> ModuleType:
-    """The copy of :mod:`._stepped` whose kernels call ``step`` (made on first use)."""
+    """The copy of :mod:`._stepped` whose kernels call ``step`` (made on first use; two
+    threads that ask at once may each load it, and one copy is kept)."""
     if not isinstance(step, CPUDispatcher):
         hint = ""
         if isinstance(getattr(step, "__func__", None), CPUDispatcher):  # a class attribute
@@ -79,21 +79,20 @@ def specialise(step: Any) -> ModuleType:
             f"a step_kernel must be an @numba.njit function, got {type(step).__name__} "
             f"{step!r}{hint}"
         )
-    with _loading:
-        module = _copies.get(step)
-        if module is None:
-            path = _copy_for(step)
-            name = "anytime_mcts_kernels." + path.stem
-            spec = importlib.util.spec_from_file_location(name, path)
-            assert spec is not None and spec.loader is not None
-            module = importlib.util.module_from_spec(spec)
-            _pending.append(step)
-            try:
-                spec.loader.exec_module(module)
-            finally:
-                _pending.pop()
-            sys.modules[name] = module
-            _copies[step] = module
+    module = _copies.get(step)
+    if module is None:
+        path = _copy_for(step)
+        name = "anytime_mcts_kernels." + path.stem
+        spec = importlib.util.spec_from_file_location(name, path)
+        assert spec is not None and spec.loader is not None
+        loaded = importlib.util.module_from_spec(spec)
+        _pending[name] = step
+        try:
+            spec.loader.exec_module(loaded)
+        finally:
+            _pending.pop(name, None)
+        module = _copies.setdefault(step, loaded)
+        sys.modules.setdefault(name, module)
     return module
 
 

@@ -29,7 +29,7 @@ from anytime_mcts._search import (
 )
 from anytime_mcts._tree import M_STEPS, N_ACTION, N_PARENT, N_STEPPED, N_TERMINAL, N_TIME
 
-step = bound_step()  # the model's step(state, action, out) -> (reward, terminated)
+step = bound_step(__name__)  # the model's step(state, action, out) -> (reward, terminated)
 
 BAD_NONE = 0
 BAD_TRANSITION = 1  # the new edge's reward or state is not finite (the node is new)

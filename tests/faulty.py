@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import time
 from typing import Any
 
 from anytime_mcts.runtime._protocol import ssp_planner
@@ -61,3 +62,22 @@ class FailingPlant:
         if self.steps == self.fail_at:
             raise ValueError("the plant broke on purpose")
         return self.inner.step(action)
+
+
+class _Stalling(_Crashing):
+    """SSP-MCTS that stops for ``stall`` seconds in every ``every``-th improve call, as a
+    worker does that another process keeps from its core."""
+
+    def __init__(self, inner: Any, every: int, stall: float) -> None:
+        super().__init__(inner, 0, "")
+        self.every, self.stall, self.calls = every, stall, 0
+
+    def improve(self, simulations: Any = None, budget: Any = None) -> int:
+        self.calls += 1
+        if self.calls % self.every == 0:
+            time.sleep(self.stall)
+        return int(self.inner.improve(simulations, budget))
+
+
+def stalling(model: Any, seed: int, every: int, stall: float, **config: Any) -> _Stalling:
+    return _Stalling(ssp_planner(model, seed, **config), every, stall)

@@ -100,6 +100,42 @@ def test_real_clock_meets_its_deadlines_and_writes_telemetry(tmp_path):
     assert np.allclose(np.diff(times), 0.05)  # 20 Hz ticks on absolute deadlines
 
 
+def test_the_margin_is_learned_from_the_workers_stalls_and_no_decision_is_missed(tmp_path):
+    """A worker that stops for 8 ms every few slices (as one that another process keeps
+    from its core): a fixed margin of 10% of the period (5 ms at 20 Hz) is shorter than the
+    stall; the learned one grows past it, within half a period, and no decision is late."""
+    plant = plants.make("Pendulum-v1")
+    cfg = planner_config(plant, "ssp")
+    fields = {k: getattr(cfg, k) for k in cfg.__dataclass_fields__}
+    spec = PlannerSpec("faulty:stalling", {"every": 6, "stall": 0.008, **fields})
+    path = tmp_path / "telemetry.jsonl"
+    with open(path, "w") as stream:
+        rcfg = RuntimeConfig(clock="real", max_steps=60, standby=False)
+        with Runtime(plant, spec, rcfg, stream) as rt:
+            (ep,) = rt.run(1, seed=0)
+    assert ep.steps == 60 and ep.misses == 0, ep
+    assert ep.margin_ms is not None and 1.25 * 8.0 <= ep.margin_ms <= 25.0, ep
+    rows = [json.loads(line) for line in path.read_text().splitlines() if '"step"' in line]
+    assert max(r["margin_ms"] for r in rows) == ep.margin_ms
+    assert rows[0]["margin_ms"] == pytest.approx(5.0)  # the first decision: 10% of a period
+
+
+def test_the_learned_margin_covers_the_stalls_that_hold_more_than_a_thousandth_of_the_time():
+    from anytime_mcts.runtime._worker import learned_margin
+
+    quiet = np.full(2000, 0.0005)  # chunks of half a millisecond
+    assert learned_margin(quiet, 0.002, 0.01) == 0.002  # the least
+    busy = quiet.copy()
+    busy[::100] = 0.005  # one scheduler slice in a hundred checks: 9% of the time
+    assert learned_margin(busy, 0.002, 0.01) == pytest.approx(1.25 * 0.005)
+    rare = quiet.copy()
+    rare[0] = 0.0009  # 0.09% of the time: not worth a longer margin
+    assert learned_margin(rare, 0.0001, 0.01) == pytest.approx(1.25 * 0.0005)
+    assert learned_margin(busy, 0.002, 0.004) == 0.004  # the most
+    assert learned_margin(busy, 0.002, 0.002) == 0.002  # fixed
+    assert learned_margin(np.zeros(0), 0.002, 0.01) == 0.002  # nothing measured yet
+
+
 def test_a_non_mcts_planner_runs_through_the_protocol():
     plant = plants.make("Pendulum-v1")
     spec = PlannerSpec("random_shooting:make", {"horizon": 20, "tau_max": 4})

@@ -93,8 +93,10 @@ class RuntimeConfig:
         loop: ``"uvloop"`` or ``"asyncio"``.
         scale: Real clock: plant seconds per wall second (0.25 runs at quarter speed).
         period: Plant seconds per base step; None takes the plant's control period.
-        margin: Real clock: plant seconds before a deadline at which the worker publishes;
-            None is 10% of the period.
+        margin: Real clock: plant seconds before a deadline at which the worker publishes.
+            None learns it from the machine: at least 10% of the period, at most half of
+            it, 1.25 times the stalls of the worker that would make more than one decision
+            in a thousand late (see ``learned_margin`` in the worker); a number fixes it.
         miss_policy: What the plant does when no decision is ready at the end of an edge:
             ``"hold"`` the previous action one more step, ``"noop"`` (action 0 or the middle
             of the box), or a function of the previous action.
@@ -174,12 +176,15 @@ class _Episode:
     preemptions: int = 0
     total: float = 0.0
     stall: float = 0.0  # the worst stall a decision reported (ms)
+    margin: float = 0.0  # the largest margin a decision was published with (ms)
+    margin_now: float = 0.0  # the margin of the decision in force (ms)
     takeover: bool = False  # a new worker is starting: it takes over once ready
     taus: Counter[int] = field(default_factory=Counter)
 
     def start(self, r: Reply, k: int) -> None:
         """Decision ``r`` is in force from tick ``k``."""
         self.action, self.edge_id, self.edge_tau, self.sims = r.action, r.decision_id, r.tau, r.sims
+        self.margin_now = r.margin_ms
         self.edge_end = k + r.tau
         self.decisions += 1
         self.taus[r.tau] += 1
@@ -207,6 +212,7 @@ class Runtime:
         self.telemetry = Telemetry(telemetry)
         self.period = config.period or plant.control_period
         self.margin = config.margin if config.margin is not None else 0.1 * self.period
+        self.margin_cap = 0.5 * self.period if config.margin is None else self.margin
         self.clock = RealClock(config.scale)
         # Build the model and planner here once, so that a bad configuration is one error
         # in this process rather than a traceback from every worker.
@@ -246,6 +252,7 @@ class Runtime:
             origin=self.clock.origin,
             period=self.period,
             margin=self.margin,
+            margin_cap=self.margin_cap,
             tolerance=self.config.tolerance,
             drift=drift_of(self.plant, self.config.preempt),
         )
@@ -373,7 +380,7 @@ class Runtime:
         self._publish(0, state, math.nan, False, 0, 0, clock.now() + self.period)
         self._control(CMD_RESET, seed, 0)
         first = self._first_decision(0, seed)
-        ep = _Episode(seed, stall=first.stall_ms)
+        ep = _Episode(seed, stall=first.stall_ms, margin=first.margin_ms)
         ep.start(first, 0)
         t_start = clock.now()
         k = 0
@@ -392,7 +399,7 @@ class Runtime:
             row = StepRow(
                 self.episode_id, tick, k, self._row_action(ep.action), ep.edge_tau, ep.sims,
                 1000.0 * lateness, result.reward, ep.misses, ep.corrections, self.restarts,
-                ep.preemptions,
+                ep.preemptions, ep.margin_now,
             )  # fmt: skip
             self.telemetry.row(row)
             if self.on_step is not None:
@@ -402,6 +409,7 @@ class Runtime:
                     seed, ep.total, k, ep.decisions, dict(ep.taus), ep.corrections,
                     ep.misses, result.terminated, restarts=self.restarts,
                     preemptions=ep.preemptions, worst_stall_ms=ep.stall if real else None,
+                    margin_ms=ep.margin if real else None,
                 )  # fmt: skip
             if isinstance(clock, SimulatedClock):
                 self._lockstep(ep, k)
@@ -423,6 +431,7 @@ class Runtime:
         r = self._newest_decision(ep.edge_id)
         if r is not None:
             ep.stall = max(ep.stall, r.stall_ms)
+            ep.margin = max(ep.margin, r.margin_ms)
         # A decision starts at the end of the edge in force, or earlier when the worker cut
         # the edge for it (it names the tick it is meant to start at).
         if r is not None and (k == ep.edge_end or r.start_step == k):

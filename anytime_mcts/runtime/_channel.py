@@ -55,8 +55,9 @@ def _observation_fields(action_dim: int) -> struct.Struct:
 def _reply_fields(action_dim: int) -> struct.Struct:
     # episode, worker id, for step, kind, decision id, start step, tau, action (action_dim
     # floats), sims, publish time (plant s), corrections and pre-emptions so far in the
-    # episode, the worker's worst stall so far in the episode (ms)
-    return struct.Struct(f"<qqqqqqq{action_dim}dqdqqd")
+    # episode, the worker's worst stall so far in the episode (ms), the margin it
+    # published this decision with (ms)
+    return struct.Struct(f"<qqqqqqq{action_dim}dqdqqdd")
 
 
 @dataclass(frozen=True, slots=True)
@@ -87,6 +88,7 @@ class Reply:
     corrections: int
     preemptions: int
     stall_ms: float  # real clock: the longest gap between two budget checks (0: sim clock)
+    margin_ms: float = 0.0  # real clock: how long before its deadline it was due (0: sim)
 
 
 @dataclass(frozen=True, slots=True)

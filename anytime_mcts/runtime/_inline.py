@@ -34,6 +34,10 @@ class EpisodeResult:
     # Real clock: the worker's longest gap between two budget checks in the episode (ms of
     # plant time), as far as its decisions reported it; None in the simulated clock.
     worst_stall_ms: float | None = None
+    # Real clock: the largest margin before a deadline that a decision was published with
+    # in the episode (ms; learned from the worker's stalls unless RuntimeConfig.margin is
+    # set); None in the simulated clock.
+    margin_ms: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The episode as JSON: the fields, with ``total_return`` as ``return`` and the tau

@@ -27,6 +27,8 @@ class StepRow:
     corrections: int  # worker tree rebuilds so far in the episode
     restarts: int  # worker restarts so far in the run
     preemptions: int = 0  # edges cut for drift so far in the episode
+    margin_ms: float = 0.0  # real clock: how long before its deadline the decision in
+    # force was due (learned from the worker's stalls); 0 in the simulated clock
 
 
 class Telemetry:

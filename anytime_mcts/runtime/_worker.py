@@ -61,7 +61,10 @@ class WorkerConfig:
         scale: Plant seconds per wall second (real clock).
         origin: ``time.monotonic()`` of plant time 0 (real clock).
         period: Plant seconds per base step.
-        margin: Plant seconds before a deadline at which the decision is published.
+        margin: Plant seconds before a deadline at which the decision is published (the
+            least, when the margin is learned).
+        margin_cap: The most the learned margin may be (plant seconds); ``margin`` or less
+            keeps the margin fixed.
         tolerance: Largest state difference that is not a correction (0: any difference).
         drift: When to cut the edge in force (None: never).
         action_dim: Components of an action (1 for a scalar or an index).
@@ -79,30 +82,64 @@ class WorkerConfig:
     tolerance: float
     drift: Drift | None = None
     action_dim: int = 1  # components of an action (the channel's width for actions)
+    margin_cap: float = 0.0
 
 
 class _Deadline:
     """Budget: stop at a plant time (``deadline``, set before every search slice).
 
-    It also keeps the worker's worst stall: the longest gap between two of its checks,
-    which covers one chunk of simulations and everything the worker does between two
-    slices (reading observations, re-rooting, deciding, compacting, growing the tree).
+    It also keeps the worker's stalls: the gaps between two of its checks, each of which
+    covers one chunk of simulations and everything the worker does between two slices
+    (reading observations, re-rooting, deciding, compacting, growing the tree), and the
+    time the process was not running at all (another process had the core). ``stall`` is
+    the worst in the episode; ``gaps`` the last :attr:`GAPS` of them, whatever the episode.
     """
+
+    GAPS = 2048  # about a second of searching in chunks of half a millisecond
 
     def __init__(self, clock: RealClock) -> None:
         self.clock, self.deadline = clock, 0.0
         self.last = clock.now()
         self.stall = 0.0
+        self._gaps = np.zeros(self.GAPS)
+        self._count = 0
 
     def restart(self) -> None:
-        """Start measuring stalls anew (an episode begins)."""
+        """Start measuring stalls anew (an episode begins); the gaps stay, as the load of
+        the machine does."""
         self.last, self.stall = self.clock.now(), 0.0
+
+    @property
+    def gaps(self) -> np.ndarray:
+        return self._gaps[: min(self._count, self.GAPS)]
 
     def exhausted(self, simulations: int) -> bool:
         now = self.clock.now()
-        self.stall = max(self.stall, now - self.last)
+        gap = now - self.last
+        if gap > self.stall:
+            self.stall = gap
+        self._gaps[self._count % self.GAPS] = gap
+        self._count += 1
         self.last = now
         return now >= self.deadline
+
+
+def learned_margin(gaps: np.ndarray, least: float, most: float, share: float = 1e-3) -> float:
+    """How long before its deadline a decision is published: 1.25 times the shortest stall
+    ``m`` such that the searching time spent inside stalls longer than ``m`` is at most
+    ``share`` of all of it, within [``least``, ``most``] (plant seconds).
+
+    A deadline falls inside a stall about as often as the stalls' share of the time; only
+    a stall longer than the margin makes the publication late, so this margin makes at most
+    ``share`` of the decisions late on a machine whose stalls stay as they were (a busy
+    machine's are a scheduler slice, milliseconds; a quiet one's a chunk of simulations).
+    """
+    if most <= least or gaps.size == 0:
+        return least
+    longest_first = np.sort(gaps)[::-1]
+    within = int(np.count_nonzero(np.cumsum(longest_first) <= share * longest_first.sum()))
+    m = float(longest_first[within]) if within < longest_first.size else 0.0
+    return min(max(least, 1.25 * m), most)
 
 
 class _Superseded(Exception):
@@ -121,7 +158,8 @@ class Worker:
         self.corrections = 0  # in the episode in hand
         self.preemptions = 0  # in the episode in hand
         self.rate = 0.0  # simulations per plant second, measured while searching
-        self.budget = _Deadline(self.clock)  # the real clock's, with the worst stall
+        self.budget = _Deadline(self.clock)  # the real clock's, with the stalls
+        self.margin = cfg.margin  # learned from the stalls, after every publication
         self._parent = os.getppid()
 
     def alive(self) -> bool:
@@ -192,6 +230,7 @@ class Worker:
                 corrections=self.corrections,
                 preemptions=self.preemptions,
                 stall_ms=1e3 * self.budget.stall,
+                margin_ms=1e3 * self.margin if ctl.real_clock else 0.0,
             )
         )
         self.to_plant.release()
@@ -298,10 +337,11 @@ class Worker:
                 planner.correct(root)
                 sims = 0
             # Observation times are tick times, so ticks ahead are counted from the newest.
-            deadline = last.time + (target - last.step) * cfg.period - cfg.margin
+            deadline = last.time + (target - last.step) * cfg.period - self.margin
             if clock.expired(deadline) and planner.can_decide:
                 d = planner.decide()
                 self._reply(ctl, target, REPLY_DECISION, d, start=target, sims=sims)
+                self.margin = learned_margin(budget.gaps, cfg.margin, cfg.margin_cap)
                 pending = (self.decision_id, d.action, int(d.tau))
                 planner.advance(d)
                 target += int(d.tau)
