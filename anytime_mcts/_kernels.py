@@ -116,12 +116,11 @@ def compiled_entry(kernel: Any, args: tuple[Any, ...], what: str) -> Any:
         if announced:
             log.info("compiling %s, once per machine", what, extra={"compile": "start"})
         entry = kernel.compile(sig)
-        if not kernel.stats.cache_hits.get(sig):
-            log.info("compiled %s", what, extra={"compile": "end"})
-            with contextlib.suppress(OSError):
-                marker.touch()
-        elif announced:  # loaded after all (another process saved it)
-            log.info("loaded %s", what, extra={"compile": "end"})
+        if announced:  # compiled, or loaded after all (compiled as a callee of another)
+            hit = kernel.stats.cache_hits.get(sig)
+            log.info("loaded %s" if hit else "compiled %s", what, extra={"compile": "end"})
+        with contextlib.suppress(OSError):
+            marker.touch()
     return entry
 
 

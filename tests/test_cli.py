@@ -55,6 +55,7 @@ def test_run_prints_the_documented_json_and_repeats_itself(capsys):
     assert _run_json(capsys, *argv) == first
 
 
+@pytest.mark.slow
 def test_run_in_a_fresh_process_gives_the_same_output():
     argv = [
         sys.executable,
@@ -232,6 +233,7 @@ def test_bad_options_are_one_config_error_line_before_any_work(capsys, argv, mes
     assert len(err) == 1 and err[0].startswith(f"anytime-mcts: error: {message}"), err
 
 
+@pytest.mark.slow
 def test_bench_runtime_smoke(capsys):
     out = _run_json(
         capsys, "bench", "runtime", "--plant", "Pendulum-v1", "--depth", "10", "--hz", "20",
@@ -249,6 +251,7 @@ def test_bench_runtime_smoke(capsys):
     assert out["worker_stall_period_fraction"] == out["worker_stall_max_ms"] / 50.0
 
 
+@pytest.mark.slow
 def test_bench_soak_smoke(capsys):
     out = _run_json(
         capsys, "bench", "soak", "--plant", "Pendulum-v1", "--depth", "10", "--minutes", "0.05",

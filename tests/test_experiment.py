@@ -17,6 +17,8 @@ import pytest
 from anytime_mcts.app.cli import main
 from anytime_mcts.app.experiment import ResultsFile, comparable, sweep, sweep_preset
 
+pytestmark = pytest.mark.slow  # minutes: sweeps, pools and Ray clusters
+
 
 def test_continuous_smoke_writes_csv_plots_and_summary(tmp_path):
     rows = sweep("continuous", "smoke", tmp_path, workers=2, show_progress=False)
@@ -126,6 +128,8 @@ def test_a_signal_stops_a_sweep_keeps_its_rows_and_leaves_nothing_running(tmp_pa
     _, alive = psutil.wait_procs(children, timeout=5.0)
     assert not [p for p in alive if p.status() != psutil.STATUS_ZOMBIE]
     assert _shm_names() <= before
+    if sig != signal.SIGTERM:  # the same rows as after SIGTERM: resumed once, below
+        return
     # Resuming finishes the sweep without recomputing what was kept.
     rows = sweep("robustness", "smoke", out, workers=2, show_progress=False, clocks=("sim",))
     assert len(ResultsFile(csv_path).done()) == len(rows) > kept

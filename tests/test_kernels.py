@@ -53,6 +53,7 @@ def _plan(cache: Path, folder: Path, planner: str, setup: str, kernel: str, stat
     return json.loads(out.stdout.strip().splitlines()[-1]), out.stderr
 
 
+@pytest.mark.slow
 def test_the_second_process_on_pendulum_loads_the_search_instead_of_compiling(tmp_path):
     cache = tmp_path / "cache"
     setup = "from plants.classic import pendulum_model\nmodel = pendulum_model()"
@@ -95,6 +96,7 @@ class UserModel:
 """
 
 
+@pytest.mark.slow
 def test_a_users_own_step_kernel_is_cached_and_a_changed_source_is_compiled_anew(tmp_path):
     # Predictive Sampling's rollouts: the same mechanism as the search, a smaller kernel.
     cache = tmp_path / "cache"

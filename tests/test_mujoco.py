@@ -194,6 +194,7 @@ def test_the_search_samples_the_noisy_mujoco_models_outcomes():
     assert outcomes[True] > 1 and outcomes[False] == 1, outcomes
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "options", [{}, {"params": {"body_mass:pole": 6.0}}, {"actuator_noise": 0.3}]
 )
@@ -249,6 +250,7 @@ def test_the_rest_rollout_applies_no_torque_and_reports_it():
     plant.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "options", [{}, {"actuator_noise": 0.1}, {"params": {"body_mass:pole2": 5.0}}]
 )
@@ -342,6 +344,7 @@ def _no_torque_returns(plant: Any, seeds: range) -> list[float]:
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("clock", ["sim", "real"])
 @pytest.mark.parametrize(
     "options",

@@ -244,6 +244,7 @@ def _wait_for_lines(path: pathlib.Path, n: int, timeout: float = 120.0) -> None:
     raise AssertionError(f"{path} never reached {n} lines")
 
 
+@pytest.mark.slow
 def test_sigkill_of_the_worker_is_survived_within_a_second(tmp_path):
     tel = tmp_path / "t.jsonl"
     before = _shm_names()
@@ -280,6 +281,7 @@ def _status(p: Any) -> str | None:
         return None
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("clock", ["real", "sim"])
 def test_sigkill_of_the_parent_leaves_no_worker_and_no_shared_memory(tmp_path, clock):
     import psutil
@@ -309,6 +311,7 @@ def test_sigkill_of_the_parent_leaves_no_worker_and_no_shared_memory(tmp_path, c
     assert _shm_names() <= before
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("sig", "clock"),
     [
@@ -338,6 +341,7 @@ def test_a_signal_stops_the_run_within_a_second_and_releases_everything(tmp_path
     assert summary["stopped_in"] == f"episode {summary['episodes'] + 1}"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
 def test_a_signal_while_starting_is_one_line_and_leaves_nothing(tmp_path, sig):
     import psutil
@@ -367,6 +371,7 @@ def test_a_signal_while_starting_is_one_line_and_leaves_nothing(tmp_path, sig):
     assert summary["stopped_in"] == "start-up"
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not pathlib.Path("/dev/full").exists(), reason="needs Linux's /dev/full")
 def test_a_full_disk_under_the_telemetry_is_one_line_at_the_first_step_and_leaves_nothing():
     """/dev/full refuses every write with ENOSPC, as a full disk does."""
@@ -497,6 +502,7 @@ def test_runtime_config_validation():
         RuntimeConfig(miss_policy="skip")
 
 
+@pytest.mark.slow
 def test_the_demo_runs_without_a_terminal(tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "anytime_mcts.app.cli", "demo", "--out", str(tmp_path)],
@@ -572,6 +578,7 @@ def test_a_reader_that_fell_behind_the_ring_catches_up():
         ch.close()
 
 
+@pytest.mark.slow
 def test_the_mujoco_demo_plans_in_real_time_and_renders_a_gif(tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "anytime_mcts.app.cli", "demo", "--plant", "InvertedPendulum-v5",
