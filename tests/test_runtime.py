@@ -120,20 +120,22 @@ def test_the_margin_is_learned_from_the_workers_stalls_and_no_decision_is_missed
     assert rows[0]["margin_ms"] == pytest.approx(5.0)  # the first decision: 10% of a period
 
 
-def test_the_learned_margin_covers_the_stalls_that_hold_more_than_a_thousandth_of_the_time():
+def test_the_learned_margin_makes_at_most_one_decision_in_a_hundred_late():
     from anytime_mcts.runtime._worker import learned_margin
 
     quiet = np.full(2000, 0.0005)  # chunks of half a millisecond
     assert learned_margin(quiet, 0.002, 0.01) == 0.002  # the least
     busy = quiet.copy()
     busy[::100] = 0.005  # one scheduler slice in a hundred checks: 9% of the time
-    assert learned_margin(busy, 0.002, 0.01) == pytest.approx(1.25 * 0.005)
-    rare = quiet.copy()
-    rare[0] = 0.0009  # 0.09% of the time: not worth a longer margin
-    assert learned_margin(rare, 0.0001, 0.01) == pytest.approx(1.25 * 0.0005)
+    # 20 stalls of 5 ms in 1.09 s: late past m with chance 20 (5 ms - m) / 1.09 s = 1%.
+    m = 0.005 - 0.01 * 1.09 / 20
+    assert learned_margin(busy, 0.002, 0.01) == pytest.approx(1.25 * m)
+    late = np.maximum(busy - m, 0.0).sum() / busy.sum()
+    assert late == pytest.approx(0.01)
     assert learned_margin(busy, 0.002, 0.004) == 0.004  # the most
     assert learned_margin(busy, 0.002, 0.002) == 0.002  # fixed
     assert learned_margin(np.zeros(0), 0.002, 0.01) == 0.002  # nothing measured yet
+    assert learned_margin(np.zeros(5), 0.002, 0.01) == 0.002  # no time measured
 
 
 def test_a_non_mcts_planner_runs_through_the_protocol():

@@ -73,6 +73,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             max_steps=args.max_steps,
             tolerance=args.tolerance,
             preempt=preempt,
+            margin=args.margin,
         )
         with contextlib.ExitStack() as stack:
             stream = None
@@ -333,6 +334,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--telemetry", metavar="FILE", help="JSON lines, one per plant step")
     run.add_argument("--scale", type=_RATE, default=1.0, help="real clock: plant s per wall s")
     run.add_argument("--hz", type=_RATE, help="control rate (default: the plant's own)")
+    run.add_argument(
+        "--margin", type=_NONNEG,
+        help="real clock: plant seconds before a deadline at which a decision is published "
+        "(default: learned from the machine's stalls, 10%%-50%% of a period)",
+    )  # fmt: skip
     run.add_argument(
         "--tolerance", type=_NONNEG, default=0.0, help="state difference that is no correction"
     )

@@ -103,6 +103,7 @@ class _Deadline:
         self.stall = 0.0
         self._gaps = np.zeros(self.GAPS)
         self._count = 0
+        self._skip = False  # the next gap follows a publication: not one a deadline meets
 
     def restart(self) -> None:
         """Start measuring stalls anew (an episode begins); the gaps stay, as the load of
@@ -113,33 +114,48 @@ class _Deadline:
     def gaps(self) -> np.ndarray:
         return self._gaps[: min(self._count, self.GAPS)]
 
+    def published(self) -> None:
+        """A decision was just published: the work that follows it (advancing the tree to
+        the decision's end, compacting) comes right after a deadline, never across one, so
+        the gap it makes is a stall but not one the margin must cover."""
+        self._skip = True
+
     def exhausted(self, simulations: int) -> bool:
         now = self.clock.now()
         gap = now - self.last
         if gap > self.stall:
             self.stall = gap
-        self._gaps[self._count % self.GAPS] = gap
-        self._count += 1
+        if self._skip:
+            self._skip = False
+        else:
+            self._gaps[self._count % self.GAPS] = gap
+            self._count += 1
         self.last = now
         return now >= self.deadline
 
 
-def learned_margin(gaps: np.ndarray, least: float, most: float, share: float = 1e-3) -> float:
-    """How long before its deadline a decision is published: 1.25 times the shortest stall
-    ``m`` such that the searching time spent inside stalls longer than ``m`` is at most
-    ``share`` of all of it, within [``least``, ``most``] (plant seconds).
+def learned_margin(gaps: np.ndarray, least: float, most: float, share: float = 0.01) -> float:
+    """How long before its deadline a decision is published (plant seconds): 1.25 times
+    the margin ``m`` at which the stalls ``gaps`` would make at most ``share`` of the
+    decisions late, within [``least``, ``most``].
 
-    A deadline falls inside a stall about as often as the stalls' share of the time; only
-    a stall longer than the margin makes the publication late, so this margin makes at most
-    ``share`` of the decisions late on a machine whose stalls stay as they were (a busy
-    machine's are a scheduler slice, milliseconds; a quiet one's a chunk of simulations).
+    A deadline falls at a uniform point of the searching time, so inside a stall of length
+    ``g`` with chance ``g / total``; the publication is then late past the margin if the
+    deadline was in the stall's first ``g - m``. The chance of a late decision is so
+    ``sum(max(g - m, 0)) / total``, and ``m`` is where that is ``share``. (An upper bound:
+    no slice starts a simulation that would end after the deadline on average, so fewer are
+    late; 30 real-clock Reacher episodes at a fixed 10% had none.) A busy machine's stalls
+    are a scheduler slice, milliseconds; a quiet one's a chunk of simulations.
     """
     if most <= least or gaps.size == 0:
         return least
-    longest_first = np.sort(gaps)[::-1]
-    within = int(np.count_nonzero(np.cumsum(longest_first) <= share * longest_first.sum()))
-    m = float(longest_first[within]) if within < longest_first.size else 0.0
-    return min(max(least, 1.25 * m), most)
+    g = np.sort(gaps)[::-1]
+    allowed = share * g.sum()
+    k = np.arange(1, g.size + 1)
+    m = (np.cumsum(g) - allowed) / k  # solves sum(g[:k] - m) == allowed
+    below = np.append(g[1:], 0.0)
+    m = float(m[np.argmax(m >= below)])  # the first k whose m lies below the k-th stall
+    return min(max(least, 1.25 * max(m, 0.0)), most)
 
 
 class _Superseded(Exception):
@@ -342,6 +358,7 @@ class Worker:
                 d = planner.decide()
                 self._reply(ctl, target, REPLY_DECISION, d, start=target, sims=sims)
                 self.margin = learned_margin(budget.gaps, cfg.margin, cfg.margin_cap)
+                budget.published()
                 pending = (self.decision_id, d.action, int(d.tau))
                 planner.advance(d)
                 target += int(d.tau)
