@@ -72,6 +72,7 @@ def test_ale_base_step_is_frame_skip_frames_and_period_follows():
     assert plant.planning["depth"] == 300 // 4
 
 
+@pytest.mark.slow
 def test_sticky_plant_drifts_from_its_model_and_corrections_follow():
     cfg = preset("pw", depth=6)  # uniformly proposed actions change often
     results = {}
@@ -129,6 +130,7 @@ def test_a_sticky_model_repeats_the_last_action_on_the_frames_its_draws_say():
     plant.close()
 
 
+@pytest.mark.slow
 def test_model_noise_hands_the_plants_stickiness_to_the_planner():
     with pytest.raises(ConfigError, match=r"model_noise is True; allowed: true \(with sticky"):
         plants.make("ALE/Pong-v5", sticky=0.0, model_noise=True)

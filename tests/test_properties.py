@@ -41,6 +41,7 @@ NUMERIC_FLAGS = ["--episodes", "--seed", "--max-steps", "--hz", "--tolerance", "
                  "--sims-per-step", "--depth", "--tau-max"]  # fmt: skip
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None)
 @given(st.sampled_from(NUMERIC_FLAGS), st.text(min_size=1, max_size=8))
 def test_any_number_on_the_command_line_parses_or_is_one_usage_line(flag, value):

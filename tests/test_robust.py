@@ -138,6 +138,7 @@ def test_a_push_mid_edge_cuts_it_at_the_next_step_simulated_clock():
     assert plain.preemptions == 0 and plain.decisions == 3
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("clock", ["sim", "real"])
 def test_a_push_mid_edge_cuts_it_at_the_next_step_in_the_runtime(clock):
     plant = pushed_pendulum()
@@ -264,6 +265,7 @@ def _taus(model: Any, config: Any, seeds: int = 16, sims: int = 3000) -> list[in
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model", [DeadZoneModel, DeadZoneModelPython], ids=["compiled", "python"])
 def test_stochastic_model_charges_a_long_open_loop_hold(model):
     # Without noise, holding an action of the dead zone for the whole horizon keeps x at 0:

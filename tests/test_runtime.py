@@ -71,6 +71,7 @@ def test_simulated_clock_run_is_the_inline_run_bit_for_bit(loop, options):
         assert sum(r.corrections for r in inline) > 0
 
 
+@pytest.mark.slow
 def test_real_clock_meets_its_deadlines_and_writes_telemetry(tmp_path):
     plant = plants.make("Pendulum-v1")
     cfg = planner_config(plant, "ssp")
@@ -100,6 +101,7 @@ def test_real_clock_meets_its_deadlines_and_writes_telemetry(tmp_path):
     assert np.allclose(np.diff(times), 0.05)  # 20 Hz ticks on absolute deadlines
 
 
+@pytest.mark.slow
 def test_the_margin_is_learned_from_the_workers_stalls_and_no_decision_is_missed(tmp_path):
     """A worker that stops for 8 ms every few slices (as one that another process keeps
     from its core): a fixed margin of 10% of the period (5 ms at 20 Hz) is shorter than the
@@ -172,6 +174,7 @@ def test_a_worker_exception_is_survived(tmp_path):
 
 # Real clock: one restart, so that the failing replacement is the warm spare (a worker
 # started on demand compiles for seconds while the plant goes on with misses).
+@pytest.mark.slow
 @pytest.mark.parametrize(("clock", "cap"), [("sim", 2), ("real", 1)])
 def test_a_crash_looping_model_fails_the_run_with_its_error(clock, cap):
     plant = plants.make("Pendulum-v1")
@@ -399,6 +402,7 @@ def test_a_full_disk_under_the_telemetry_is_one_line_at_the_first_step_and_leave
     assert _shm_names() <= before
 
 
+@pytest.mark.slow
 def test_seqlock_readers_never_see_a_torn_message():
     import multiprocessing
 
@@ -529,6 +533,7 @@ def test_the_demo_runs_without_a_terminal(tmp_path):
     assert summary["corrections"] >= 1 and (summary["preemptions"] >= 1 or not cut)
 
 
+@pytest.mark.slow
 def test_real_clock_on_an_emulator_starts_no_simulation_it_cannot_finish():
     # A 300-frame simulation takes a good part of Pong's 83 ms period: the worker must stop
     # starting simulations one simulation's time before each deadline.
