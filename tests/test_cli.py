@@ -237,8 +237,9 @@ def test_bad_options_are_one_config_error_line_before_any_work(capsys, argv, mes
 def test_bench_runtime_smoke(capsys):
     out = _run_json(
         capsys, "bench", "runtime", "--plant", "Pendulum-v1", "--depth", "10", "--hz", "20",
-        "--seconds", "1", "--sims-per-step", "10", "--sim-steps", "250", "--json",
+        "--seconds", "1", "--sims-per-step", "10", "--sim-steps", "250", "--json", "--load", "1",
     )  # fmt: skip
+    assert out["load"] == 1  # one burner beside it, and none after (the tests of load)
     assert out["sim_steps"] >= 250 and out["handoffs"] >= 250  # two episodes of 200 steps
     assert out["ticks"] >= 20 and out["deadline_misses"] >= 0
     for key in ("handoff_p50_us", "handoff_p99_us", "handoff_p999_us", "handoff_max_us"):
@@ -262,3 +263,37 @@ def test_bench_soak_smoke(capsys):
     assert len(out["rss_worker_mb"]) == 2 and out["rss_worker_mb"][0] > 10
     assert out["tick_lateness_max_ms"] >= out["tick_lateness_p99_ms"] >= 0
     assert out["worker_stall_max_ms"] > 0
+
+
+def test_bench_load_runs_low_priority_burners_and_leaves_none_behind():
+    import psutil
+
+    from anytime_mcts.app.bench import load
+
+    me = psutil.Process()
+    with load(2):
+        burners = me.children()
+        assert len(burners) == 2
+        assert all(p.nice() == 19 for p in burners if p.is_running())
+    _, alive = psutil.wait_procs(burners, timeout=5.0)
+    assert not alive and me.children() == []
+
+
+def test_bench_loads_burners_end_with_a_killed_benchmark():
+    import subprocess
+    import sys
+    import time
+
+    import psutil
+
+    code = "from anytime_mcts.app.bench import load\nwith load(1):\n    input()\n"
+    proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE)
+    end = time.monotonic() + 30
+    while time.monotonic() < end and not psutil.Process(proc.pid).children():
+        time.sleep(0.02)
+    (burner,) = psutil.Process(proc.pid).children()
+    proc.kill()  # no finally runs: the burner sees its parent gone
+    proc.wait()
+    proc.stdin.close()
+    _, alive = psutil.wait_procs([burner], timeout=5.0)
+    assert not [p for p in alive if p.status() != psutil.STATUS_ZOMBIE]

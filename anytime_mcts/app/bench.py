@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import statistics
+import subprocess
+import sys
+from collections.abc import Iterator
 from typing import Any, Literal, cast
 
 from clocks import RealClock
@@ -134,6 +138,42 @@ def bench_quality(
             )
         plant.close()
     return rows
+
+
+# A CPU-bound process that ends when its parent does (it checks every few milliseconds,
+# against the pid it was given: one read at its start could already see the reaper), so
+# that even a killed benchmark leaves none behind.
+_BURNER = (
+    "import os, sys\n"
+    "parent = int(sys.argv[1])\n"
+    "while os.getppid() == parent:\n"
+    "    sum(range(20000))\n"
+)
+
+
+@contextlib.contextmanager
+def load(n: int) -> Iterator[None]:
+    """``n`` CPU-bound processes at nice 19 while inside (a machine that is not quiet),
+    stopped and reaped when the block ends, however it ends."""
+    import os
+
+    import psutil
+
+    procs: list[subprocess.Popen[bytes]] = []
+    try:
+        for _ in range(n):
+            p = subprocess.Popen(
+                [sys.executable, "-c", _BURNER, str(os.getpid())], stdin=subprocess.DEVNULL
+            )
+            procs.append(p)
+            with contextlib.suppress(psutil.Error):  # it may be gone already
+                psutil.Process(p.pid).nice(19)
+        yield
+    finally:
+        for p in procs:
+            p.kill()
+        for p in procs:
+            p.wait()
 
 
 def bench_runtime(

@@ -159,15 +159,16 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_runtime(args: argparse.Namespace) -> int:
-    from .bench import bench_runtime
+    from .bench import bench_runtime, load
 
     plant = make_plant(args.plant, args.plant_opt)
     cfg = ssp_config(plant, args.planner, args)
-    result = bench_runtime(
-        plant, cfg, hz=args.hz, seconds=args.seconds, sims_per_step=args.sims_per_step,
-        sim_steps=args.sim_steps, loop=args.loop,
-    )  # fmt: skip
-    result.update(plant=args.plant, planner=args.planner)
+    with load(args.load):
+        result = bench_runtime(
+            plant, cfg, hz=args.hz, seconds=args.seconds, sims_per_step=args.sims_per_step,
+            sim_steps=args.sim_steps, loop=args.loop,
+        )  # fmt: skip
+    result.update(plant=args.plant, planner=args.planner, load=args.load)
     plant.close()
     print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
     return 0
@@ -197,12 +198,13 @@ def cmd_bench_quality(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_soak(args: argparse.Namespace) -> int:
-    from .bench import bench_soak
+    from .bench import bench_soak, load
 
     plant = make_plant(args.plant, args.plant_opt)
     cfg = planner_config(plant, args.planner, args)
-    result = bench_soak(plant, cfg, minutes=args.minutes, hz=args.hz)
-    result.update(plant=args.plant, planner=args.planner)
+    with load(args.load):
+        result = bench_soak(plant, cfg, minutes=args.minutes, hz=args.hz)
+    result.update(plant=args.plant, planner=args.planner, load=args.load)
     plant.close()
     print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
     return 0
@@ -386,6 +388,11 @@ def build_parser() -> argparse.ArgumentParser:
     planner_options(bs)
     bs.add_argument("--minutes", type=_RATE, default=30.0, help="how long (wall minutes)")
     bs.add_argument("--hz", type=_RATE, help="control rate (default: the plant's own)")
+    for b in (br, bs):
+        b.add_argument(
+            "--load", type=_SEED, default=0, metavar="N",
+            help="N CPU-bound processes at nice 19 beside the run (a busy machine)",
+        )  # fmt: skip
     bs.set_defaults(func=cmd_bench_soak)
 
     bq = bench_sub.add_parser("quality", help="returns of the planners, simulated clock")
