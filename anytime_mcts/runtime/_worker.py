@@ -134,7 +134,7 @@ class _Deadline:
         return now >= self.deadline
 
 
-def learned_margin(gaps: np.ndarray, least: float, most: float, share: float = 0.01) -> float:
+def learned_margin(gaps: np.ndarray, least: float, most: float, share: float = 0.002) -> float:
     """How long before its deadline a decision is published (plant seconds): 1.25 times
     the margin ``m`` at which the stalls ``gaps`` would make at most ``share`` of the
     decisions late, within [``least``, ``most``].
@@ -144,7 +144,8 @@ def learned_margin(gaps: np.ndarray, least: float, most: float, share: float = 0
     deadline was in the stall's first ``g - m``. The chance of a late decision is so
     ``sum(max(g - m, 0)) / total``, and ``m`` is where that is ``share``. (An upper bound:
     no slice starts a simulation that would end after the deadline on average, so fewer are
-    late; 30 real-clock Reacher episodes at a fixed 10% had none.) A busy machine's stalls
+    late; 30 real-clock Reacher episodes at a fixed 10% had none.) Two in a thousand
+    is the default ``share``. A busy machine's stalls
     are a scheduler slice, milliseconds; a quiet one's a chunk of simulations.
     """
     if most <= least or gaps.size == 0:
