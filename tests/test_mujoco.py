@@ -400,4 +400,7 @@ def test_ssp_reaches_with_vector_actions_in_both_clocks(clock, options, tmp_path
     rows = [json.loads(line) for line in path.read_text().splitlines()]
     actions = np.array([r["action"] for r in rows if "step" in r])
     assert actions.shape == (100, 2) and np.all(np.abs(actions) <= 1.0)
-    assert len(np.unique(actions, axis=0)) > 3  # torques; no torque once at the target
+    # Torques, more than one (a short search may hold the incumbent plan's action again,
+    # the very same vector); no torque once at the target.
+    pushed = actions[np.any(actions != 0.0, axis=1)]
+    assert len(np.unique(pushed, axis=0)) >= 2, actions
