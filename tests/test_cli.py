@@ -271,12 +271,13 @@ def test_bench_load_runs_low_priority_burners_and_leaves_none_behind():
     from anytime_mcts.app.bench import load
 
     me = psutil.Process()
+    before = set(me.children())  # a resource tracker of an earlier test, say
     with load(2):
-        burners = me.children()
+        burners = [p for p in me.children() if p not in before]
         assert len(burners) == 2
         assert all(p.nice() == 19 for p in burners if p.is_running())
     _, alive = psutil.wait_procs(burners, timeout=5.0)
-    assert not alive and me.children() == []
+    assert not alive and set(me.children()) <= before
 
 
 def test_bench_loads_burners_end_with_a_killed_benchmark():

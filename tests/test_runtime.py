@@ -121,7 +121,7 @@ def test_the_margin_is_learned_from_the_workers_stalls_and_no_decision_is_missed
     assert first.steps == ep.steps == 60 and first.misses + ep.misses <= 1, (first, ep)
     assert ep.margin_ms is not None and 1.25 * 8.0 <= ep.margin_ms <= 25.0, ep
     rows = [json.loads(line) for line in path.read_text().splitlines() if '"step"' in line]
-    assert max(r["margin_ms"] for r in rows) == ep.margin_ms
+    assert max(r["margin_ms"] for r in rows) == max(first.margin_ms, ep.margin_ms)
     assert rows[0]["margin_ms"] == pytest.approx(5.0)  # the first decision: 10% of a period
     assert rows[-1]["episode"] == 2
 
