@@ -11,6 +11,9 @@ stamp=.venv/.installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
     .venv/bin/python -m pip install --quiet --upgrade pip
     .venv/bin/python -m pip install --quiet -e ".[test,ray,mujoco]"
+    # Ahead of time: the search for the compiled models, once per machine (a minute on a
+    # new one; later processes load it from the cache).
+    .venv/bin/anytime-mcts compile
     touch "$stamp"
 fi
 export PATH="$root/.venv/bin:$PATH"

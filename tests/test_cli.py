@@ -298,3 +298,11 @@ def test_bench_loads_burners_end_with_a_killed_benchmark():
     proc.stdin.close()
     _, alive = psutil.wait_procs([burner], timeout=5.0)
     assert not [p for p in alive if p.status() != psutil.STATUS_ZOMBIE]
+
+
+def test_compile_puts_the_search_in_the_cache_and_names_a_bad_id(capsys):
+    # That a second process then loads instead of compiling: tests/test_kernels.py.
+    assert main(["compile", "Pendulum-v1"]) == 0
+    assert capsys.readouterr().out == "the search for Pendulum-v1 is in the cache\n"
+    assert main(["compile", "Pendulumm-v1"]) == 2
+    assert "unknown plant 'Pendulumm-v1'; did you mean Pendulum-v1" in capsys.readouterr().err

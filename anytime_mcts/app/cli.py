@@ -263,6 +263,29 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return run_demo(args)
 
 
+COMPILED_PLANTS = ("Pendulum-v1", "MountainCarContinuous-v0")
+
+
+def cmd_compile(args: argparse.Namespace) -> int:
+    """Compile the search (SSP-MCTS) and the rollouts (Predictive Sampling) of the compiled
+    models into the disk cache, once per machine; a second call loads them."""
+    import numpy as np
+
+    from .._planner import SSPPlanner
+    from .._ps import PSPlanner
+
+    for plant_id in args.plants:
+        plant = make_plant(plant_id, [])
+        model = plant.model_spec.build()
+        state = np.asarray(plant.reset(0), np.float64)
+        for planner in (SSPPlanner(model, seed=0), PSPlanner(model, seed=0)):
+            planner.reset(state)
+            planner.improve(1)
+        plant.close()
+    print(f"the search for {', '.join(args.plants)} is in the cache")
+    return 0
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with a one-line usage error (the value, what is allowed) and exit code 2."""
 
@@ -437,6 +460,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     exp.set_defaults(func=cmd_experiment)
 
+    comp = sub.add_parser(
+        "compile", help="compile the search for the compiled models, once per machine"
+    )
+    comp.add_argument("plants", nargs="*", default=list(COMPILED_PLANTS), metavar="PLANT",
+                      help=f"default: {' '.join(COMPILED_PLANTS)}")  # fmt: skip
+    comp.set_defaults(func=cmd_compile)
     demo = sub.add_parser("demo", help="Pendulum-v1 planned by SSP-MCTS in real time")
     demo.add_argument(
         "--plant",
