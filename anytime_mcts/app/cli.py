@@ -279,8 +279,9 @@ def cmd_compile(args: argparse.Namespace) -> int:
         model = plant.model_spec.build()
         state = np.asarray(plant.reset(0), np.float64)
         for planner in (SSPPlanner(model, seed=0), PSPlanner(model, seed=0)):
-            planner.reset(state)
+            planner.reset(state)  # as a worker warms up: the kernels of a decision too
             planner.improve(1)
+            planner.advance(planner.decide())
         plant.close()
     print(f"the search for {', '.join(args.plants)} is in the cache")
     return 0
