@@ -278,7 +278,8 @@ def cmd_compile(args: argparse.Namespace) -> int:
         plant = make_plant(plant_id, [])
         model = plant.model_spec.build()
         state = np.asarray(plant.reset(0), np.float64)
-        for planner in (SSPPlanner(model, seed=0), PSPlanner(model, seed=0)):
+        planners: tuple[Any, ...] = (SSPPlanner(model, seed=0), PSPlanner(model, seed=0))
+        for planner in planners:
             planner.reset(state)  # as a worker warms up: the kernels of a decision too
             planner.improve(1)
             planner.advance(planner.decide())
