@@ -8,22 +8,17 @@ import numba
 import numpy as np
 import pytest
 
-from anytime_mcts import Box, Discrete, PSPlanner, SSPPlanner
+from anytime_mcts import Box, Discrete
 
 
 @pytest.fixture(scope="session", autouse=True)
 def compiled_kernels() -> None:
     """The compiled models' kernels in the disk cache before any test, as after a first
-    run on the machine: a fresh machine compiles them here once (announced), and the
-    workers the tests start load them, whichever test comes first."""
-    from anytime_mcts.runtime import show_compiles
-    from plants.classic import mountain_car_model, pendulum_model
+    run on the machine (``anytime-mcts compile``, which the install runs too): the workers
+    the tests start load them, whichever test comes first."""
+    from anytime_mcts.app.cli import main
 
-    show_compiles()
-    for model in (pendulum_model(), mountain_car_model()):
-        for planner in (SSPPlanner(model, seed=0), PSPlanner(model, seed=0)):
-            planner.reset(np.zeros(2))
-            planner.improve(1)
+    assert main(["compile"]) == 0
 
 
 class BanditModel:

@@ -95,8 +95,9 @@ class RuntimeConfig:
         period: Plant seconds per base step; None takes the plant's control period.
         margin: Real clock: plant seconds before a deadline at which the worker publishes.
             None learns it from the machine: at least 10% of the period, at most half of
-            it, 1.25 times the stalls of the worker that would make more than one decision
-            in a thousand late (see ``learned_margin`` in the worker); a number fixes it.
+            it, 1.25 times the margin at which the worker's recent stalls would make two
+            decisions in a thousand late (``learned_margin`` in the worker); a number
+            fixes it.
         miss_policy: What the plant does when no decision is ready at the end of an edge:
             ``"hold"`` the previous action one more step, ``"noop"`` (action 0 or the middle
             of the box), or a function of the previous action.
