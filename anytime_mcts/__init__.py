@@ -11,7 +11,18 @@ from ._errors import (
     PlannerStateError,
     TelemetryError,
 )
-from ._model import ActionNoise, CompiledModel, Holding, Model, RawFrames, RollingOut, WithPolicy
+from ._model import (
+    ActionNoise,
+    CompiledModel,
+    Holding,
+    Model,
+    RawFrames,
+    Refittable,
+    RollingOut,
+    WithPolicy,
+    check_parameters,
+    refit,
+)
 from ._planner import Budget, Cell, Decision, Edge, SSPPlanner, simulation_limit
 from ._plant import EpisodeCapped, FrameSkipping, ModelSpec, Plant, StepResult, WithPythonModel
 from ._ps import PSConfig, PSDecision, PSPlanner
@@ -43,6 +54,7 @@ __all__ = [
     "PlannerStateError",
     "Plant",
     "RawFrames",
+    "Refittable",
     "RollingOut",
     "SSPConfig",
     "SSPPlanner",
@@ -50,8 +62,10 @@ __all__ = [
     "TelemetryError",
     "WithPolicy",
     "WithPythonModel",
+    "check_parameters",
     "normals",
     "preset",
+    "refit",
     "simulation_limit",
     "uniforms",
 ]

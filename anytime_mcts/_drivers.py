@@ -65,16 +65,17 @@ class CompiledDriver:
     """Simulations of a model with a step kernel, whole in compiled code: the kernels of
     the model's copy of :mod:`._stepped`, compiled once per machine (:mod:`._kernels`)."""
 
-    def __init__(self, kernel: Any, params: np.void, rng: np.ndarray, state_dim: int,
-                 action_out: ActionOut, name: str) -> None:  # fmt: skip
+    def __init__(self, kernel: Any, theta: tuple[float, ...], params: np.void, rng: np.ndarray,
+                 state_dim: int, action_out: ActionOut, name: str) -> None:  # fmt: skip
         self._kernels = _kernels.specialise(kernel)
+        self._theta = theta  # the model's step_params
         self._params, self._rng, self._name = params, rng, name
         self._action_out = action_out
         self._work = np.zeros(state_dim)
         self._entry: Any = None  # the simulate kernel's compiled entry for this tree's types
 
     def simulate(self, tree: T.Tree, n: int) -> None:
-        args = (tree.ref, self._params, n, self._rng, tree.states, self._work)
+        args = (tree.ref, self._params, n, self._rng, tree.states, self._work, self._theta)
         if self._entry is None:  # the tree's arrays keep their types
             what = f"the search for {self._name}"
             self._entry = _kernels.compiled_entry(self._kernels.simulate, args, what)

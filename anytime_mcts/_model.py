@@ -66,6 +66,11 @@ class CompiledModel(Model, Protocol):
     writing the next state into ``out`` (which may be ``state`` itself); the action is a
     float64 (the action index for discrete spaces). The planner then runs whole simulations
     in compiled code.
+
+    A model with physical parameters (:class:`Refittable`) passes them to its kernel at run
+    time, so that a refit model needs no new compile: ``step_kernel(state, action, out,
+    theta)`` then takes a fourth argument, the floats the model has as ``step_params``
+    (a tuple: the parameters as the kernel uses them, computed by the model).
     """
 
     @property
@@ -77,6 +82,76 @@ class CompiledModel(Model, Protocol):
 
 # Optional capabilities of a model, declared (see :class:`Model`): the planner and the
 # runtime's prediction use each one a model has (``isinstance(model, Holding)``).
+
+
+@runtime_checkable
+class Refittable(Protocol):
+    """A model whose physical parameters can be refit to the plant (the runtime's
+    estimator does; :func:`refit`).
+
+    ``parameters`` names them with their bounds, ``{"m": (0.1, 10.0), ...}``, under the
+    names a plant's ``params`` uses for the same quantities; ``parameter_values`` are the
+    values in use; ``with_parameters(**values)`` is a copy of the model with some of them
+    changed (the others kept). ``adapt_default`` names the ones ``adapt="auto"`` fits:
+    the parameters that the transitions determine together (Pendulum's ``m``, ``l`` and
+    ``g`` enter its dynamics only as ``g / l`` and ``m * l**2``, so two of them).
+    """
+
+    @property
+    def parameters(self) -> dict[str, tuple[float, float]]: ...
+
+    @property
+    def parameter_values(self) -> dict[str, float]: ...
+
+    @property
+    def adapt_default(self) -> tuple[str, ...]: ...
+
+    def with_parameters(self, **values: float) -> Model: ...
+
+
+def check_parameters(model: Model, values: dict[str, Any]) -> dict[str, float]:
+    """``values`` as floats, or a ConfigError naming the first name that is unknown or the
+    value that is not a finite number within the parameter's bounds."""
+    # getattr, not isinstance(model, Refittable): a protocol's isinstance costs tens of
+    # microseconds, and the estimator refits a model for every evaluation of its fit.
+    bounds = getattr(model, "parameters", None) or {}
+    out = {}
+    for name, value in values.items():
+        if name not in bounds:
+            known = ", ".join(bounds) if bounds else "none"
+            raise ConfigError(
+                f"{model_name(model)} has no parameter {name!r}; its parameters: {known}"
+            )
+        lo, hi = bounds[name]
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        if not (ok and math.isfinite(value) and lo <= value <= hi):
+            raise ConfigError(
+                f"parameter {name} of {model_name(model)} is {value!r}; allowed: a number "
+                f"in [{lo:g}, {hi:g}]"
+            )
+        out[name] = float(value)
+    return out
+
+
+def refit(model: Model, values: dict[str, Any]) -> Model:
+    """A copy of ``model`` with the physical parameters ``values`` (checked), its action
+    noise kept."""
+    checked = check_parameters(model, values)
+    if not checked:
+        return model
+    if isinstance(model, ActionNoise):
+        return ActionNoise(refit(model.model, checked), model.action_noise)
+    new: Model = model.with_parameters(**checked)  # type: ignore[attr-defined]
+    return new
+
+
+def step_params(model: Model) -> tuple[float, ...]:
+    """What a compiled model's kernel takes as ``theta``: its ``step_params`` as a tuple of
+    floats (empty for a kernel of three arguments). A tuple, not an array: the compiled
+    loops keep its values in registers (an array could alias the state they write, and
+    its loads cost a fifth of MountainCar's throughput)."""
+    theta = getattr(model, "step_params", None)
+    return () if theta is None else tuple(float(x) for x in np.asarray(theta).ravel())
 
 
 @runtime_checkable

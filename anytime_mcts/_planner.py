@@ -26,6 +26,7 @@ from ._model import (
     draws_noise,
     model_name,
     same_state,
+    step_params,
 )
 from ._rng import new_rng
 from ._search import (
@@ -182,8 +183,8 @@ class SSPPlanner:
         self._action_out = action_out
         if isinstance(model, CompiledModel):
             self._driver = CompiledDriver(
-                model.step_kernel, params, self._rng, int(model.state_dim), action_out,
-                model_name(model),
+                model.step_kernel, step_params(model), params, self._rng,
+                int(model.state_dim), action_out, model_name(model),
             )  # fmt: skip
         else:
             self._driver = PythonDriver(

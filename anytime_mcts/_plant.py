@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
 from ._errors import ConfigError
-from ._model import ActionNoise, Model
+from ._model import ActionNoise, Model, refit
 from ._spaces import ActionSpace
 
 
@@ -24,11 +24,14 @@ class StepResult:
 class ModelSpec:
     """How to build a planning model anywhere, from plain data: ``module:function`` and
     keyword arguments that are themselves plain data (numbers, strings, tuples, dicts).
-    ``action_noise`` > 0 makes the built model stochastic (see :class:`ActionNoise`)."""
+    ``action_noise`` > 0 makes the built model stochastic (see :class:`ActionNoise`);
+    ``parameters`` refit the built model (:func:`~._model.refit`: physical parameters by
+    name, as a plant's ``params`` names them)."""
 
     factory: str
     kwargs: dict[str, Any] = field(default_factory=dict)
     action_noise: float = 0.0
+    parameters: dict[str, float] = field(default_factory=dict)
 
     def build(self) -> Model:
         module_name, _, func_name = self.factory.partition(":")
@@ -37,7 +40,7 @@ class ModelSpec:
                 f"model factory {self.factory!r} is not of the form 'module:function'"
             )
         func = getattr(importlib.import_module(module_name), func_name)
-        model: Model = func(**self.kwargs)
+        model: Model = refit(func(**self.kwargs), self.parameters)
         return ActionNoise(model, self.action_noise) if self.action_noise else model
 
 

@@ -19,7 +19,7 @@ import numpy as np
 from . import _kernels
 from ._config import integer, number, require
 from ._errors import ConfigError, ModelError, PlannerStateError
-from ._model import CompiledModel, Model, model_name
+from ._model import CompiledModel, Model, model_name, step_params
 from ._planner import simulation_limit
 from ._spaces import Box, Discrete
 
@@ -89,6 +89,7 @@ class PSPlanner:
         self._kernel = (
             _kernels.specialise(model.step_kernel) if isinstance(model, CompiledModel) else None
         )
+        self._theta = step_params(model)
         self._entry: Any = None  # the copy's run_actions, compiled
         self._rng = np.random.default_rng(seed)
         self._knots = -(-cfg.depth // cfg.knot_steps)
@@ -195,7 +196,7 @@ class PSPlanner:
         if self._kernel is not None:
             # The nominal model: Predictive Sampling compares candidates on one deterministic
             # rollout each (a model's action_noise is not applied).
-            args = (self._root.copy(), actions, float(cfg.gamma))
+            args = (self._root.copy(), actions, float(cfg.gamma), self._theta)
             if self._entry is None:
                 what = f"the rollouts for {model_name(self.model)}"
                 self._entry = _kernels.compiled_entry(self._kernel.run_actions, args, what)

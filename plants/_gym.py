@@ -44,6 +44,9 @@ class GymPlant:
             plans with it (a stochastic model; see ``anytime_mcts.ActionNoise``).
         params: Attributes of ``env.unwrapped`` to set after construction, to make the plant
             differ from the nominal model (for example ``{"m": 1.3}`` for Pendulum-v1).
+        model_params: Physical parameters of the planning model (names as ``params``;
+            :func:`anytime_mcts.refit`): given the values of ``params``, the model is the
+            plant again (the robustness panel's oracle).
         python_model_spec: A plain-Python version of the model, where one exists.
         drift_scale: Per state dimension, the difference that counts as 1 in the runtime's
             drift measure (model state units); None: edges are never cut for drift.
@@ -65,6 +68,7 @@ class GymPlant:
         max_episode_steps: int | None = None,
         actuator_noise: float = 0.0,
         params: dict[str, float] | None = None,
+        model_params: dict[str, float] | None = None,
         python_model_spec: ModelSpec | None = None,
         drift_scale: tuple[float, ...] | None = None,
         preempt: float | None = None,
@@ -105,9 +109,17 @@ class GymPlant:
             )
         if model_noise:
             self.model_spec = self._noisy_model(model_spec, self.actuator_noise)
+        if model_params is not None:
+            if not isinstance(model_params, dict):
+                raise ConfigError(
+                    f"model_params is {model_params!r}; allowed: a JSON object of parameter "
+                    f"names and numbers, e.g. {self.PARAMS_EXAMPLE}"
+                )
+            self.model_spec = dataclasses.replace(self.model_spec, parameters=model_params)
+            self.model_spec.build()  # a bad name or value is one error, here
         self._set_params({} if params is None else params)
         self._push = self._check_push(push)
-        self.exact = actuator_noise == 0.0 and not params and push is None
+        self.exact = actuator_noise == 0.0 and not params and push is None and not model_params
         unwrapped = self.env.unwrapped
         period = getattr(unwrapped, "dt", None) or getattr(unwrapped, "tau", None)
         self.control_period = (

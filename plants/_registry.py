@@ -129,7 +129,9 @@ _REGISTRY["HalfCheetah-v5"] = Registration(
 )
 
 
-GYM_OPTIONS = ("max_episode_steps", "actuator_noise", "model_noise", "params", "push")
+GYM_OPTIONS = (
+    "max_episode_steps", "actuator_noise", "model_noise", "params", "model_params", "push",
+)  # fmt: skip
 ATARI_OPTIONS = ("frame_skip", "sticky", "model_noise", "max_frames", "full_action_space")
 
 

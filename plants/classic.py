@@ -8,13 +8,14 @@ precision, so states and rewards agree bit for bit.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numba
 import numpy as np
 from numba import types
 
-from anytime_mcts import Box, ModelError
+from anytime_mcts import Box, ModelError, check_parameters
 
 from ._gym import as_vector
 
@@ -29,8 +30,9 @@ _powf: Any = types.ExternalFunction("powf", types.float32(types.float32, types.f
 
 
 @numba.njit(cache=True, nogil=True)
-def pendulum_step(state, action, out):
-    """gymnasium Pendulum-v1 (g = 10): state (theta, theta_dot) float64, action torque."""
+def pendulum_step(state, action, out, theta):
+    """gymnasium Pendulum-v1: state (theta, theta_dot) float64, action torque; ``theta`` holds
+    ``3 g / (2 l)`` and ``3 / (m l**2)`` as gymnasium computes them (``_pendulum_terms``)."""
     th = state[0]
     thdot = state[1]
     u = min(max(_F32(action), _F32(-2.0)), _F32(2.0))
@@ -38,11 +40,17 @@ def pendulum_step(state, action, out):
     # 0.001 * u**2 and 3 / (m l**2) * u are float32 in gymnasium (u is float32).
     two = 2.0 + 0.0 * th
     costs = _pow(th_n, two) + 0.1 * _pow(thdot, two) + np.float64(_F32(0.001) * _powf(u, _F32(two)))
-    newthdot = thdot + (15.0 * np.sin(th) + np.float64(_F32(3.0) * u)) * 0.05
+    newthdot = thdot + (theta[0] * np.sin(th) + np.float64(_F32(theta[1]) * u)) * 0.05
     newthdot = min(max(newthdot, -8.0), 8.0)
     out[0] = th + newthdot * 0.05
     out[1] = newthdot
     return -costs, False
+
+
+def _pendulum_terms(m: float, l: float, g: float) -> tuple[float, float]:  # noqa: E741
+    """The two terms of Pendulum-v1's step that its parameters enter, in Python floats as
+    gymnasium's step computes them: ``3 * g / (2 * l)`` and ``3.0 / (m * l**2)``."""
+    return (3 * g / (2 * l), 3.0 / (m * l**2))
 
 
 @numba.njit(cache=True, nogil=True)
@@ -51,8 +59,9 @@ def _round(x, wide):
 
 
 @numba.njit(cache=True, nogil=True)
-def mountain_car_step(state, action, out):
-    """gymnasium MountainCarContinuous-v0: state (position, velocity).
+def mountain_car_step(state, action, out, theta):
+    """gymnasium MountainCarContinuous-v0: state (position, velocity); ``theta`` holds the
+    engine's ``power``.
 
     gymnasium keeps the state in float32, except right after reset where it is float64; it
     computes in the precision of the state it holds, and so does this kernel (a state that is
@@ -66,10 +75,10 @@ def mountain_car_step(state, action, out):
     if a32 > 1.0 or a32 < -1.0:
         # Clipped to the Python floats 1.0 / -1.0: the increment is a float64 expression.
         force = 1.0 if a32 > 1.0 else -1.0
-        increment = _round(force * 0.0015 - cos_term, wide)
+        increment = _round(force * theta[0] - cos_term, wide)
     else:
         # float32 force times the Python float power stays float32, and so does the difference.
-        push = np.float64(_F32(a32 * np.float64(_F32(0.0015))))
+        push = np.float64(_F32(a32 * np.float64(_F32(theta[0]))))
         increment = np.float64(_F32(push - np.float64(_F32(cos_term))))
     velocity = _round(velocity + increment, wide)
     if velocity > _round(0.07, wide):
@@ -92,13 +101,37 @@ def mountain_car_step(state, action, out):
 
 
 class _ClassicModel:
-    """A compiled model with a vector state; ``step`` is the same kernel called from Python."""
+    """A compiled model with a vector state and physical parameters (:class:`Refittable`);
+    ``step`` is the same kernel called from Python."""
 
-    def __init__(self, kernel: Any, low: float, high: float, name: str) -> None:
+    def __init__(
+        self,
+        kernel: Any,
+        low: float,
+        high: float,
+        name: str,
+        terms: Callable[..., tuple[float, ...]],
+        parameters: dict[str, tuple[float, float]],
+        values: dict[str, float],
+        adapt_default: tuple[str, ...],
+    ) -> None:
         self.step_kernel = kernel
         self.state_dim = 2
         self.action_space = Box(low, high)
+        self._bounds = low, high
         self.name = name
+        self.parameters = parameters
+        self.parameter_values = dict(values)
+        self.adapt_default = adapt_default
+        self._terms = terms
+        self.step_params = terms(**values)
+
+    def with_parameters(self, **values: float) -> _ClassicModel:
+        new = {**self.parameter_values, **check_parameters(self, values)}
+        return _ClassicModel(
+            self.step_kernel, *self._bounds, self.name,
+            self._terms, self.parameters, new, self.adapt_default,
+        )  # fmt: skip
 
     def step(self, state: Any, action: Any) -> tuple[np.ndarray, float, bool]:
         s = as_vector(state, (2,), self.name)
@@ -106,7 +139,7 @@ class _ClassicModel:
         if not np.isfinite(a):
             raise ModelError(f"{self.name} action must be finite, got {action!r}")
         out = np.empty(2)
-        r, done = self.step_kernel(s, a, out)
+        r, done = self.step_kernel(s, a, out, self.step_params)
         return out, float(r), bool(done)
 
 
@@ -135,11 +168,32 @@ def pendulum_model_python() -> PendulumPython:
     return PendulumPython()
 
 
-def pendulum_model() -> _ClassicModel:
-    """The planning model of Pendulum-v1 (torque in [-2, 2])."""
-    return _ClassicModel(pendulum_step, -2.0, 2.0, "Pendulum-v1")
+# Bounds of the parameters a fit may move to: an order of magnitude around gymnasium's.
+PENDULUM_PARAMETERS = {"m": (0.1, 10.0), "l": (0.1, 10.0), "g": (1.0, 30.0)}
+MOUNTAIN_CAR_PARAMETERS = {"power": (0.0001, 0.015)}
 
 
-def mountain_car_model() -> _ClassicModel:
-    """The planning model of MountainCarContinuous-v0 (force in [-1, 1])."""
-    return _ClassicModel(mountain_car_step, -1.0, 1.0, "MountainCarContinuous-v0")
+def pendulum_model(**values: float) -> _ClassicModel:
+    """The planning model of Pendulum-v1 (torque in [-2, 2]); its parameters ``m``, ``l``
+    and ``g`` (gymnasium's 1, 1 and 10 unless given). ``adapt="auto"`` fits ``m`` and
+    ``g``: the dynamics depend on ``g / l`` and ``m * l**2`` only, so the transitions
+    determine any two of the three, not all three."""
+    nominal = _ClassicModel(
+        pendulum_step, -2.0, 2.0, "Pendulum-v1", _pendulum_terms, PENDULUM_PARAMETERS,
+        {"m": 1.0, "l": 1.0, "g": 10.0}, ("m", "g"),
+    )  # fmt: skip
+    return nominal.with_parameters(**values) if values else nominal
+
+
+def mountain_car_model(**values: float) -> _ClassicModel:
+    """The planning model of MountainCarContinuous-v0 (force in [-1, 1]); its parameter
+    ``power`` (gymnasium's 0.0015 unless given)."""
+    nominal = _ClassicModel(
+        mountain_car_step, -1.0, 1.0, "MountainCarContinuous-v0", _power_terms,
+        MOUNTAIN_CAR_PARAMETERS, {"power": 0.0015}, ("power",),
+    )  # fmt: skip
+    return nominal.with_parameters(**values) if values else nominal
+
+
+def _power_terms(power: float) -> tuple[float]:
+    return (power,)

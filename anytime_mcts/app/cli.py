@@ -24,6 +24,7 @@ from ..runtime import (
     WorkerLost,
     ci95,
     drift_of,
+    estimator_for,
     planner_spec,
     run_episode_inline,
     show_compiles,
@@ -48,18 +49,19 @@ def cmd_run(args: argparse.Namespace) -> int:
                 f"episode {k + 1}/{args.episodes} seed={ep.seed} return={ep.total_return:.2f} "
                 f"steps={ep.steps} decisions={ep.decisions} misses={ep.misses} "
                 f"corrections={ep.corrections} preemptions={ep.preemptions} "
-                f"restarts={ep.restarts}",
+                f"restarts={ep.restarts}{_learned_text(ep)}",
                 flush=True,
             )
 
     episodes: list[EpisodeResult] = []
     if args.mode == "inline":
         model = plant.model_spec.build()
+        estimator = estimator_for(plant, model, args.adapt)  # one for the run: it learns
         for k in range(args.episodes):
             ep = run_episode_inline(
                 plant, model, planner_spec(cfg).build, sims_per_step=args.sims_per_step,
                 seed=args.seed + k, max_steps=args.max_steps, tolerance=args.tolerance,
-                drift=drift_of(plant, preempt),
+                drift=drift_of(plant, preempt), estimator=estimator,
             )  # fmt: skip
             episodes.append(ep)
             report(k, ep)
@@ -74,6 +76,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             tolerance=args.tolerance,
             preempt=preempt,
             margin=args.margin,
+            adapt=args.adapt,
         )
         with contextlib.ExitStack() as stack:
             stream = None
@@ -110,6 +113,18 @@ def cmd_run(args: argparse.Namespace) -> int:
     else:
         print(f"mean return {out['mean_return']:.2f} ± {out['ci95']:.2f} (95% CI)")
     return 0
+
+
+def _learned_text(ep: EpisodeResult) -> str:
+    """`` m=1.300±0.001 (adopted 1)``: the parameters in use at the episode's end."""
+    if not ep.parameters:
+        return ""
+    std = ep.parameter_std or {}
+    parts = [
+        f"{k}={v:.4g}" + (f"±{std[k]:.2g}" if math.isfinite(std.get(k, math.inf)) else "")
+        for k, v in ep.parameters.items()
+    ]
+    return f" {' '.join(parts)} (adopted {ep.adoptions})"
 
 
 def _open_telemetry(path: str) -> IO[str]:
@@ -283,6 +298,9 @@ def cmd_compile(args: argparse.Namespace) -> int:
             planner.reset(state)  # as a worker warms up: the kernels of a decision too
             planner.improve(1)
             planner.advance(planner.decide())
+        estimator = estimator_for(plant, model, "auto")
+        if estimator is not None:  # and the estimator's predictions
+            estimator.warm(state)
         plant.close()
     print(f"the search for {', '.join(args.plants)} is in the cache")
     return 0
@@ -316,6 +334,23 @@ _COUNT = _number(int, 1, False)  # episodes, steps, simulations, workers
 _SEED = _number(int, 0, False)
 _RATE = _number(float, 0, True)  # hz, scale, seconds
 _NONNEG = _number(float, 0, False)
+
+
+def _adapt(text: str) -> Any:
+    """--adapt: auto, off, or parameter names separated by commas."""
+    if text in ("auto", "off"):
+        return text
+    names = tuple(n.strip() for n in text.split(","))
+    if not all(names):
+        raise argparse.ArgumentTypeError(f"{text!r}; allowed: auto, off, or NAME,NAME,...")
+    return names
+
+
+_adapt.__name__ = "value"
+ADAPT_HELP = (
+    "fit the model's physical parameters to the plant as it runs: auto (the model's "
+    "default set), off, or names such as m,g"
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -376,6 +411,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="cut the edge in force when the plant drifts from the plan by more than X "
         "(scaled state distance); auto: the plant's default, off: never",
     )
+    run.add_argument("--adapt", type=_adapt, default="auto", metavar="auto|off|NAMES",
+                     help=ADAPT_HELP)  # fmt: skip
     run.set_defaults(func=cmd_run)
 
     bench = sub.add_parser("bench", help="benchmarks")

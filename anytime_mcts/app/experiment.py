@@ -180,17 +180,26 @@ ROBUST_PLANTS: tuple[tuple[str, str, dict[str, Any], int, dict[str, Any]], ...] 
     ("Pendulum-v1 noise 0.2", "Pendulum-v1", {"actuator_noise": 0.2}, 100, {}),
     ("Pendulum-v1 noise 0.5", "Pendulum-v1", {"actuator_noise": 0.5}, 100, {}),
     ("Pendulum-v1 m=1.3", "Pendulum-v1", {"params": {"m": 1.3}}, 100, {}),
+    ("Pendulum-v1 g=12", "Pendulum-v1", {"params": {"g": 12.0}}, 100, {}),
     ("MountainCarContinuous-v0", "MountainCarContinuous-v0", {}, 100, {}),
     ("MountainCarContinuous-v0 noise 0.3", "MountainCarContinuous-v0", {"actuator_noise": 0.3},
      100, {}),
+    ("MountainCarContinuous-v0 power=0.0012", "MountainCarContinuous-v0",
+     {"params": {"power": 0.0012}}, 100, {}),
     # The emulator is the model: 20 simulations per step of depth 100 frames, as the Atari
     # here preset, so that a row takes minutes rather than hours here.
     ("ALE/Pong-v5 sticky 0.25", "ALE/Pong-v5", {"max_frames": 1000}, 20, {"depth": 20}),
 )  # fmt: skip
 # (label, planner, overrides); "model_noise" plans with the plant's own noise (a stochastic
-# model: its actuator noise, or the ALE's sticky actions), on the plants that have it.
+# model: its actuator noise, or the ALE's sticky actions), on the plants that have it;
+# "adapt" fits the model's parameters to the plant as it runs (RuntimeConfig.adapt "auto"),
+# on the plants whose models declare parameters (all but the ALE's); "oracle" plans on the
+# plant's true parameters (the ceiling of adapting), on the plants with other parameters.
+# Every other row plans on the model as built, adapting nothing.
 ROBUST_PLANNERS: tuple[tuple[str, str, dict[str, Any]], ...] = (
     ("ssp", "ssp", {}),
+    ("ssp adapt", "ssp", {"adapt": True}),
+    ("oracle", "ssp", {"oracle": True}),
     ("ssp noise model", "ssp", {"model_noise": True}),
     ("ssp tau=1", "ssp", {"tau": 1}),
     ("ssp tau=3", "ssp", {"tau": 3}),
@@ -202,7 +211,7 @@ ROBUST_PLANNERS: tuple[tuple[str, str, dict[str, Any]], ...] = (
 # plants run with the real clock: the first n of ROBUST_PLANTS)
 ROBUST_PRESETS: dict[str, tuple[int, int, int, int, int | None, int]] = {
     "smoke": (1, 1, 1, 1, 12, 1),
-    "here": (20, 5, 5, 2, None, len(ROBUST_PLANTS)),
+    "here": (20, 10, 5, 2, None, len(ROBUST_PLANTS)),
 }
 
 
@@ -226,6 +235,10 @@ def robustness_cells(name: str) -> list[SweepCell]:
                     if not (options.get("actuator_noise") or atari):  # ALE: sticky 0.25
                         continue
                     plant_options["model_noise"] = True
+                if (over.get("adapt") and atari) or (
+                    over.get("oracle") and "params" not in options
+                ):
+                    continue
                 overrides = {**base, **over} if preset_name != "ps" else over
                 cells += [
                     SweepCell("robustness", env, planner, budget if clock == "sim" else 0, seed,
@@ -273,9 +286,15 @@ def run_cell(cell: SweepCell, progress: Any = None) -> dict[str, Any]:
     """Run one cell in this process; ``progress.put((key, steps))`` reports as it goes."""
     import plants
 
-    from ..runtime import drift_of
+    from ..runtime import drift_of, estimator_for
 
-    plant = plants.make(cell.env, **cell.plant_options)
+    learning = dict(cell.overrides)
+    adapt = "auto" if learning.pop("adapt", False) else "off"
+    options = dict(cell.plant_options)
+    if learning.pop("oracle", False):  # the model with the plant's own parameters
+        options["model_params"] = options["params"]
+    plant = plants.make(cell.env, **options)
+    cell = dataclasses.replace(cell, overrides=learning)
     cfg = cell_config(plant, cell)
     total = cell.max_steps or (plant.max_steps if isinstance(plant, EpisodeCapped) else 1000)
 
@@ -289,20 +308,23 @@ def run_cell(cell: SweepCell, progress: Any = None) -> dict[str, Any]:
         from ..runtime import Runtime, RuntimeConfig
 
         rcfg = RuntimeConfig(
-            clock="real", max_steps=cell.max_steps, preempt=plant.preempt, standby=False
-        )
+            clock="real", max_steps=cell.max_steps, preempt=plant.preempt, standby=False,
+            adapt=adapt,
+        )  # fmt: skip
         with Runtime(plant, planner_spec(cfg), rcfg) as runtime:
             (ep,) = runtime.run(1, cell.seed)
     else:
+        model = plant.model_spec.build()
         ep = run_episode_inline(
             plant,
-            plant.model_spec.build(),
+            model,
             planner_spec(cfg).build,
             sims_per_step=cell.budget,
             seed=cell.seed,
             max_steps=cell.max_steps,
             on_step=on_step,
             drift=drift_of(plant, plant.preempt),
+            estimator=estimator_for(plant, model, adapt),
         )
     seconds = clock.now() - t0
     plant.close()
@@ -800,10 +822,25 @@ def report(
     (out / f"{experiment}_summary.md").write_text("\n".join(lines) + "\n")
 
 
+def paired(rows: list[dict[str, Any]], base: list[dict[str, Any]]) -> tuple[float, float, int]:
+    """The mean of ``rows``' returns minus ``base``'s on the same seeds, its 95% interval's
+    half-width, and the number of seeds they share (0: none, and the others nan)."""
+    by_seed = {r["seed"]: r["return"] for r in base}
+    diffs = [r["return"] - by_seed[r["seed"]] for r in rows if r["seed"] in by_seed]
+    if not diffs:
+        return math.nan, math.nan, 0
+    return statistics.fmean(diffs), ci95(diffs), len(diffs)
+
+
 def robustness_table(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """One entry per (clock, plant variant, planner): mean return, CI, decisions, misses,
     pre-emptions, goal rate; ``ok`` says whether the default ssp is within the 95% CI of,
-    or above, the best of the fixed-tau variants and ps on that plant and clock."""
+    or above, the best of the fixed-tau variants and ps on that plant and clock.
+
+    Paired on the same seeds (the same starting states): every row but ssp has ``diff``,
+    its mean return minus ssp's, with ``diff_ci95``; ``ssp adapt`` on a plant with an
+    ``oracle`` row has ``vs_oracle`` and ``vs_oracle_ci95`` (adapt minus oracle), and
+    ``adapt_ok``: within that interval of the oracle, or above it."""
     groups: dict[tuple[str, str, str], list[dict[str, Any]]] = defaultdict(list)
     for r in rows:
         groups[(r.get("clock") or "sim", r["env"], r["planner"])].append(r)
@@ -830,7 +867,16 @@ def robustness_table(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         key=lambda t: (t["clock"], plants_order.get(t["plant"], 99), order.get(t["planner"], 99))
     )
     for t in table:
+        rows_of = {p: g for (c, e, p), g in groups.items() if (c, e) == (t["clock"], t["plant"])}
         if t["planner"] != "ssp":
+            d, ci, n = paired(rows_of[t["planner"]], rows_of.get("ssp", []))
+            if n:
+                t["diff"], t["diff_ci95"] = d, ci
+            if t["planner"] == "ssp adapt" and "oracle" in rows_of:
+                d, ci, n = paired(rows_of["ssp adapt"], rows_of["oracle"])
+                if n:
+                    t["vs_oracle"], t["vs_oracle_ci95"] = d, ci
+                    t["adapt_ok"] = d + ci >= 0.0
             continue
         rivals = [
             u for u in table
@@ -848,16 +894,30 @@ def robustness_report(
 ) -> list[str]:
     table = robustness_table(rows)
     lines = [
-        "| clock | plant | planner | episodes | mean return | 95% CI | decisions | misses "
-        "| pre-emptions | goal rate | ssp ok |",
-        "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
+        "Paired columns: the row's return minus ssp's (or the oracle's) on the same seeds, "
+        "with the 95% interval of those differences.",
+        "",
+        "| clock | plant | planner | episodes | mean return | 95% CI | − ssp (paired) "
+        "| − oracle (paired) | decisions | misses | pre-emptions | goal rate | ssp ok "
+        "| adapt ok |",
+        "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: "
+        "| --- | --- |",
     ]
+
+    def diff(t: dict[str, Any], key: str) -> str:
+        if key not in t:
+            return ""
+        return f"{t[key]:+.1f} ± {t[key + '_ci95']:.1f}"
+
     for t in table:
         ok = "" if "ok" not in t else ("yes" if t["ok"] else "no")
+        adapt_ok = "" if "adapt_ok" not in t else ("yes" if t["adapt_ok"] else "no")
         lines.append(
             f"| {t['clock']} | {t['plant']} | {t['planner']} | {t['episodes']} | "
-            f"{t['mean_return']:.1f} | ±{t['ci95']:.1f} | {t['decisions']:.1f} | "
-            f"{t['misses']:.1f} | {t['preemptions']:.1f} | {t['goal_rate']:.0%} | {ok} |"
+            f"{t['mean_return']:.1f} | ±{t['ci95']:.1f} | {diff(t, 'diff')} | "
+            f"{diff(t, 'vs_oracle')} | {t['decisions']:.1f} | "
+            f"{t['misses']:.1f} | {t['preemptions']:.1f} | {t['goal_rate']:.0%} | {ok} | "
+            f"{adapt_ok} |"
         )
     families = list(dict.fromkeys(label.split(" ")[0] for label, *_ in ROBUST_PLANTS))
     clocks = ["sim", "real"]

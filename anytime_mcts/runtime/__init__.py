@@ -3,6 +3,7 @@ with a planner worker process over shared memory."""
 
 from .._plant import ModelSpec, Plant, StepResult
 from ._async import Interrupted, Runtime, RuntimeConfig, stop_on_signals
+from ._estimate import Estimator, Fit, adapted_names, estimator_for
 from ._inline import EpisodeResult, PlannerFactory, ci95, run_episode_inline
 from ._progress import show_compiles
 from ._protocol import (
@@ -21,6 +22,8 @@ __all__ = [
     "Drift",
     "EdgeWatch",
     "EpisodeResult",
+    "Estimator",
+    "Fit",
     "HoldCap",
     "HoldLimited",
     "Interrupted",
@@ -33,8 +36,10 @@ __all__ = [
     "RuntimeConfig",
     "StepResult",
     "WorkerLost",
+    "adapted_names",
     "ci95",
     "drift_of",
+    "estimator_for",
     "planner_spec",
     "run_episode_inline",
     "show_compiles",

@@ -30,6 +30,7 @@ from clocks import RealClock, SimulatedClock
 
 from .._config import integer, number, require
 from .._errors import AnytimeMCTSError
+from .._model import Refittable
 from .._plant import Plant
 from .._spaces import Discrete
 from ._channel import (
@@ -45,6 +46,7 @@ from ._channel import (
     pack_state,
     spin_then_wait,
 )
+from ._estimate import Adapt, adapted_names
 from ._inline import EpisodeResult
 from ._protocol import PlannerSpec
 from ._session import drift_of
@@ -110,6 +112,11 @@ class RuntimeConfig:
         max_steps: Cut every episode after this many base steps.
         max_restarts: Workers lost in one episode before the run fails with the last
             worker's error (:class:`WorkerLost`); a lost worker is replaced up to this often.
+        adapt: Which of the model's physical parameters the worker fits to the plant as it
+            runs (see :class:`~anytime_mcts.runtime.Estimator`): ``"auto"`` the model's
+            default set (nothing for a model that declares no parameters), ``"off"``
+            nothing, or a tuple of names. What is learned carries across the episodes of a
+            run; a replacement worker starts from the model as built.
     """
 
     clock: Literal["sim", "real"] = "real"
@@ -124,6 +131,7 @@ class RuntimeConfig:
     standby: bool = True
     max_steps: int | None = None
     max_restarts: int = 3
+    adapt: Adapt = "auto"
 
     def __post_init__(self) -> None:
         need = functools.partial(require, self)
@@ -159,6 +167,16 @@ class RuntimeConfig:
             "miss_policy",
             "hold, noop, a function",
         )
+        need(
+            self.adapt in ("auto", "off")
+            or (
+                isinstance(self.adapt, tuple)
+                and bool(self.adapt)
+                and all(isinstance(n, str) and n for n in self.adapt)
+            ),
+            "adapt",
+            "auto, off, or a tuple of parameter names",
+        )
 
 
 @dataclass(slots=True)
@@ -181,6 +199,7 @@ class _Episode:
     margin_now: float = 0.0  # the margin of the decision in force (ms)
     takeover: bool = False  # a new worker is starting: it takes over once ready
     taus: Counter[int] = field(default_factory=Counter)
+    adoptions: int = 0  # fits adopted in the episode, as the replies told
 
     def start(self, r: Reply, k: int) -> None:
         """Decision ``r`` is in force from tick ``k``."""
@@ -217,7 +236,15 @@ class Runtime:
         self.clock = RealClock(config.scale)
         # Build the model and planner here once, so that a bad configuration is one error
         # in this process rather than a traceback from every worker.
-        planner.build(plant.model_spec.build(), 0)
+        model = plant.model_spec.build()
+        planner.build(model, 0)
+        self.adapt = adapted_names(model, config.adapt)
+        # What the replies said was learned: per worker, the fits adopted; the newest
+        # values in use and deviations, by name.
+        self._adopted: dict[int, int] = {}
+        values = model.parameter_values if isinstance(model, Refittable) else {}
+        self.parameters = {n: float(values[n]) for n in self.adapt}
+        self.parameter_std = dict.fromkeys(self.adapt, math.inf)
         start_state = plant.reset(0)
         space = plant.action_space
         # Components of an action: the channel's width for actions (1: a scalar, an index).
@@ -226,7 +253,9 @@ class Runtime:
         self._state_cap = max(64, 2 * len(blob))
         ctx = multiprocessing.get_context("spawn")
         with stop_signals_held():  # a resource is registered for clean-up once made
-            self.channel = Channel.create(self._state_cap, self._action_dim)
+            self.channel = Channel.create(
+                self._state_cap, self._action_dim, self._worker_config(0).estimate_len
+            )
             self.to_plant = ctx.Semaphore(0)
         self.workers = Workers(
             ctx, self._worker_config, self.to_plant, start_state, config.standby,
@@ -242,8 +271,9 @@ class Runtime:
             raise
 
     def _worker_config(self, worker_id: int) -> WorkerConfig:
+        channel = getattr(self, "channel", None)
         return WorkerConfig(
-            channel=self.channel.name,
+            channel="" if channel is None else channel.name,
             state_cap=self._state_cap,
             action_dim=self._action_dim,
             model=self.plant.model_spec,
@@ -256,7 +286,27 @@ class Runtime:
             margin_cap=self.margin_cap,
             tolerance=self.config.tolerance,
             drift=drift_of(self.plant, self.config.preempt),
+            adapt=self.adapt,
+            adapt_scale=self.plant.drift_scale,
+            adapt_noise=float(getattr(self.plant, "actuator_noise", 0.0)),
         )
+
+    def _learned(self, ep: _Episode, r: Reply, k: int) -> None:
+        """What reply ``r`` tells of the worker's estimator; a new adoption is an event."""
+        if not r.estimate:
+            return
+        p = len(self.adapt)
+        count, step = int(r.estimate[0]), int(r.estimate[1])
+        self.parameters = dict(zip(self.adapt, r.estimate[2 : 2 + p], strict=True))
+        self.parameter_std = dict(zip(self.adapt, r.estimate[2 + p :], strict=True))
+        if count > self._adopted.get(r.worker, 0):
+            ep.adoptions += count - self._adopted.get(r.worker, 0)
+            self._adopted[r.worker] = count
+            std = {n: (v if math.isfinite(v) else None) for n, v in self.parameter_std.items()}
+            self.telemetry.event(
+                "adopted", episode=self.episode_id, step=step, seen=k, values=self.parameters,
+                std=std,
+            )  # fmt: skip
 
     @property
     def active(self) -> WorkerProc | None:
@@ -383,6 +433,7 @@ class Runtime:
         first = self._first_decision(0, seed)
         ep = _Episode(seed, stall=first.stall_ms, margin=first.margin_ms)
         ep.start(first, 0)
+        self._learned(ep, first, 0)
         t_start = clock.now()
         k = 0
         next_yield = time.monotonic()
@@ -410,7 +461,7 @@ class Runtime:
                     seed, ep.total, k, ep.decisions, dict(ep.taus), ep.corrections,
                     ep.misses, result.terminated, restarts=self.restarts,
                     preemptions=ep.preemptions, worst_stall_ms=ep.stall if real else None,
-                    margin_ms=ep.margin if real else None,
+                    margin_ms=ep.margin if real else None, **self._learned_fields(ep),
                 )  # fmt: skip
             if isinstance(clock, SimulatedClock):
                 self._lockstep(ep, k)
@@ -418,6 +469,15 @@ class Runtime:
                 if time.monotonic() > next_yield:  # lockstep never sleeps: let signal
                     await asyncio.sleep(0)  # handlers run at least every 20 ms
                     next_yield = time.monotonic() + 0.02
+
+    def _learned_fields(self, ep: _Episode) -> dict[str, Any]:
+        if not self.adapt:
+            return {}
+        return {
+            "parameters": dict(self.parameters),
+            "parameter_std": dict(self.parameter_std),
+            "adoptions": ep.adoptions,
+        }
 
     def _pick_up(self, ep: _Episode, k: int) -> None:
         """Real clock, tick ``k``: replace a lost worker, hand over to a ready one, and
@@ -433,6 +493,7 @@ class Runtime:
         if r is not None:
             ep.stall = max(ep.stall, r.stall_ms)
             ep.margin = max(ep.margin, r.margin_ms)
+            self._learned(ep, r, k)
         # A decision starts at the end of the edge in force, or earlier when the worker cut
         # the edge for it (it names the tick it is meant to start at).
         if r is not None and (k == ep.edge_end or r.start_step == k):
@@ -453,6 +514,7 @@ class Runtime:
             self._control(CMD_TAKEOVER, ep.seed, k)
             r = self._first_decision(k, ep.seed)
         ep.corrections, ep.preemptions = r.corrections, r.preemptions
+        self._learned(ep, r, k)
         if r.kind == REPLY_MISSED:
             ep.misses += 1
             ep.edge_end = k + 1

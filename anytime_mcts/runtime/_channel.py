@@ -89,6 +89,10 @@ class Reply:
     preemptions: int
     stall_ms: float  # real clock: the longest gap between two budget checks (0: sim clock)
     margin_ms: float = 0.0  # real clock: how long before its deadline it was due (0: sim)
+    # What the worker's estimator learned (empty without one): fits adopted so far in the
+    # run, the observed step of the newest adoption, the values in use, the newest fit's
+    # standard deviations; carried as the reply's blob.
+    estimate: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True, slots=True)
@@ -186,7 +190,12 @@ class Channel:
     RING = 64
 
     def __init__(
-        self, shm: shared_memory.SharedMemory, state_cap: int, owner: bool, action_dim: int = 1
+        self,
+        shm: shared_memory.SharedMemory,
+        state_cap: int,
+        owner: bool,
+        action_dim: int = 1,
+        estimate_len: int = 0,
     ) -> None:
         self.shm = shm
         self.state_cap = state_cap
@@ -198,18 +207,19 @@ class Channel:
         off = 0
         self.control = _Slot(buf, off, CONTROL, 0)
         off += _Slot.footprint(CONTROL, 0)
-        self.reply = _Slot(buf, off, reply, 0)
-        off += _Slot.footprint(reply, 0)
+        self.estimate_len = estimate_len
+        self.reply = _Slot(buf, off, reply, 8 * estimate_len)
+        off += _Slot.footprint(reply, 8 * estimate_len)
         self.ring = []
         for _ in range(self.RING):
             self.ring.append(_Slot(buf, off, observation, state_cap))
             off += _Slot.footprint(observation, state_cap)
 
     @staticmethod
-    def size(state_cap: int, action_dim: int = 1) -> int:
+    def size(state_cap: int, action_dim: int = 1, estimate_len: int = 0) -> int:
         return (
             _Slot.footprint(CONTROL, 0)
-            + _Slot.footprint(_reply_fields(action_dim), 0)
+            + _Slot.footprint(_reply_fields(action_dim), 8 * estimate_len)
             + Channel.RING * _Slot.footprint(_observation_fields(action_dim), state_cap)
         )
 
@@ -226,7 +236,7 @@ class Channel:
         return tuple(v.tolist())
 
     @classmethod
-    def create(cls, state_cap: int, action_dim: int = 1) -> Channel:
+    def create(cls, state_cap: int, action_dim: int = 1, estimate_len: int = 0) -> Channel:
         machine = platform.machine()
         if machine.lower() not in SUPPORTED_MACHINES:
             raise ConfigError(
@@ -236,17 +246,20 @@ class Channel:
             )
         if state_cap < 8:
             raise ConfigError(f"state capacity is {state_cap} bytes; allowed: >= 8")
-        shm = shared_memory.SharedMemory(create=True, size=cls.size(state_cap, action_dim))
+        size = cls.size(state_cap, action_dim, estimate_len)
+        shm = shared_memory.SharedMemory(create=True, size=size)
         assert shm.buf is not None
         shm.buf[:] = bytes(len(shm.buf))
-        return cls(shm, state_cap, owner=True, action_dim=action_dim)
+        return cls(shm, state_cap, owner=True, action_dim=action_dim, estimate_len=estimate_len)
 
     @classmethod
-    def attach(cls, name: str, state_cap: int, action_dim: int = 1) -> Channel:
+    def attach(
+        cls, name: str, state_cap: int, action_dim: int = 1, estimate_len: int = 0
+    ) -> Channel:
         # Workers are spawned children and share the owner's resource tracker: attaching
         # registers the same name again (a no-op there), and only the owner unlinks.
         shm = shared_memory.SharedMemory(name=name)
-        return cls(shm, state_cap, owner=False, action_dim=action_dim)
+        return cls(shm, state_cap, False, action_dim, estimate_len)
 
     @property
     def name(self) -> str:
@@ -301,23 +314,24 @@ class Channel:
         return self._observation(v, blob)
 
     def send_reply(self, r: Reply) -> None:
-        v = _REPLY_VALUES(r)
+        v = _REPLY_VALUES(r)[:-1]  # the estimate goes in the blob
         if self.action_dim > 1:  # the action's components in its place
             v = v[:7] + self._action_values(v[7]) + v[8:]
-        self.reply.write(v)
+        self.reply.write(v, np.asarray(r.estimate, np.float64).tobytes())
 
     def clear_reply(self) -> None:
         """Overwrite the reply slot with a blank message (episode 0 matches none), half-written
         ones included. The plant's process does it once the worker that wrote there is dead,
         so that its reads neither spin on an odd sequence word nor see its last message."""
-        self.reply.write((0,) * (len(dataclasses.fields(Reply)) + self.action_dim - 1))
+        self.reply.write((0,) * (len(dataclasses.fields(Reply)) + self.action_dim - 2))
 
     def read_reply(self) -> tuple[int, Reply]:
-        seq, v, _ = self.reply.read()
-        if self.action_dim == 1:
-            return seq, Reply(*v)
+        seq, v, blob = self.reply.read()
+        estimate = tuple(np.frombuffer(blob, np.float64).tolist()) if blob else ()
         d = self.action_dim
-        fields: tuple[Any, ...] = (*v[:7], self._action(v, 7), *v[7 + d :])
+        fields: tuple[Any, ...] = (
+            (*v, estimate) if d == 1 else (*v[:7], self._action(v, 7), *v[7 + d :], estimate)
+        )
         return seq, Reply(*fields)
 
     def close(self) -> None:

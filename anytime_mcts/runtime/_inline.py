@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import statistics
 from collections import Counter
@@ -13,6 +14,7 @@ from typing import Any
 from .._errors import ConfigError
 from .._model import Model
 from .._plant import Plant
+from ._estimate import Estimator
 from ._protocol import AnytimePlanner
 from ._session import Drift, Missed, PlannerSession
 
@@ -38,12 +40,23 @@ class EpisodeResult:
     # in the episode (ms; learned from the worker's stalls unless RuntimeConfig.margin is
     # set); None in the simulated clock.
     margin_ms: float | None = None
+    # The model's parameters that the runtime fits to the plant (RuntimeConfig.adapt): the
+    # values in use at the episode's end, the newest fit's standard deviations (inf where
+    # the transitions did not determine a value yet), and the fits adopted in the episode.
+    # None when nothing is fit.
+    parameters: dict[str, float] | None = None
+    parameter_std: dict[str, float] | None = None
+    adoptions: int = 0
 
     def to_json(self) -> dict[str, Any]:
         """The episode as JSON: the fields, with ``total_return`` as ``return`` and the tau
-        histogram's keys as strings."""
+        histogram's keys as strings, an undetermined standard deviation as null."""
         fields = dataclasses.asdict(self)
         fields["tau_hist"] = {str(k): v for k, v in sorted(self.tau_hist.items())}
+        if self.parameter_std is not None:  # JSON has no infinity: not determined is null
+            fields["parameter_std"] = {
+                k: (v if math.isfinite(v) else None) for k, v in self.parameter_std.items()
+            }
         return {"seed": self.seed, "return": fields.pop("total_return"), **fields}
 
 
@@ -61,13 +74,25 @@ def run_episode_inline(
     on_step: Callable[[int, Any, float], None] | None = None,
     tolerance: float = 0.0,
     drift: Drift | None = None,
+    estimator: Estimator | None = None,
 ) -> EpisodeResult:
     """Run one episode with the simulated clock, planner and plant in lockstep in this
-    process (the budget, correction and pre-emption rules are :class:`PlannerSession`'s)."""
+    process (the budget, correction and pre-emption rules are :class:`PlannerSession`'s).
+
+    With an ``estimator`` the model's parameters are fit to the plant as it runs, from the
+    estimator's model on (pass the same estimator to every episode of a run: what it
+    learned carries over, the plant being the same)."""
     if sims_per_step < 1:
         raise ConfigError(f"sims_per_step is {sims_per_step}; allowed: an integer >= 1")
     state = plant.reset(seed)
-    session = PlannerSession(make_planner(model, seed), model, sims_per_step, tolerance, drift)
+    rebuild = None
+    if estimator is not None:
+        model = estimator.model
+        rebuild = functools.partial(_build, make_planner, seed)
+    adoptions = estimator.adoptions if estimator is not None else 0
+    session = PlannerSession(
+        make_planner(model, seed), model, sims_per_step, tolerance, drift, estimator, rebuild
+    )
     decision = session.start(state)
     taus: Counter[int] = Counter([decision.tau])
     total, steps = 0.0, 0
@@ -81,10 +106,29 @@ def run_episode_inline(
             return EpisodeResult(
                 seed, total, steps, session.decisions, dict(taus), session.corrections,
                 session.misses, result.terminated, preemptions=session.preemptions,
+                **learned(estimator, adoptions),
             )  # fmt: skip
         outcome = session.observe(plant.state())
         if outcome is not None and not isinstance(outcome, Missed):
             taus[outcome.tau] += 1
+
+
+def _build(make_planner: PlannerFactory, seed: int, model: Model) -> AnytimePlanner:
+    return make_planner(model, seed)
+
+
+def learned(estimator: Estimator | None, adoptions_before: int) -> dict[str, Any]:
+    """An episode's :class:`EpisodeResult` fields of what ``estimator`` learned (none
+    without one)."""
+    if estimator is None:
+        return {}
+    fit = estimator.last
+    std = fit.std if fit is not None else dict.fromkeys(estimator.names, math.inf)
+    return {
+        "parameters": estimator.values,
+        "parameter_std": std,
+        "adoptions": estimator.adoptions - adoptions_before,
+    }
 
 
 # Two-sided 97.5% quantiles of Student's t for 1..30 degrees of freedom.

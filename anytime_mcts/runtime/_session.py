@@ -14,6 +14,7 @@ simulated clock makes exactly the planner calls of an inline run.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -21,6 +22,7 @@ import numpy as np
 
 from .._errors import ConfigError
 from .._model import Model, hold, same_state
+from ._estimate import Estimator
 from ._protocol import AnytimePlanner, DecisionLike, HoldLimited
 
 
@@ -92,6 +94,12 @@ class HoldCap:
         self.planner = planner if isinstance(planner, HoldLimited) else None
         self.cap: int | None = None
 
+    def rebind(self, planner: AnytimePlanner) -> None:
+        """A new planner (built on a refit model) keeps the cap in force."""
+        self.planner = planner if isinstance(planner, HoldLimited) else None
+        if self.planner is not None and self.cap is not None:
+            self.planner.limit_tau(self.cap)
+
     def cut(self, steps_run: int) -> None:
         self._set(max(1, steps_run))
 
@@ -154,6 +162,11 @@ class PlannerSession:
     re-roots at the observed state and decides at the next tick. When the planner has
     nothing to decide at the end of an edge, the decision is missed and the plant holds the
     action one more base step.
+
+    With an ``estimator`` every observed step is a transition it fits the model's parameters
+    to; a fit adopted right after a decision replaces the model, and the planner is built
+    anew on it by ``rebuild`` and reset at the state the refit model predicts at the end of
+    that decision's edge (the old tree's values were searched on the wrong model).
     """
 
     def __init__(
@@ -163,9 +176,16 @@ class PlannerSession:
         sims_per_step: int,
         tolerance: float = 0.0,
         drift: Drift | None = None,
+        estimator: Estimator | None = None,
+        rebuild: Callable[[Model], AnytimePlanner] | None = None,
     ) -> None:
+        if (estimator is None) != (rebuild is None):
+            raise ConfigError("an estimator needs rebuild, the planner's factory on a model")
         self.planner = planner
         self.model = model
+        self.estimator = estimator
+        self._rebuild = rebuild
+        self._last: Any = None  # the newest observed state
         self.sims_per_step = sims_per_step
         self.corrections = 0
         self.preemptions = 0
@@ -181,6 +201,7 @@ class PlannerSession:
         self._cut = False
 
     def start(self, state: Any) -> DecisionLike:
+        self._last = state
         self.planner.reset(state)
         self.simulations = self.planner.improve(self.sims_per_step)
         return self._decide(state)
@@ -190,6 +211,9 @@ class PlannerSession:
         needed, search for one period, then None while the edge goes on, else what the
         plant does next."""
         self._left -= 1
+        if self.estimator is not None:
+            self.estimator.add(self._last, self.action, state)
+        self._last = state
         corrected, drifted = self._watch.step(state)
         if corrected:
             self.corrections += 1
@@ -221,4 +245,15 @@ class PlannerSession:
         self.planner.advance(decision)
         self.decision_sims = self.simulations
         self.simulations = 0
+        if self.estimator is not None:
+            refit = self.estimator.step()
+            if refit is not None:
+                self._adopt(refit, predict(refit, state, decision.action, self._tau))
         return decision
+
+    def _adopt(self, model: Model, root: Any) -> None:
+        assert self._rebuild is not None
+        self.model = self._watch.model = model
+        self.planner = self._rebuild(model)
+        self._cap.rebind(self.planner)
+        self.planner.reset(root)

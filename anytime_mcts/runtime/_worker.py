@@ -11,8 +11,10 @@ next tick, searched from the observed state).
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import ctypes
+import functools
 import gc
 import math
 import os
@@ -41,6 +43,7 @@ from ._channel import (
     Reply,
     spin_then_wait,
 )
+from ._estimate import Estimator, Fit
 from ._progress import show_compiles
 from ._protocol import AnytimePlanner, PlannerSpec
 from ._session import Drift, EdgeWatch, HoldCap, Missed, PlannerSession, predict
@@ -68,6 +71,9 @@ class WorkerConfig:
         tolerance: Largest state difference that is not a correction (0: any difference).
         drift: When to cut the edge in force (None: never).
         action_dim: Components of an action (1 for a scalar or an index).
+        adapt: The model's parameters fit to the plant (none: the model stays as built).
+        adapt_scale: Per state component, the prediction error that counts as 1 in the fit.
+        adapt_noise: The plant's actuator noise, if known (see :class:`Estimator`).
     """
 
     channel: str
@@ -83,6 +89,14 @@ class WorkerConfig:
     drift: Drift | None = None
     action_dim: int = 1  # components of an action (the channel's width for actions)
     margin_cap: float = 0.0
+    adapt: tuple[str, ...] = ()
+    adapt_scale: tuple[float, ...] | None = None
+    adapt_noise: float = 0.0
+
+    @property
+    def estimate_len(self) -> int:
+        """Floats of a reply's estimate: adoptions, their step, values, deviations."""
+        return 2 + 2 * len(self.adapt) if self.adapt else 0
 
 
 class _Deadline:
@@ -166,9 +180,17 @@ class _Superseded(Exception):
 class Worker:
     def __init__(self, cfg: WorkerConfig, to_worker: Any, to_plant: Any) -> None:
         self.cfg = cfg
-        self.channel = Channel.attach(cfg.channel, cfg.state_cap, cfg.action_dim)
+        self.channel = Channel.attach(cfg.channel, cfg.state_cap, cfg.action_dim, cfg.estimate_len)
         self.to_worker, self.to_plant = to_worker, to_plant
-        self.model: Model = cfg.model.build()
+        self.model: Model = cfg.model.build()  # refit by the estimator as it learns
+        self.estimator = (
+            Estimator(self.model, cfg.adapt, cfg.adapt_scale, cfg.adapt_noise)
+            if cfg.adapt
+            else None
+        )
+        self.adopted_step = -1  # the observed step after which the newest fit was adopted
+        self._fitter: concurrent.futures.ThreadPoolExecutor | None = None  # real clock
+        self._fitting: concurrent.futures.Future[Fit] | None = None
         self.clock = RealClock(cfg.scale, cfg.origin)
         self.control_seq = 0
         self.decision_id = cfg.worker_id << 32  # ids never repeat across workers
@@ -248,12 +270,42 @@ class Worker:
                 preemptions=self.preemptions,
                 stall_ms=1e3 * self.budget.stall,
                 margin_ms=1e3 * self.margin if ctl.real_clock else 0.0,
+                estimate=self._estimate(),
             )
         )
         self.to_plant.release()
 
-    def _planner(self, ctl: Control) -> AnytimePlanner:
-        return self.cfg.planner.build(self.model, ctl.seed)
+    def _estimate(self) -> tuple[float, ...]:
+        est = self.estimator
+        if est is None:
+            return ()
+        std = est.last.std if est.last is not None else dict.fromkeys(est.names, math.inf)
+        return (
+            est.adoptions, self.adopted_step, *est.values.values(), *(std[n] for n in est.names),
+        )  # fmt: skip
+
+    def _planner(self, ctl: Control, model: Model | None = None) -> AnytimePlanner:
+        return self.cfg.planner.build(self.model if model is None else model, ctl.seed)
+
+    def _learn(self, step: int) -> bool:
+        """Real clock, right after a publication: adopt the fit that ended since the last
+        one, and start the next fit in the estimator's thread if one is due. True when a
+        fit was adopted (the worker's model is then the refit one)."""
+        est = self.estimator
+        if est is None:
+            return False
+        adopted = False
+        if self._fitting is not None and self._fitting.done():
+            refit = est.adopt(self._fitting.result())  # a failed fit raises here
+            self._fitting = None
+            if refit is not None:
+                self.model, self.adopted_step, adopted = refit, step, True
+        if self._fitting is None and est.due:
+            if self._fitter is None:
+                self._fitter = concurrent.futures.ThreadPoolExecutor(1, "estimator")
+                sys.setswitchinterval(0.0002)  # the search waits at most this for the GIL
+            self._fitting = self._fitter.submit(est.fit, est.snapshot())
+        return adopted
 
     # -- simulated clock: lockstep ---------------------------------------------------------
 
@@ -261,9 +313,12 @@ class Worker:
         step = ctl.step
         first = self._observation(ctl, step, wait=True)
         assert first is not None
+        est = self.estimator
         session = PlannerSession(
-            self._planner(ctl), self.model, ctl.sims_per_step, self.cfg.tolerance, self.cfg.drift
-        )
+            self._planner(ctl), self.model, ctl.sims_per_step, self.cfg.tolerance,
+            self.cfg.drift, est, None if est is None else functools.partial(self._planner, ctl),
+        )  # fmt: skip
+        adoptions = 0 if est is None else est.adoptions
         d = session.start(first.state)
         self._reply(ctl, step, REPLY_DECISION, d, sims=session.decision_sims)
         while True:
@@ -273,6 +328,8 @@ class Worker:
             if obs.done:
                 return
             outcome = session.observe(obs.state)
+            if est is not None and est.adoptions != adoptions:
+                adoptions, self.adopted_step, self.model = est.adoptions, step, session.model
             self.corrections, self.preemptions = session.corrections, session.preemptions
             if outcome is None:
                 self._reply(ctl, step, REPLY_CONTINUE)
@@ -294,6 +351,7 @@ class Worker:
         exec_action, exec_end = last.applied_action, last.edge_end
         pending: tuple[int, Any, int] | None = None  # (decision id, action, tau) not started
         sims = 0
+        adopted = False  # a fit was adopted after the last publication
         if ctl.command == CMD_RESET:
             target = ctl.step  # the plant waits for the first decision
             planner.reset(last.state)
@@ -317,6 +375,8 @@ class Worker:
                     reroot = True
                     self.corrections += 1
                 else:
+                    if self.estimator is not None:
+                        self.estimator.add(last.state, obs.applied_action, obs.state)
                     if obs.edge_id != watched:  # an edge began with the step that led here
                         watch.start(last.state, obs.applied_action)
                         watched, edge_start = obs.edge_id, last.step
@@ -353,6 +413,19 @@ class Worker:
                     target = exec_end + pending[2]
                 planner.correct(root)
                 sims = 0
+            if adopted:  # plan on the refit model from the next decision on (a new tree)
+                adopted = False
+                model = watch.model = self.model
+                planner = self._planner(ctl)
+                cap.rebind(planner)
+                if preempt:
+                    root = last.state
+                else:
+                    root = predict(model, last.state, exec_action, exec_end - last.step)
+                    if pending is not None:
+                        root = predict(model, root, pending[1], pending[2])
+                planner.reset(root)
+                sims = 0
             # Observation times are tick times, so ticks ahead are counted from the newest.
             deadline = last.time + (target - last.step) * cfg.period - self.margin
             if clock.expired(deadline) and planner.can_decide:
@@ -364,6 +437,7 @@ class Worker:
                 planner.advance(d)
                 target += int(d.tau)
                 sims = 0
+                adopted = self._learn(last.step)
                 continue
             # Search in slices so that observations are read while the edge executes.
             # No simulation starts that would end after the deadline (an emulator's can take
@@ -415,6 +489,8 @@ def worker_main(
         warm.improve(1)
         if warm.can_decide:  # compiles (or loads) the re-rooting kernels too
             warm.advance(warm.decide())
+        if worker.estimator is not None:
+            worker.estimator.warm(warm_state)
         # numba's compiled kernels leave ~160k Python objects that live as long as the
         # process. A full collection walked them all: 50-60 ms in one process, 150-180 ms
         # in the worker beside the plant, one real-clock Pendulum episode in 20. Frozen,

@@ -1,0 +1,274 @@
+"""The model learns the plant: its physical parameters refit from the transitions the
+runtime sees.
+
+Every observed base step is a transition (the state before it, the action applied, the
+state after). The :class:`Estimator` keeps the last :attr:`Estimator.WINDOW` of them and,
+every :attr:`Estimator.EVERY` new ones, fits the parameters it adapts by bounded nonlinear
+least squares (``scipy.optimize.least_squares``) on the model's one-step prediction error,
+each state component divided by its drift scale. The fit's uncertainty is the usual one of
+least squares: the residual variance times ``(J^T J)^-1`` at the solution. A fit is adopted
+(the model in use is refit to it) only when it is both confident (every parameter's
+standard deviation at most :attr:`Estimator.CONFIDENT` of its value) and different from
+the values in use (one of them by more than :attr:`Estimator.CHANGE` of its value and
+:attr:`Estimator.SIGNIFICANT` standard deviations: four, so that a plant that is the
+model, noise and all, is not refit on a chance deviation of one fit in many).
+
+The noise model: the plant's own noise (errors in the state, and zero-mean errors in the
+applied action, which the step turns into state errors) is the residual; the commanded
+action is taken as applied. A zero-mean actuator error is uncorrelated with what the
+prediction is computed from (the state before the step and the commanded action), so it
+widens the fit's interval and does not move its centre, except where the plant clips the
+noisy action at the bounds of its box: there the mean applied action is smaller in size
+than the commanded one. Transitions whose action lies within ``2 * action_noise`` of a
+bound are therefore left out of the fit when the plant's actuator noise is known
+(``action_noise``).
+
+The fit is deterministic (the same transitions give the same estimate). The simulated
+clock runs it right after a decision is published and adopts it at once, so its runs stay
+reproducible. A fit takes milliseconds (scipy's iterations, 3-25 ms for Pendulum's 200
+transitions), more than a real-clock worker may stall: there it runs in a thread of the
+worker, started right after a publication, and is adopted after the first publication
+that follows its end (the search's kernels release the GIL, and the worker switches
+threads every 0.2 ms).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from .. import _kernels
+from .._errors import ConfigError
+from .._model import CompiledModel, Model, Refittable, model_name, refit, step_params
+from .._spaces import Box
+
+Adapt = str | tuple[str, ...]  # "auto", "off", or parameter names
+
+
+def adapted_names(model: Model, adapt: Adapt) -> tuple[str, ...]:
+    """The parameters ``adapt`` fits on ``model``: ``"auto"`` the model's default set (none
+    for a model without parameters), ``"off"`` none, or the names given (checked)."""
+    declared = model.parameters if isinstance(model, Refittable) else {}
+    if adapt == "off":
+        return ()
+    if adapt == "auto":
+        return tuple(model.adapt_default) if isinstance(model, Refittable) else ()
+    names = (adapt,) if isinstance(adapt, str) else tuple(adapt)
+    if not names or not all(isinstance(n, str) for n in names):
+        raise ConfigError(f"adapt is {adapt!r}; allowed: auto, off, or parameter names")
+    for name in names:
+        if name not in declared:
+            known = ", ".join(declared) if declared else "none"
+            raise ConfigError(
+                f"adapt names {name!r}, which {model_name(model)} does not declare; its "
+                f"parameters: {known}"
+            )
+    if len(set(names)) != len(names):
+        raise ConfigError(f"adapt names a parameter twice: {', '.join(names)}")
+    return names
+
+
+def estimator_for(plant: Any, model: Model, adapt: Adapt) -> Estimator | None:
+    """The estimator of ``plant`` for ``model`` (None when ``adapt`` fits nothing): the
+    plant's drift scale weighs the components, its actuator noise (if it has the attribute)
+    is the known noise."""
+    names = adapted_names(model, adapt)
+    if not names:
+        return None
+    noise = float(getattr(plant, "actuator_noise", 0.0))
+    return Estimator(model, names, plant.drift_scale, noise)
+
+
+@dataclass(frozen=True, slots=True)
+class Fit:
+    """One fit: the values and their standard deviations (inf where the transitions do
+    not determine them), over ``transitions`` transitions."""
+
+    values: dict[str, float]
+    std: dict[str, float]
+    transitions: int
+
+
+class Estimator:
+    """Refits ``model``'s parameters ``names`` to the plant's transitions (see the module).
+
+    ``scale``: per state component, the difference that counts as 1 (the drift scale);
+    None weighs every component alike. ``action_noise``: the plant's actuator noise, if
+    known (transitions near the action bounds are then left out).
+    """
+
+    WINDOW = 200  # transitions kept, the newest
+    EVERY = 10  # new transitions between two fits
+    LEAST = 20  # transitions before the first fit
+    CONFIDENT = 0.03  # the largest relative standard deviation of an adopted fit
+    CHANGE = 0.01  # the smallest relative change that is adopted
+    SIGNIFICANT = 4.0  # standard deviations of a change that is adopted
+
+    def __init__(
+        self,
+        model: Model,
+        names: tuple[str, ...],
+        scale: tuple[float, ...] | None = None,
+        action_noise: float = 0.0,
+    ) -> None:
+        if not names or not isinstance(model, Refittable):
+            raise ConfigError(f"{model_name(model)}: an estimator needs parameters to fit")
+        self.model: Model = model  # the model in use: refit at every adoption
+        self.names = names
+        self._nominal = np.array([model.parameter_values[n] for n in names])
+        if not np.all(self._nominal != 0.0):
+            raise ConfigError(f"parameters {', '.join(names)} must not be 0 to be fit")
+        bounds = np.array([model.parameters[n] for n in names])
+        self._bounds = (bounds[:, 0] / self._nominal, bounds[:, 1] / self._nominal)
+        lo, hi = np.minimum(*self._bounds), np.maximum(*self._bounds)
+        self._bounds = (lo, hi)
+        self._scale = None if scale is None else np.asarray(scale, np.float64)
+        self._rows: deque[tuple[Any, Any, Any]] = deque(maxlen=self.WINDOW)
+        self._since = 0
+        self._x = np.ones(len(names))  # the last fit, relative to the nominal values
+        self._near_bound = 2.0 * action_noise
+        space = model.action_space
+        # A scalar box's bounds, near which a noisy action is clipped (None: no check).
+        self._box = (
+            (space.lows[0], space.highs[0]) if isinstance(space, Box) and space.dim == 1 else None
+        )
+        self._copy = None
+        if isinstance(model, CompiledModel):
+            self._copy = _kernels.specialise(model.step_kernel)
+        self._entry: Any = None  # the copy's step_rows, compiled
+        self.last: Fit | None = None  # the newest fit, adopted or not
+        self.adoptions = 0
+
+    @property
+    def values(self) -> dict[str, float]:
+        """The values in use."""
+        values = getattr(self.model, "parameter_values", {})
+        return {n: float(values[n]) for n in self.names}
+
+    def add(self, state: Any, action: Any, observed: Any) -> None:
+        """One observed base step: ``action`` applied in ``state`` led to ``observed``."""
+        if self._box is not None and self._near_bound > 0.0:
+            a = float(action)
+            if min(a - self._box[0], self._box[1] - a) < self._near_bound:
+                return
+        self._rows.append((state, action, observed))
+        self._since += 1
+
+    @property
+    def due(self) -> bool:
+        return len(self._rows) >= self.LEAST and self._since >= self.EVERY
+
+    def warm(self, state: Any) -> None:
+        """Compile (or load) and run once what a fit runs, on transitions the model makes
+        from ``state`` (a worker's warm-up: the first fit took 0.7 s), learning nothing."""
+        space = self.model.action_space
+        action = space.middle() if isinstance(space, Box) else 0
+        after = self.model.step(state, action)[0]
+        kept = self._x, self.last
+        self.fit([(state, action, after)] * (len(self.names) + 2))
+        self._x, self.last = kept
+
+    def snapshot(self) -> list[tuple[Any, Any, Any]]:
+        """The transitions kept, for a fit (counted as fit: the next is due in
+        :attr:`EVERY`)."""
+        self._since = 0
+        return list(self._rows)
+
+    def fit(self, rows: list[tuple[Any, Any, Any]]) -> Fit:
+        """Fit the parameters to ``rows`` (a :meth:`snapshot`). It reads nothing else that
+        :meth:`add` or :meth:`adopt` change, so it may run in another thread, one fit at a
+        time."""
+        states = np.array([np.asarray(r[0], np.float64) for r in rows])
+        observed = np.array([np.asarray(r[2], np.float64) for r in rows])
+        actions = [r[1] for r in rows]
+        scale = np.ones(states.shape[1]) if self._scale is None else self._scale
+        flat_actions = np.array(actions, np.float64)
+
+        def predict(model: Model) -> np.ndarray:
+            if self._copy is not None:
+                return self._compiled_rows(model, states, flat_actions)
+            return self._python_rows(model, states, actions)
+
+        def residuals(x: np.ndarray) -> np.ndarray:
+            values = dict(zip(self.names, (x * self._nominal).tolist(), strict=True))
+            return ((predict(refit(self.model, values)) - observed) / scale).ravel()
+
+        x0 = np.clip(self._x, *self._bounds)
+        # Differences of 1e-4 (relative) for the Jacobian: a model that rounds a term to
+        # float32, as gymnasium's Pendulum does, is flat below 1e-7.
+        result = least_squares(
+            residuals, x0, bounds=self._bounds, method="trf", diff_step=1e-4, xtol=1e-10,
+            ftol=1e-10, gtol=1e-10, max_nfev=40,
+        )  # fmt: skip
+        self._x = result.x
+        std = self._std(result.jac, 2.0 * result.cost, result.fun.size)
+        fit = Fit(
+            dict(zip(self.names, (result.x * self._nominal).tolist(), strict=True)),
+            dict(zip(self.names, (std * np.abs(self._nominal)).tolist(), strict=True)),
+            len(rows),
+        )
+        self.last = fit
+        return fit
+
+    def step(self) -> Model | None:
+        """Fit now if due; the refit model if the fit is adopted, else None."""
+        return self.adopt(self.fit(self.snapshot())) if self.due else None
+
+    def adopt(self, fit: Fit) -> Model | None:
+        """The model refit to ``fit`` if it is adoptable (it is then the model in use),
+        else None."""
+        if not self.adoptable(fit):
+            return None
+        self.model = refit(self.model, fit.values)
+        self.adoptions += 1
+        return self.model
+
+    def adoptable(self, fit: Fit) -> bool:
+        """Confident and different from the values in use."""
+        used = self.values
+        different = False
+        for name in self.names:
+            value, std, now = fit.values[name], fit.std[name], used[name]
+            if not std <= self.CONFIDENT * abs(value):
+                return False
+            change = abs(value - now)
+            if change > self.CHANGE * abs(now) and change > self.SIGNIFICANT * std:
+                different = True
+        return different
+
+    @staticmethod
+    def _std(jac: np.ndarray, rss: float, m: int) -> np.ndarray:
+        """Standard deviations of least squares' solution (inf where ``J^T J`` is
+        singular: the transitions do not determine the parameter)."""
+        n = jac.shape[1]
+        if m <= n:
+            return np.full(n, math.inf)
+        _, sv, vt = np.linalg.svd(jac, full_matrices=False)
+        if sv[0] == 0.0 or sv[-1] <= 1e-9 * sv[0]:
+            return np.full(n, math.inf)
+        cov = (vt.T / sv**2) @ vt * (rss / (m - n))
+        return np.sqrt(np.diag(cov))
+
+    def _compiled_rows(self, model: Model, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        assert self._copy is not None
+        out = np.empty_like(states)
+        args = (states, actions, step_params(model), out)
+        if self._entry is None:  # the arrays keep their types
+            what = f"the estimator's predictions for {model_name(model)}"
+            self._entry = _kernels.compiled_entry(self._copy.step_rows, args, what)
+        self._entry(*args)
+        return out
+
+    @staticmethod
+    def _python_rows(model: Model, states: np.ndarray, actions: list[Any]) -> np.ndarray:
+        return np.array(
+            [
+                np.asarray(model.step(s, a)[0], np.float64)
+                for s, a in zip(states, actions, strict=True)
+            ]
+        )
