@@ -119,7 +119,10 @@ class GymPlant:
             self.model_spec.build()  # a bad name or value is one error, here
         self._set_params({} if params is None else params)
         self._push = self._check_push(push)
-        self.exact = actuator_noise == 0.0 and not params and push is None and not model_params
+        # Exact: nothing the model does not know (the oracle's model knows the parameters).
+        truth = {k: float(v) for k, v in (params or {}).items()}
+        known = {k: float(v) for k, v in (model_params or {}).items()}
+        self.exact = actuator_noise == 0.0 and truth == known and push is None
         unwrapped = self.env.unwrapped
         period = getattr(unwrapped, "dt", None) or getattr(unwrapped, "tau", None)
         self.control_period = (

@@ -73,7 +73,13 @@ def test_robustness_smoke_covers_both_clocks_every_planner_and_resumes(tmp_path)
     real = [r for r in rows if r["clock"] == "real"]
     assert {r["env"] for r in sim} == {label for label, *_ in ROBUST_PLANTS}
     assert {r["planner"] for r in sim} == planners
-    assert {r["planner"] for r in real} == planners - {"ssp noise model"}  # exact plant only
+    # The smoke's real clock runs the exact plant only: no noise to model, no oracle.
+    assert {r["planner"] for r in real} == planners - {"ssp noise model", "oracle"}
+    mismatched = {label for label, _, opts, *_ in ROBUST_PLANTS if "params" in opts}
+    assert {r["env"] for r in sim if r["planner"] == "oracle"} == mismatched
+    assert {r["env"] for r in sim if r["planner"] == "ssp adapt"} == {
+        label for label, env, *_ in ROBUST_PLANTS if not env.startswith("ALE/")
+    }
     noisy = {
         label
         for label, env, opts, *_ in ROBUST_PLANTS
@@ -87,6 +93,14 @@ def test_robustness_smoke_covers_both_clocks_every_planner_and_resumes(tmp_path)
     assert by[("sim", "Pendulum-v1", "ps")]["decisions"] == 12
     table = robustness_table(rows)
     assert sum("ok" in t for t in table) == len(ROBUST_PLANTS) + 1  # ssp, per plant and clock
+    # Paired on the seeds: every row but ssp has its difference to ssp, adapt to the oracle.
+    assert all(("diff" in t) == (t["planner"] != "ssp") for t in table)
+    assert {t["plant"] for t in table if "adapt_ok" in t} == mismatched
+    t = next(t for t in table if t["plant"] == "Pendulum-v1" and t["planner"] == "ps")
+    ssp_row = by[("sim", "Pendulum-v1", "ssp")]
+    assert t["diff"] == pytest.approx(
+        by[("sim", "Pendulum-v1", "ps")]["return"] - ssp_row["return"]
+    )
     assert (tmp_path / "robustness_returns.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "| real | Pendulum-v1 | ps |" in (tmp_path / "robustness_summary.md").read_text()
     again = sweep("robustness", "smoke", tmp_path, workers=2, show_progress=False)

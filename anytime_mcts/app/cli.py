@@ -520,6 +520,12 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument(
         "--no-push", action="store_true", help="no push mid-episode (default: one at step 121)"
     )
+    demo.add_argument(
+        "--plant-opt", action="append", metavar="KEY=VALUE",
+        help="plant option as for run, e.g. params='{\"m\": 1.3}' (a heavier pendulum)",
+    )  # fmt: skip
+    demo.add_argument("--adapt", type=_adapt, default="auto", metavar="auto|off|NAMES",
+                      help=ADAPT_HELP)  # fmt: skip
     demo.set_defaults(func=cmd_demo)
     return parser
 

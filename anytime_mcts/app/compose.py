@@ -50,10 +50,13 @@ def planner_config(
     return base.replace(**fields)
 
 
-def make_plant(env_id: str, options: list[str] | None = None) -> Plant:
+def make_plant(
+    env_id: str, options: list[str] | None = None, defaults: dict[str, Any] | None = None
+) -> Plant:
+    """The plant ``env_id`` with ``--plant-opt`` ``options`` over ``defaults``."""
     import plants
 
-    return plants.make(env_id, **_plant_options(options or []))
+    return plants.make(env_id, **{**(defaults or {}), **_plant_options(options or [])})
 
 
 def _plant_options(items: list[str]) -> dict[str, Any]:

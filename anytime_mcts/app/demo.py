@@ -17,25 +17,37 @@ from rich.table import Table
 from .._errors import ConfigError
 from ..runtime import EpisodeResult, Runtime, RuntimeConfig, planner_spec
 from ..runtime._telemetry import StepRow
-from .compose import ssp_config
+from .compose import make_plant, ssp_config
 
 # The documented push: right after base step 120 the angular velocity gets +4 rad/s.
 PUSH_STEP = 120
 PUSH: dict[str, Any] = {"step": PUSH_STEP, "delta": [0.0, 4.0]}
 
 
-def _view(row: StepRow, angle: float, total: float, note: str) -> Table:
+def _view(row: StepRow, angle: float, total: float, note: str, model: str) -> Table:
     table = Table(title="anytime-mcts: Pendulum-v1, SSP-MCTS, real time (20 Hz)", caption=note)
-    for name in (
+    columns = [
         "step", "angle (deg)", "torque", "tau", "sims/decision", "misses", "corrections",
         "pre-emptions", "return",
-    ):  # fmt: skip
-        table.add_column(name, justify="right")
-    table.add_row(
+    ]  # fmt: skip
+    cells = [
         str(row.step), f"{angle:+7.1f}", f"{row.action:+.2f}", str(row.tau), str(row.sims),
         str(row.misses), str(row.corrections), str(row.preemptions), f"{total:.1f}",
-    )  # fmt: skip
+    ]  # fmt: skip
+    if model:
+        columns.append("model")
+        cells.append(model)
+    for name in columns:
+        table.add_column(name, justify="right")
+    table.add_row(*cells)
     return table
+
+
+def learned_text(runtime: Runtime | None) -> str:
+    """The parameters the runtime plans on, ``m=1.300 g=10.00``; empty without any."""
+    if runtime is None or not runtime.parameters:
+        return ""
+    return " ".join(f"{k}={v:.4g}" for k, v in runtime.parameters.items())
 
 
 def draw_pendulum(theta: float, torque: float, size: int = 160, note: str = "") -> Any:
@@ -67,14 +79,20 @@ def _run_episode(
     max_steps: int | None,
     on_step: Callable[[StepRow, Any], None],
     live: Live | None,
+    adapt: Any = "auto",
+    started: list[Runtime] | None = None,
 ) -> EpisodeResult:
     """One real-time episode of ``plant`` with ``live`` shown while it runs (None: no
-    terminal), its telemetry and summary written to ``telemetry``; the plant is closed."""
+    terminal), its telemetry and summary written to ``telemetry``; the plant is closed.
+    The runtime is appended to ``started`` once made (the view reads what it learned)."""
     with open(telemetry, "w") as stream:
         rcfg = RuntimeConfig(
-            clock="real", standby=False, preempt=plant.preempt, max_steps=max_steps
-        )
+            clock="real", standby=False, preempt=plant.preempt, max_steps=max_steps,
+            adapt=adapt,
+        )  # fmt: skip
         with Runtime(plant, planner_spec(cfg), rcfg, stream, on_step=on_step) as runtime:
+            if started is not None:
+                started.append(runtime)
             if live is not None:
                 live.start()
             try:
@@ -128,11 +146,10 @@ def _output(args: argparse.Namespace) -> tuple[pathlib.Path, Console, Live | Non
 def run_mujoco_demo(args: argparse.Namespace) -> int:
     """A MuJoCo plant planned in real time: the live view, the telemetry, and a GIF rendered
     offscreen afterwards (or one line saying why this machine cannot)."""
-    import plants
     from plants.mujoco import render_gif
 
     out, console, live = _output(args)
-    plant = plants.make(args.plant)
+    plant = make_plant(args.plant, args.plant_opt)
     cfg = ssp_config(plant, "ssp")
     hz = 1.0 / plant.control_period
     states: list[Any] = []
@@ -172,7 +189,6 @@ def run_mujoco_demo(args: argparse.Namespace) -> int:
 
 
 def run_demo(args: argparse.Namespace) -> int:
-    import plants
 
     if args.plant != "Pendulum-v1":
         from plants.mujoco import is_mujoco
@@ -188,20 +204,28 @@ def run_demo(args: argparse.Namespace) -> int:
 
     out, console, live = _output(args)
     push = None if args.no_push else PUSH
-    plant = plants.make("Pendulum-v1", push=push)
+    plant = make_plant("Pendulum-v1", args.plant_opt, {"push": push})
     cfg = ssp_config(plant, "ssp")
     frames: list[Any] = []
     total = 0.0
     note, label, note_until, cuts, corrections = "", "", 0, 0, 0
+    started: list[Runtime] = []
+    learned = [0]  # adoptions shown so far
 
     def on_step(row: StepRow, state: Any) -> None:
         nonlocal total, note, label, note_until, cuts, corrections
         total += row.reward
         theta = math.remainder(float(state[0]), 2 * math.pi)
         event = short = ""
+        runtime = started[0] if started else None
         if push is not None and row.step == PUSH_STEP + 1:
             event, short = f"push at step {row.step}: +4 rad/s", "push +4 rad/s"
-        if row.preemptions > cuts:
+        if runtime is not None and runtime.adoptions > learned[0]:
+            learned[0] = runtime.adoptions
+            event = f"model refit at step {row.step}: {learned_text(runtime)}"
+            short = "model refit"
+            console.print(event)
+        elif row.preemptions > cuts:
             cuts = row.preemptions
             event, short = f"edge cut, re-decided at step {row.step}", "edge cut, re-decided"
         elif row.corrections > corrections and push is not None and row.step > PUSH_STEP + 1:
@@ -212,13 +236,13 @@ def run_demo(args: argparse.Namespace) -> int:
         corrections = max(corrections, row.corrections)
         if event:
             note, label, note_until = event, short, row.step + 15
-            if live is None:
+            if live is None and short != "model refit":
                 console.print(f"step {row.step:3d}  {event}")
         elif row.step > note_until:
             note = label = ""
         frames.append((theta, row.action, label))
         if live is not None:
-            live.update(_view(row, math.degrees(theta), total, note))
+            live.update(_view(row, math.degrees(theta), total, note, learned_text(runtime)))
         elif row.step % 20 == 0:
             console.print(
                 f"step {row.step:3d}  angle {math.degrees(theta):+7.1f} deg  torque "
@@ -233,7 +257,9 @@ def run_demo(args: argparse.Namespace) -> int:
         + "; starting the worker (it compiles its kernels once)..."
     )
     telemetry = out / "telemetry.jsonl"
-    result = _run_episode(plant, cfg, telemetry, args.seed, None, on_step, live)
+    result = _run_episode(
+        plant, cfg, telemetry, args.seed, None, on_step, live, args.adapt, started
+    )
     gif = out / "pendulum.gif"
     images = [draw_pendulum(t, a, note=n) for t, a, n in frames]
     images[0].save(gif, save_all=True, append_images=images[1:], duration=50, loop=0)
@@ -242,6 +268,11 @@ def run_demo(args: argparse.Namespace) -> int:
         f"decisions {result.decisions} (tau steps:count {taus}), misses {result.misses}, "
         f"corrections {result.corrections}, pre-emptions {result.preemptions}"
     )
+    if result.parameters:
+        console.print(
+            f"planned on {learned_text(started[0])} at the end ({result.adoptions} fit(s) "
+            "adopted; the model as built: m=1 g=10)"
+        )
     console.print(f"wrote {gif} (one frame per step, 50 ms each) and {telemetry}")
     console.print(f"[bold]return {result.total_return:.2f}[/] over {result.steps} steps")
     return 0

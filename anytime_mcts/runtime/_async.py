@@ -291,6 +291,11 @@ class Runtime:
             adapt_noise=float(getattr(self.plant, "actuator_noise", 0.0)),
         )
 
+    @property
+    def adoptions(self) -> int:
+        """Fits adopted in the run so far, as the workers' replies told."""
+        return sum(self._adopted.values())
+
     def _learned(self, ep: _Episode, r: Reply, k: int) -> None:
         """What reply ``r`` tells of the worker's estimator; a new adoption is an event."""
         if not r.estimate:

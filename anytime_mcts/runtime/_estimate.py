@@ -24,12 +24,11 @@ bound are therefore left out of the fit when the plant's actuator noise is known
 (``action_noise``).
 
 The fit is deterministic (the same transitions give the same estimate). The simulated
-clock runs it right after a decision is published and adopts it at once, so its runs stay
-reproducible. A fit takes milliseconds (scipy's iterations, 3-25 ms for Pendulum's 200
-transitions), more than a real-clock worker may stall: there it runs in a thread of the
-worker, started right after a publication, and is adopted after the first publication
-that follows its end (the search's kernels release the GIL, and the worker switches
-threads every 0.2 ms).
+clock runs it when it is due, after the observation, and adopts it at once, so its runs
+stay reproducible. A fit takes milliseconds (scipy's iterations, 3-25 ms for Pendulum's
+200 transitions), more than a real-clock worker may stall: there it runs in a thread of
+the worker and is adopted between two search slices after it ends (the search's kernels
+release the GIL, and the worker switches threads every 0.2 ms).
 """
 
 from __future__ import annotations
@@ -103,8 +102,8 @@ class Estimator:
     """
 
     WINDOW = 200  # transitions kept, the newest
-    EVERY = 10  # new transitions between two fits
-    LEAST = 20  # transitions before the first fit
+    EVERY = 5  # new transitions between two fits
+    LEAST = 10  # transitions before the first fit
     CONFIDENT = 0.03  # the largest relative standard deviation of an adopted fit
     CHANGE = 0.01  # the smallest relative change that is adopted
     SIGNIFICANT = 4.0  # standard deviations of a change that is adopted
@@ -128,6 +127,10 @@ class Estimator:
         lo, hi = np.minimum(*self._bounds), np.maximum(*self._bounds)
         self._bounds = (lo, hi)
         self._scale = None if scale is None else np.asarray(scale, np.float64)
+        # A refit model reproduces a noise-free plant to the fit's precision (1e-8 of the
+        # parameter), not to the last bit: once refit, a state within this of the model's
+        # prediction is no correction (a rebuilt tree every step, else).
+        self.tolerance = 1e-6 * (1.0 if self._scale is None else float(np.min(self._scale)))
         self._rows: deque[tuple[Any, Any, Any]] = deque(maxlen=self.WINDOW)
         self._since = 0
         self._x = np.ones(len(names))  # the last fit, relative to the nominal values
@@ -249,7 +252,10 @@ class Estimator:
         if m <= n:
             return np.full(n, math.inf)
         _, sv, vt = np.linalg.svd(jac, full_matrices=False)
-        if sv[0] == 0.0 or sv[-1] <= 1e-9 * sv[0]:
+        # A Jacobian of differences is singular only up to their second-order terms:
+        # Pendulum's m, l and g together give 5e-5 (they enter as two terms), any two of
+        # them 0.17-0.32 (relative parameters).
+        if sv[0] == 0.0 or sv[-1] <= 1e-3 * sv[0]:
             return np.full(n, math.inf)
         cov = (vt.T / sv**2) @ vt * (rss / (m - n))
         return np.sqrt(np.diag(cov))

@@ -164,9 +164,10 @@ class PlannerSession:
     action one more base step.
 
     With an ``estimator`` every observed step is a transition it fits the model's parameters
-    to; a fit adopted right after a decision replaces the model, and the planner is built
-    anew on it by ``rebuild`` and reset at the state the refit model predicts at the end of
-    that decision's edge (the old tree's values were searched on the wrong model).
+    to; an adopted fit replaces the model at once, and the planner is built anew on it by
+    ``rebuild`` and reset at the state the refit model predicts at the end of the edge in
+    force (the old tree's values were searched on the wrong model), so the next decision is
+    searched on the refit model.
     """
 
     def __init__(
@@ -196,6 +197,8 @@ class PlannerSession:
         self.action: Any = None
         self._left = 0
         self._tau = 0
+        if estimator is not None and estimator.adoptions:  # planning on a refit model
+            tolerance = max(tolerance, estimator.tolerance)
         self._watch = EdgeWatch(model, tolerance, drift)
         self._cap = HoldCap(planner)
         self._cut = False
@@ -223,6 +226,10 @@ class PlannerSession:
                 self._cut = True
                 self._left = 0
             self.planner.correct(predict(self.model, state, self.action, self._left))
+        if self.estimator is not None:
+            refit = self.estimator.step()
+            if refit is not None:  # the next decision is searched on it, from its prediction
+                self._adopt(refit, predict(refit, state, self.action, self._left))
         self.simulations += self.planner.improve(self.sims_per_step)
         if self._left > 0:
             return None
@@ -245,15 +252,13 @@ class PlannerSession:
         self.planner.advance(decision)
         self.decision_sims = self.simulations
         self.simulations = 0
-        if self.estimator is not None:
-            refit = self.estimator.step()
-            if refit is not None:
-                self._adopt(refit, predict(refit, state, decision.action, self._tau))
         return decision
 
     def _adopt(self, model: Model, root: Any) -> None:
         assert self._rebuild is not None
+        assert self.estimator is not None
         self.model = self._watch.model = model
+        self._watch.tolerance = max(self._watch.tolerance, self.estimator.tolerance)
         self.planner = self._rebuild(model)
         self._cap.rebind(self.planner)
         self.planner.reset(root)

@@ -288,9 +288,9 @@ class Worker:
         return self.cfg.planner.build(self.model if model is None else model, ctl.seed)
 
     def _learn(self, step: int) -> bool:
-        """Real clock, right after a publication: adopt the fit that ended since the last
-        one, and start the next fit in the estimator's thread if one is due. True when a
-        fit was adopted (the worker's model is then the refit one)."""
+        """Real clock, between two search slices: adopt a fit that ended, and start the
+        next in the estimator's thread if one is due. True when a fit was adopted (the
+        worker's model is then the refit one)."""
         est = self.estimator
         if est is None:
             return False
@@ -346,12 +346,15 @@ class Worker:
         assert last is not None
         planner = self._planner(ctl)
         self.corrections = self.preemptions = 0
-        watch, watched = EdgeWatch(model, cfg.tolerance, cfg.drift, at=last.state), last.edge_id
+        est = self.estimator
+        tolerance = cfg.tolerance  # and, once the model is refit, the estimator's
+        if est is not None and est.adoptions:
+            tolerance = max(tolerance, est.tolerance)
+        watch, watched = EdgeWatch(model, tolerance, cfg.drift, at=last.state), last.edge_id
         cap, edge_start, cut = HoldCap(planner), last.step, False
         exec_action, exec_end = last.applied_action, last.edge_end
         pending: tuple[int, Any, int] | None = None  # (decision id, action, tau) not started
         sims = 0
-        adopted = False  # a fit was adopted after the last publication
         if ctl.command == CMD_RESET:
             target = ctl.step  # the plant waits for the first decision
             planner.reset(last.state)
@@ -370,13 +373,13 @@ class Worker:
                 if obs is None:
                     break
                 if obs.step != last.step + 1:  # this worker fell behind the ring: catch up
-                    watch = EdgeWatch(model, cfg.tolerance, cfg.drift, at=obs.state)
+                    watch = EdgeWatch(model, tolerance, cfg.drift, at=obs.state)
                     watched, edge_start = obs.edge_id, obs.step
                     reroot = True
                     self.corrections += 1
                 else:
-                    if self.estimator is not None:
-                        self.estimator.add(last.state, obs.applied_action, obs.state)
+                    if est is not None:
+                        est.add(last.state, obs.applied_action, obs.state)
                     if obs.edge_id != watched:  # an edge began with the step that led here
                         watch.start(last.state, obs.applied_action)
                         watched, edge_start = obs.edge_id, last.step
@@ -413,9 +416,10 @@ class Worker:
                     target = exec_end + pending[2]
                 planner.correct(root)
                 sims = 0
-            if adopted:  # plan on the refit model from the next decision on (a new tree)
-                adopted = False
+            if self._learn(last.step):  # the next decision on the refit model: a new tree
+                assert est is not None
                 model = watch.model = self.model
+                watch.tolerance = tolerance = max(tolerance, est.tolerance)
                 planner = self._planner(ctl)
                 cap.rebind(planner)
                 if preempt:
@@ -437,7 +441,6 @@ class Worker:
                 planner.advance(d)
                 target += int(d.tau)
                 sims = 0
-                adopted = self._learn(last.step)
                 continue
             # Search in slices so that observations are read while the edge executes.
             # No simulation starts that would end after the deadline (an emulator's can take
