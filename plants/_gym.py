@@ -231,6 +231,12 @@ class GymPlant:
         self.env.close()
 
 
+def decade_bounds(nominal: dict[str, float]) -> dict[str, tuple[float, float]]:
+    """Bounds of physical parameters within a factor of 10 of their nominal values (none
+    of which is 0), for the models that read them from an environment."""
+    return {k: (min(v / 10, v * 10), max(v / 10, v * 10)) for k, v in nominal.items()}
+
+
 def as_vector(state: Any, shape: tuple[int, ...], env_id: str) -> np.ndarray:
     """``state`` as a finite float64 vector of ``shape``, or a ModelError saying what it was."""
     try:

@@ -14,7 +14,7 @@ import numpy as np
 
 from anytime_mcts import Box, check_parameters
 
-from ._gym import as_vector, spaces_of
+from ._gym import as_vector, decade_bounds, spaces_of
 
 
 class GymStepModel:
@@ -40,9 +40,7 @@ class GymStepModel:
             k: v for k, v in vars(self._env).items()
             if isinstance(v, float) and not k.startswith("_") and v != 0.0
         }  # fmt: skip
-        self.parameters = {
-            k: (min(v / 10, v * 10), max(v / 10, v * 10)) for k, v in nominal.items()
-        }
+        self.parameters = decade_bounds(nominal)
         self.adapt_default: tuple[str, ...] = ()
         for k, v in check_parameters(self, values).items():
             setattr(self._env, k, v)

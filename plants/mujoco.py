@@ -22,12 +22,12 @@ import math
 import sys
 import warnings
 from collections.abc import Callable
-from typing import Any, ClassVar, cast
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
 
-from anytime_mcts import Box, ConfigError, ModelError, ModelSpec, normals
+from anytime_mcts import Box, ConfigError, ModelError, ModelSpec, check_parameters, normals
 
 from ._gym import GymPlant, as_vector, spaces_of
 
@@ -199,9 +199,50 @@ is one ``mj_step`` call and a few reads; others call the environment's ``step``.
 # -- the model -------------------------------------------------------------------------------
 
 
+# The fields of an MjModel that plants' ``params`` and models' parameters set, by kind:
+# "<field>:<body name>", "<field>:<joint name>" (its first dof), "<field>:<actuator name>"
+# (the gear's first component).
+FIELDS: dict[str, str] = {
+    "body_mass": "body",
+    "dof_damping": "joint",
+    "dof_armature": "joint",
+    "actuator_gear": "actuator",
+}
+
+# What adapt="auto" fits on each id (the masses of the moving links), under the names of
+# the plant's params; the other settable fields are declared and fit when named.
+ADAPT_DEFAULT: dict[str, tuple[str, ...]] = {
+    "InvertedPendulum-v5": ("body_mass:pole",),
+    "InvertedDoublePendulum-v5": ("body_mass:pole", "body_mass:pole2"),
+    "Reacher-v5": ("body_mass:body0", "body_mass:body1"),
+    "HalfCheetah-v5": ("body_mass:torso",),
+}
+
+
+def model_fields(model: Any) -> dict[str, tuple[np.ndarray, Any]]:
+    """The settable fields of an MjModel: name -> (a view of its array, the index)."""
+    out: dict[str, tuple[np.ndarray, Any]] = {}
+    for field, kind in FIELDS.items():
+        values = getattr(model, field)  # a view of the MjModel's own array
+        rows: list[tuple[str, Any]]
+        if kind == "body":
+            rows = [(model.body(b).name, b) for b in range(1, model.nbody)]  # 0: world
+        elif kind == "joint":
+            rows = [(model.joint(j).name, int(model.jnt_dofadr[j])) for j in range(model.njnt)]
+        else:
+            rows = [(model.actuator(a).name, (a, 0)) for a in range(model.nu)]
+        for name, i in rows:
+            out[f"{field}:{name}"] = (values, i)
+    return out
+
+
 class MujocoModel:
-    """Planning model of a MuJoCo id on a private copy of the environment (nominal
-    parameters).
+    """Planning model of a MuJoCo id on a private copy of the environment.
+
+    Its physical parameters (:class:`anytime_mcts.Refittable`) are the MjModel's fields
+    that a plant's ``params`` sets (:data:`FIELDS`), those that are not zero, each within
+    a factor of 10 of the environment's value; ``adapt="auto"`` fits
+    :data:`ADAPT_DEFAULT`'s for the id. ``values`` set some of them.
 
     A base step is what the environment's ``step`` does: ``ctrl`` set to the action (in the
     action space's dtype, as the plant sends it), ``mj_step`` for the frame skip, then the
@@ -211,7 +252,9 @@ class MujocoModel:
     base step, one call into MuJoCo (``nstep`` = the frame skip): no Python per physics step.
     """
 
-    def __init__(self, env_id: str, policy: str | None = None, noise: float = 0.0) -> None:
+    def __init__(
+        self, env_id: str, policy: str | None = None, noise: float = 0.0, **values: float
+    ) -> None:
         require_mujoco(env_id)
         if policy not in (None, "lqr", "rest"):
             raise ConfigError(f"policy is {policy!r}; allowed: 'lqr', 'rest' or None")
@@ -230,6 +273,17 @@ class MujocoModel:
         self._dtype = self._env.action_space.dtype
         self.frame_skip = int(self._env.frame_skip)
         self._model, self._data = self._env.model, self._env.data
+        self.name, self._policy = env_id, policy
+        fields = model_fields(self._model)
+        nominal = {k: float(a[i]) for k, (a, i) in fields.items() if a[i] != 0.0}
+        self.parameters = {
+            k: (min(v / 10, v * 10), max(v / 10, v * 10)) for k, v in nominal.items()
+        }
+        self.adapt_default = ADAPT_DEFAULT.get(env_id, ())
+        for k, v in check_parameters(self, values).items():
+            array, i = fields[k]
+            array[i] = v
+        self.parameter_values = {k: float(fields[k][0][fields[k][1]]) for k in nominal}
         self._size = int(mujoco.mj_stateSize(self._model, STATE_SPEC))
         native = NATIVE.get(env_id)
         self._native = None if native is None else native(self._env, self._data)
@@ -243,6 +297,10 @@ class MujocoModel:
             self.default_rollout = self._lqr_rollout
         elif policy == "rest":
             self.default_rollout = self._rest_rollout
+
+    def with_parameters(self, **values: float) -> MujocoModel:
+        merged = {**self.parameter_values, **values}
+        return MujocoModel(self.env_id, self._policy, self.noise, **merged)
 
     def _lqr_gain(self) -> np.ndarray:
         """The discrete LQR gain of one base step about the model's rest pose (``qpos0``,
@@ -438,10 +496,12 @@ class MujocoModel:
         return frames
 
 
-def mujoco_model(env_id: str, policy: str | None = None, noise: float = 0.0) -> MujocoModel:
+def mujoco_model(
+    env_id: str, policy: str | None = None, noise: float = 0.0, **values: float
+) -> MujocoModel:
     """The planning model of a MuJoCo id (``policy``: its default rollout policy; ``noise``:
-    the actuator noise the search simulates)."""
-    return MujocoModel(env_id, policy, noise)
+    the actuator noise the search simulates; ``values``: physical parameters by name)."""
+    return MujocoModel(env_id, policy, noise, **values)
 
 
 # -- the plant -------------------------------------------------------------------------------
@@ -451,14 +511,9 @@ class MujocoPlant(GymPlant):
     """A gymnasium MuJoCo environment as a plant; its state is MuJoCo's full physics state.
 
     ``params`` set fields of the environment's ``MjModel`` by name, ``"<field>:<name>"`` for
-    the per-body and per-joint fields below (e.g. ``{"body_mass:pole": 6.0}``,
-    ``{"dof_damping:hinge": 0.5}``), so the plant differs from the nominal model."""
-
-    FIELDS: ClassVar[dict[str, str]] = {
-        "body_mass": "body",
-        "dof_damping": "joint",
-        "dof_armature": "joint",
-    }
+    the per-body, per-joint and per-actuator fields of :data:`FIELDS` (e.g.
+    ``{"body_mass:pole": 6.0}``, ``{"dof_damping:hinge": 0.5}``), so the plant differs
+    from the nominal model; the model's parameters have the same names."""
 
     @staticmethod
     def _noisy_model(spec: ModelSpec, std: float) -> ModelSpec:
@@ -473,17 +528,8 @@ class MujocoPlant(GymPlant):
     PARAMS_EXAMPLE = '{"body_mass:pole": 6.0}'
 
     def _settable(self) -> dict[str, Callable[[float], None]]:
-        model = cast(Any, self.env.unwrapped).model
-        out: dict[str, Callable[[float], None]] = {}
-        for field, kind in self.FIELDS.items():
-            values = getattr(model, field)  # a view of the MjModel's own array
-            if kind == "body":
-                rows = [(model.body(b).name, b) for b in range(1, model.nbody)]  # 0: world
-            else:
-                rows = [(model.joint(j).name, int(model.jnt_dofadr[j])) for j in range(model.njnt)]
-            for name, i in rows:
-                out[f"{field}:{name}"] = functools.partial(values.__setitem__, i)
-        return out
+        fields = model_fields(cast(Any, self.env.unwrapped).model)
+        return {k: functools.partial(a.__setitem__, i) for k, (a, i) in fields.items()}
 
 
 def mujoco_state(unwrapped: Any) -> np.ndarray:

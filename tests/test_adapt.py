@@ -123,7 +123,7 @@ def test_no_fit_is_adopted_on_the_exact_plant_over_five_episodes(noise):
     fits: list[Any] = []
     est.fit = lambda rows, fit=est.fit: fits.append(fit(rows)) or fits[-1]  # type: ignore[method-assign]
     episodes = _episodes(plant, 5, est)
-    assert len(fits) >= 20  # it did fit, all along (noise 0.5 leaves out torques near 2)
+    assert len(fits) >= 5  # it did fit, all along (less often as fits change nothing)
     assert est.adoptions == 0 and all(ep.adoptions == 0 for ep in episodes)
     assert episodes[-1].parameters == {"m": 1.0, "g": 10.0}
 
@@ -139,7 +139,7 @@ def test_a_wrong_mass_is_learned_within_40_steps_and_kept_across_episodes():
     assert first.parameters["g"] == pytest.approx(10.0, rel=0.03)
     assert first.parameter_std["m"] < 0.01
     # The second episode plans on the refit model from its start: no state differs from
-    # its prediction (the first had corrections until the fit was adopted).
+    # its prediction by more than 1e-6 (the first had corrections until the adoption).
     assert first.corrections > 0 and second.corrections == 0
 
 
@@ -175,6 +175,7 @@ def _corrections_after(telemetry: str, step: int) -> list[int]:
 def test_the_runtime_learns_a_wrong_mass_and_plans_on_it_in_both_clocks(clock):
     plant = plants.make("Pendulum-v1", params={"m": 1.3})
     spec = planner_spec(SSPConfig(**plant.planning))
+    # Corrections past 1e-6: the refit model is the plant to 1e-8, not to the last bit.
     rcfg = RuntimeConfig(
         clock=clock, sims_per_step=60, max_steps=80, preempt=plant.preempt, tolerance=1e-6
     )

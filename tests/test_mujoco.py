@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 import warnings
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import pytest
@@ -37,6 +37,42 @@ class TestHalfCheetah(PlantContract, ModelContract):  # six actuators
     env_id = "HalfCheetah-v5"
     steps = 1000
     episode_steps = 1001
+
+
+# A model given the plant's other parameters is the plant again, bit for bit.
+_HEAVY = {"body_mass:pole2": 5.0, "dof_damping:hinge2": 0.2, "actuator_gear:slide": 400.0}
+
+
+class TestInvertedDoublePendulumWithOtherParameters(ModelContract):
+    env_id = "InvertedDoublePendulum-v5"
+    options: ClassVar[dict[str, Any]] = {"params": _HEAVY, "model_params": _HEAVY}
+    steps = 300
+
+
+def test_the_fit_recovers_masses_of_mujoco_models_from_40_transitions():
+    from anytime_mcts.runtime import estimator_for
+
+    reacher = plants.make("Reacher-v5").model_spec.build()
+    heavier = {k: 2.8 * reacher.parameter_values[k] for k in reacher.adapt_default}
+    for env_id, params in (
+        ("InvertedDoublePendulum-v5", {"body_mass:pole2": 5.0}),
+        ("Reacher-v5", heavier),
+    ):
+        plant = plants.make(env_id, params=params)
+        model = plant.model_spec.build()
+        est = estimator_for(plant, model, "auto")
+        assert est is not None and set(params) <= set(est.names)
+        state = plant.reset(0)
+        for a in _random_actions(plant.action_space, 40, 1):
+            result = plant.step(a)
+            after = plant.state()
+            est.add(state, a, after)
+            state = plant.reset(1) if result.terminated else after
+        fit = est.fit(est.snapshot())
+        truth = {**model.parameter_values, **params}
+        for name in est.names:
+            assert fit.values[name] == pytest.approx(truth[name], rel=1e-6), name
+        assert est.adopt(fit) is not None
 
 
 def _env_steps(plant: Any, state: np.ndarray, actions: list[Any], gamma: float):

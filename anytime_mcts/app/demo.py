@@ -211,6 +211,7 @@ def run_demo(args: argparse.Namespace) -> int:
     note, label, note_until, cuts, corrections = "", "", 0, 0, 0
     started: list[Runtime] = []
     learned = [0]  # adoptions shown so far
+    answered = [False]  # the first decision after the push was said
 
     def on_step(row: StepRow, state: Any) -> None:
         nonlocal total, note, label, note_until, cuts, corrections
@@ -228,9 +229,14 @@ def run_demo(args: argparse.Namespace) -> int:
         elif row.preemptions > cuts:
             cuts = row.preemptions
             event, short = f"edge cut, re-decided at step {row.step}", "edge cut, re-decided"
-        elif row.corrections > corrections and push is not None and row.step > PUSH_STEP + 1:
+        elif (
+            row.corrections > corrections and push is not None and row.step > PUSH_STEP + 1
+            and not answered[0]
+        ):  # fmt: skip
             # The edge in force ended with the push: nothing to cut, the next decision was
-            # searched from the pushed state.
+            # searched from the pushed state. (Said once: a refit model's predictions
+            # differ from the plant in their last bits, a correction every step.)
+            answered[0] = True
             event = f"re-decided from the pushed state at step {row.step}"
             short = "re-decided from the push"
         corrections = max(corrections, row.corrections)

@@ -186,6 +186,12 @@ ROBUST_PLANTS: tuple[tuple[str, str, dict[str, Any], int, dict[str, Any]], ...] 
      100, {}),
     ("MountainCarContinuous-v0 power=0.0012", "MountainCarContinuous-v0",
      {"params": {"power": 0.0012}}, 100, {}),
+    # MuJoCo's models step in Python: 20 simulations per step. The masses are the model's
+    # 4.2 (pole2) and 0.0356 (each arm link) made 5.0 and 2.8 times heavier.
+    ("InvertedDoublePendulum-v5 pole2=5.0", "InvertedDoublePendulum-v5",
+     {"params": {"body_mass:pole2": 5.0}}, 20, {}),
+    ("Reacher-v5 arms x2.8", "Reacher-v5",
+     {"params": {"body_mass:body0": 0.0997, "body_mass:body1": 0.0997}}, 20, {}),
     # The emulator is the model: 20 simulations per step of depth 100 frames, as the Atari
     # here preset, so that a row takes minutes rather than hours here.
     ("ALE/Pong-v5 sticky 0.25", "ALE/Pong-v5", {"max_frames": 1000}, 20, {"depth": 20}),

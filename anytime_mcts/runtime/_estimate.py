@@ -3,7 +3,8 @@ runtime sees.
 
 Every observed base step is a transition (the state before it, the action applied, the
 state after). The :class:`Estimator` keeps the last :attr:`Estimator.WINDOW` of them and,
-every :attr:`Estimator.EVERY` new ones, fits the parameters it adapts by bounded nonlinear
+every :attr:`Estimator.EVERY` new ones at first (then less often while fits change
+nothing, twice as long after each), fits the parameters it adapts by bounded nonlinear
 least squares (``scipy.optimize.least_squares``) on the model's one-step prediction error,
 each state component divided by its drift scale. The fit's uncertainty is the usual one of
 least squares: the residual variance times ``(J^T J)^-1`` at the solution. A fit is adopted
@@ -102,7 +103,9 @@ class Estimator:
     """
 
     WINDOW = 200  # transitions kept, the newest
-    EVERY = 5  # new transitions between two fits
+    EVERY = 5  # new transitions between two fits, at first and after an adoption; each
+    # fit that is not adopted doubles it, up to WINDOW (a fit of a MuJoCo model steps its
+    # transitions tens of times in Python: seconds, where Pendulum's takes milliseconds)
     LEAST = 10  # transitions before the first fit
     CONFIDENT = 0.03  # the largest relative standard deviation of an adopted fit
     CHANGE = 0.01  # the smallest relative change that is adopted
@@ -127,12 +130,18 @@ class Estimator:
         lo, hi = np.minimum(*self._bounds), np.maximum(*self._bounds)
         self._bounds = (lo, hi)
         self._scale = None if scale is None else np.asarray(scale, np.float64)
-        # A refit model reproduces a noise-free plant to the fit's precision (1e-8 of the
-        # parameter), not to the last bit: once refit, a state within this of the model's
-        # prediction is no correction (a rebuilt tree every step, else).
-        self.tolerance = 1e-6 * (1.0 if self._scale is None else float(np.min(self._scale)))
+        # A refit model reproduces a noise-free plant to the fit's precision (1e-8 of a
+        # parameter), not to the last bit, so the runtime still corrects (re-roots) at
+        # every observation after an adoption. Measured, 20 seeds: ignoring differences
+        # below 1e-6 let the roots drift off the plant (each decision's root is the last
+        # one's prediction) and cost Pendulum m=1.3 a return of 250; moving the root
+        # without a rebuild planned as the oracle's kept tree does, which on Pendulum g=12
+        # was 127 below rebuilding at every step (tree search at 100 simulations a step
+        # gains from starting anew from the incumbent plan).
+
         self._rows: deque[tuple[Any, Any, Any]] = deque(maxlen=self.WINDOW)
         self._since = 0
+        self._every = self.EVERY
         self._x = np.ones(len(names))  # the last fit, relative to the nominal values
         self._near_bound = 2.0 * action_noise
         space = model.action_space
@@ -164,7 +173,7 @@ class Estimator:
 
     @property
     def due(self) -> bool:
-        return len(self._rows) >= self.LEAST and self._since >= self.EVERY
+        return len(self._rows) >= self.LEAST and self._since >= self._every
 
     def warm(self, state: Any) -> None:
         """Compile (or load) and run once what a fit runs, on transitions the model makes
@@ -226,7 +235,9 @@ class Estimator:
         """The model refit to ``fit`` if it is adoptable (it is then the model in use),
         else None."""
         if not self.adoptable(fit):
+            self._every = min(2 * self._every, self.WINDOW)
             return None
+        self._every = self.EVERY
         self.model = refit(self.model, fit.values)
         self.adoptions += 1
         return self.model

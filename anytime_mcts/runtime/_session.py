@@ -197,8 +197,6 @@ class PlannerSession:
         self.action: Any = None
         self._left = 0
         self._tau = 0
-        if estimator is not None and estimator.adoptions:  # planning on a refit model
-            tolerance = max(tolerance, estimator.tolerance)
         self._watch = EdgeWatch(model, tolerance, drift)
         self._cap = HoldCap(planner)
         self._cut = False
@@ -256,9 +254,7 @@ class PlannerSession:
 
     def _adopt(self, model: Model, root: Any) -> None:
         assert self._rebuild is not None
-        assert self.estimator is not None
         self.model = self._watch.model = model
-        self._watch.tolerance = max(self._watch.tolerance, self.estimator.tolerance)
         self.planner = self._rebuild(model)
         self._cap.rebind(self.planner)
         self.planner.reset(root)

@@ -347,10 +347,7 @@ class Worker:
         planner = self._planner(ctl)
         self.corrections = self.preemptions = 0
         est = self.estimator
-        tolerance = cfg.tolerance  # and, once the model is refit, the estimator's
-        if est is not None and est.adoptions:
-            tolerance = max(tolerance, est.tolerance)
-        watch, watched = EdgeWatch(model, tolerance, cfg.drift, at=last.state), last.edge_id
+        watch, watched = EdgeWatch(model, cfg.tolerance, cfg.drift, at=last.state), last.edge_id
         cap, edge_start, cut = HoldCap(planner), last.step, False
         exec_action, exec_end = last.applied_action, last.edge_end
         pending: tuple[int, Any, int] | None = None  # (decision id, action, tau) not started
@@ -373,7 +370,7 @@ class Worker:
                 if obs is None:
                     break
                 if obs.step != last.step + 1:  # this worker fell behind the ring: catch up
-                    watch = EdgeWatch(model, tolerance, cfg.drift, at=obs.state)
+                    watch = EdgeWatch(model, cfg.tolerance, cfg.drift, at=obs.state)
                     watched, edge_start = obs.edge_id, obs.step
                     reroot = True
                     self.corrections += 1
@@ -417,9 +414,7 @@ class Worker:
                 planner.correct(root)
                 sims = 0
             if self._learn(last.step):  # the next decision on the refit model: a new tree
-                assert est is not None
                 model = watch.model = self.model
-                watch.tolerance = tolerance = max(tolerance, est.tolerance)
                 planner = self._planner(ctl)
                 cap.rebind(planner)
                 if preempt:
