@@ -256,7 +256,7 @@ def test_bench_runtime_smoke(capsys):
 def test_bench_soak_smoke(capsys):
     out = _run_json(
         capsys, "bench", "soak", "--plant", "Pendulum-v1", "--depth", "10", "--minutes", "0.05",
-        "--json",
+        "--json", "--plant-opt", 'params={"m": 1.3}', "--adapt", "m",  # fits in a thread
     )  # fmt: skip
     assert out["episodes"] >= 1 and out["steps"] >= 200
     assert out["restarts"] == 0 and out["shm_left"] == [] and out["fds_left"] <= 0

@@ -185,8 +185,9 @@ def bench_runtime(
     sims_per_step: int = 100,
     sim_steps: int = 2000,
     loop: str = "uvloop",
+    adapt: Any = "auto",
 ) -> dict[str, Any]:
-    """Figures of the asynchronous runtime, all from one run.
+    """Figures of the asynchronous runtime, all from one run (``adapt``: RuntimeConfig's).
 
     Real clock at ``hz`` for ``seconds``: tick lateness against the absolute deadlines and
     deadline misses, with the worker searching flat out. Simulated clock for at least
@@ -204,7 +205,7 @@ def bench_runtime(
     stream = io.StringIO()
     steps = max(int(seconds * hz), 1)
     loop_name = cast(Literal["uvloop", "asyncio"], loop)
-    real = RuntimeConfig(clock="real", loop=loop_name, period=1.0 / hz, standby=False)
+    real = RuntimeConfig(clock="real", loop=loop_name, period=1.0 / hz, standby=False, adapt=adapt)
     with Runtime(plant, spec, real, stream) as rt:
         done, misses, seed, stall = 0, 0, 0, 0.0
         while done < steps:
@@ -220,6 +221,7 @@ def bench_runtime(
         loop=loop_name,
         standby=False,
         max_steps=sim_steps,
+        adapt=adapt,
     )
     clock = RealClock()
     with Runtime(plant, spec, sim) as rt:
@@ -307,7 +309,7 @@ class _PythonOnly:
 
 
 def bench_soak(
-    plant: Plant, config: Any, *, minutes: float, hz: float | None = None
+    plant: Plant, config: Any, *, minutes: float, hz: float | None = None, adapt: Any = "auto"
 ) -> dict[str, Any]:
     """Real-clock episodes back to back for ``minutes`` with the worker planning flat out:
     memory of both processes after the first episode and at the end, tick lateness, misses,
@@ -326,7 +328,9 @@ def bench_soak(
         root = pathlib.Path("/dev/shm")
         return {p.name for p in root.iterdir()} if root.exists() else set()
 
-    rcfg = RuntimeConfig(clock="real", period=1.0 / hz if hz else None, preempt=plant.preempt)
+    rcfg = RuntimeConfig(
+        clock="real", period=1.0 / hz if hz else None, preempt=plant.preempt, adapt=adapt
+    )
     # The first runtime of a process opens pipes that live as long as the process
     # (multiprocessing's resource tracker, libuv's signal pipe): run one step before counting.
     warm = dataclasses.replace(rcfg, standby=False, max_steps=1)

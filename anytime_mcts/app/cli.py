@@ -181,7 +181,7 @@ def cmd_bench_runtime(args: argparse.Namespace) -> int:
     with load(args.load):
         result = bench_runtime(
             plant, cfg, hz=args.hz, seconds=args.seconds, sims_per_step=args.sims_per_step,
-            sim_steps=args.sim_steps, loop=args.loop,
+            sim_steps=args.sim_steps, loop=args.loop, adapt=args.adapt,
         )  # fmt: skip
     result.update(plant=args.plant, planner=args.planner, load=args.load)
     plant.close()
@@ -218,7 +218,7 @@ def cmd_bench_soak(args: argparse.Namespace) -> int:
     plant = make_plant(args.plant, args.plant_opt)
     cfg = planner_config(plant, args.planner, args)
     with load(args.load):
-        result = bench_soak(plant, cfg, minutes=args.minutes, hz=args.hz)
+        result = bench_soak(plant, cfg, minutes=args.minutes, hz=args.hz, adapt=args.adapt)
     result.update(plant=args.plant, planner=args.planner, load=args.load)
     plant.close()
     print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
@@ -455,6 +455,8 @@ def build_parser() -> argparse.ArgumentParser:
             "--load", type=_SEED, default=0, metavar="N",
             help="N CPU-bound processes at nice 19 beside the run (a busy machine)",
         )  # fmt: skip
+        b.add_argument("--adapt", type=_adapt, default="auto", metavar="auto|off|NAMES",
+                       help=ADAPT_HELP)  # fmt: skip
     bs.set_defaults(func=cmd_bench_soak)
 
     bq = bench_sub.add_parser("quality", help="returns of the planners, simulated clock")
