@@ -186,8 +186,10 @@ def bench_runtime(
     sim_steps: int = 2000,
     loop: str = "uvloop",
     adapt: Any = "auto",
+    **placement: Any,
 ) -> dict[str, Any]:
-    """Figures of the asynchronous runtime, all from one run (``adapt``: RuntimeConfig's).
+    """Figures of the asynchronous runtime, all from one run (``adapt`` and ``placement``:
+    RuntimeConfig's fields).
 
     Real clock at ``hz`` for ``seconds``: tick lateness against the absolute deadlines and
     deadline misses, with the worker searching flat out. Simulated clock for at least
@@ -205,7 +207,9 @@ def bench_runtime(
     stream = io.StringIO()
     steps = max(int(seconds * hz), 1)
     loop_name = cast(Literal["uvloop", "asyncio"], loop)
-    real = RuntimeConfig(clock="real", loop=loop_name, period=1.0 / hz, standby=False, adapt=adapt)
+    real = RuntimeConfig(
+        clock="real", loop=loop_name, period=1.0 / hz, standby=False, adapt=adapt, **placement
+    )
     with Runtime(plant, spec, real, stream) as rt:
         done, misses, seed, stall = 0, 0, 0, 0.0
         while done < steps:

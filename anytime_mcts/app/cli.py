@@ -43,13 +43,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.mode == "inline" and args.telemetry:
         raise ConfigError("--telemetry is written by the async runtime; use --mode async")
 
+    nominal = getattr(plant.model_spec.build(), "parameter_values", {})
+
     def report(k: int, ep: EpisodeResult) -> None:
         if not args.json:
             print(
                 f"episode {k + 1}/{args.episodes} seed={ep.seed} return={ep.total_return:.2f} "
                 f"steps={ep.steps} decisions={ep.decisions} misses={ep.misses} "
                 f"corrections={ep.corrections} preemptions={ep.preemptions} "
-                f"restarts={ep.restarts}{_learned_text(ep)}",
+                f"restarts={ep.restarts}{_learned_text(ep, nominal)}",
                 flush=True,
             )
 
@@ -77,6 +79,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             preempt=preempt,
             margin=args.margin,
             adapt=args.adapt,
+            **placement(args),
         )
         with contextlib.ExitStack() as stack:
             stream = None
@@ -115,9 +118,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _learned_text(ep: EpisodeResult) -> str:
-    """`` m=1.300±0.001 (adopted 1)``: the parameters in use at the episode's end."""
-    if not ep.parameters:
+def _learned_text(ep: EpisodeResult, nominal: dict[str, float]) -> str:
+    """`` m=1.300±0.001 (adopted 1)``: the parameters in use at the episode's end, when
+    they are not the model's own (``nominal``)."""
+    if not ep.parameters or all(nominal.get(k) == v for k, v in ep.parameters.items()):
         return ""
     std = ep.parameter_std or {}
     parts = [
@@ -181,7 +185,7 @@ def cmd_bench_runtime(args: argparse.Namespace) -> int:
     with load(args.load):
         result = bench_runtime(
             plant, cfg, hz=args.hz, seconds=args.seconds, sims_per_step=args.sims_per_step,
-            sim_steps=args.sim_steps, loop=args.loop, adapt=args.adapt,
+            sim_steps=args.sim_steps, loop=args.loop, adapt=args.adapt, **placement(args),
         )  # fmt: skip
     result.update(plant=args.plant, planner=args.planner, load=args.load)
     plant.close()
@@ -347,6 +351,61 @@ def _adapt(text: str) -> Any:
 
 
 _adapt.__name__ = "value"
+
+
+def _cpus(text: str) -> tuple[int, ...]:
+    """--plant-cpus, --worker-cpus: CPU numbers and ranges, ``0`` or ``0,2-3``."""
+    out: list[int] = []
+    try:
+        for part in text.split(","):
+            lo, sep, hi = part.partition("-")
+            out += range(int(lo), int(hi) + 1) if sep else [int(lo)]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}; allowed: CPUs such as 0 or 0,2-3") from None
+    if not out or min(out) < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}; allowed: CPUs such as 0 or 0,2-3")
+    return tuple(sorted(set(out)))
+
+
+_cpus.__name__ = "value"
+
+
+def placement_options(p: argparse.ArgumentParser) -> None:
+    """Where the plant and the workers run, and the plant loop's priority (Linux)."""
+    p.add_argument(
+        "--plant-cpus",
+        type=_cpus,
+        metavar="CPUS",
+        help="CPUs of the plant's process, e.g. 0 (default: as it is)",
+    )
+    p.add_argument(
+        "--worker-cpus",
+        type=_cpus,
+        metavar="CPUS",
+        help="CPUs of the planner workers, e.g. 1 or 1-3",
+    )
+    p.add_argument(
+        "--plant-nice",
+        type=int,
+        metavar="N",
+        help="niceness of the plant's process, -20..19 (below 0 needs the right)",
+    )
+    p.add_argument(
+        "--realtime",
+        action="store_true",
+        help="the plant loop under SCHED_FIFO (needs the right; workers keep theirs)",
+    )
+
+
+def placement(args: argparse.Namespace) -> dict[str, Any]:
+    return {
+        "plant_cpus": args.plant_cpus,
+        "worker_cpus": args.worker_cpus,
+        "plant_nice": args.plant_nice,
+        "realtime": args.realtime,
+    }
+
+
 ADAPT_HELP = (
     "fit the model's physical parameters to the plant as it runs: auto (the model's "
     "default set), off, or names such as m,g"
@@ -413,6 +472,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--adapt", type=_adapt, default="auto", metavar="auto|off|NAMES",
                      help=ADAPT_HELP)  # fmt: skip
+    placement_options(run)
     run.set_defaults(func=cmd_run)
 
     bench = sub.add_parser("bench", help="benchmarks")
@@ -442,6 +502,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--sim-steps", type=_COUNT, default=2000, help="simulated-clock base steps, at least"
     )
     br.add_argument("--loop", default="uvloop", choices=["uvloop", "asyncio"])
+    placement_options(br)
     br.set_defaults(func=cmd_bench_runtime)
 
     bs = bench_sub.add_parser(

@@ -16,6 +16,7 @@ import contextlib
 import functools
 import math
 import multiprocessing
+import os
 import signal
 import threading
 import time
@@ -49,6 +50,7 @@ from ._channel import (
 from ._estimate import Adapt, adapted_names
 from ._inline import EpisodeResult
 from ._protocol import PlannerSpec
+from ._sched import PlantPlacement, check_cpus
 from ._session import drift_of
 from ._telemetry import StepRow, Telemetry
 from ._worker import ALL_WORKERS, WorkerConfig
@@ -116,7 +118,14 @@ class RuntimeConfig:
             runs (see :class:`~anytime_mcts.runtime.Estimator`): ``"auto"`` the model's
             default set (nothing for a model that declares no parameters), ``"off"``
             nothing, or a tuple of names. What is learned carries across the episodes of a
-            run; a replacement worker starts from the model as built.
+            run; a replacement or standby worker starts from the model as built.
+        plant_cpus: The CPUs the plant's process runs on (None: as it is); see
+            :mod:`~anytime_mcts.runtime._sched`, restored at :meth:`Runtime.close`.
+        worker_cpus: The CPUs every worker runs on (None: the caller's).
+        plant_nice: The plant process's niceness while the runtime is open (below 0 needs
+            the right to it); the workers keep the caller's.
+        realtime: Run the plant process under ``SCHED_FIFO`` while the runtime is open (the
+            workers do not inherit it).
     """
 
     clock: Literal["sim", "real"] = "real"
@@ -132,6 +141,10 @@ class RuntimeConfig:
     max_steps: int | None = None
     max_restarts: int = 3
     adapt: Adapt = "auto"
+    plant_cpus: tuple[int, ...] | None = None
+    worker_cpus: tuple[int, ...] | None = None
+    plant_nice: int | None = None
+    realtime: bool = False
 
     def __post_init__(self) -> None:
         need = functools.partial(require, self)
@@ -177,6 +190,14 @@ class RuntimeConfig:
             "adapt",
             "auto, off, or a tuple of parameter names",
         )
+        need(self.realtime in (True, False), "realtime", "true or false")
+        need(
+            self.plant_nice is None or (integer(self.plant_nice, -20) and self.plant_nice <= 19),
+            "plant_nice",
+            "an integer from -20 to 19, or None",
+        )
+        check_cpus(self.plant_cpus, "plant_cpus")
+        check_cpus(self.worker_cpus, "worker_cpus")
 
 
 @dataclass(slots=True)
@@ -234,6 +255,8 @@ class Runtime:
         self.margin = config.margin if config.margin is not None else 0.1 * self.period
         self.margin_cap = 0.5 * self.period if config.margin is None else self.margin
         self.clock = RealClock(config.scale)
+        self._nice = os.getpriority(os.PRIO_PROCESS, 0)  # the caller's, for the workers
+        self._placement: PlantPlacement | None = None
         # Build the model and planner here once, so that a bad configuration is one error
         # in this process rather than a traceback from every worker.
         model = plant.model_spec.build()
@@ -266,6 +289,10 @@ class Runtime:
         self._closed = False
         try:
             self.workers.start()
+            if config.plant_cpus or config.plant_nice is not None or config.realtime:
+                self._placement = PlantPlacement.apply(
+                    config.plant_cpus, config.plant_nice, config.realtime
+                )
         except BaseException:
             self.close()
             raise
@@ -289,6 +316,8 @@ class Runtime:
             adapt=self.adapt,
             adapt_scale=self.plant.drift_scale,
             adapt_noise=float(getattr(self.plant, "actuator_noise", 0.0)),
+            cpus=self.config.worker_cpus,
+            nice=self._nice,
         )
 
     @property
@@ -594,6 +623,8 @@ class Runtime:
             self.telemetry.flush()
         finally:
             self.channel.close()
+            if self._placement is not None:
+                self._placement.restore()
 
     def __enter__(self) -> Runtime:
         return self

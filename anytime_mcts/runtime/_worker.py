@@ -46,6 +46,7 @@ from ._channel import (
 from ._estimate import Estimator, Fit
 from ._progress import show_compiles
 from ._protocol import AnytimePlanner, PlannerSpec
+from ._sched import place_worker
 from ._session import Drift, EdgeWatch, HoldCap, Missed, PlannerSession, predict
 
 ALL_WORKERS = -1
@@ -74,6 +75,8 @@ class WorkerConfig:
         adapt: The model's parameters fit to the plant (none: the model stays as built).
         adapt_scale: Per state component, the prediction error that counts as 1 in the fit.
         adapt_noise: The plant's actuator noise, if known (see :class:`Estimator`).
+        cpus: The CPUs the worker runs on (None: the plant process's).
+        nice: The niceness the worker runs at (the caller's, whatever the plant's is).
     """
 
     channel: str
@@ -92,6 +95,8 @@ class WorkerConfig:
     adapt: tuple[str, ...] = ()
     adapt_scale: tuple[float, ...] | None = None
     adapt_noise: float = 0.0
+    cpus: tuple[int, ...] | None = None  # the worker's CPUs (None: inherited)
+    nice: int = 0  # the caller's niceness, which the worker keeps
 
     @property
     def estimate_len(self) -> int:
@@ -477,6 +482,7 @@ def worker_main(
     to the plant's process through ``errors``."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the plant's process stops the workers
     _die_with_parent()
+    place_worker(cfg.cpus, cfg.nice)
     show_compiles()
     worker = None
     code = 0
