@@ -474,7 +474,7 @@ class Runtime:
         while True:
             lateness = await clock.sleep_until(t_start + k * self.period)
             if real:
-                self._pick_up(ep, k)
+                self._pick_up(ep, k, t_start, lateness)
             result = plant.step(self._to_plant(ep.action))
             k += 1
             ep.total += result.reward
@@ -513,9 +513,13 @@ class Runtime:
             "adoptions": ep.adoptions,
         }
 
-    def _pick_up(self, ep: _Episode, k: int) -> None:
-        """Real clock, tick ``k``: replace a lost worker, hand over to a ready one, and
-        start the newest decision if its edge begins now, or apply the miss policy."""
+    def _pick_up(self, ep: _Episode, k: int, t_start: float, lateness: float) -> None:
+        """Real clock, tick ``k`` (of an episode whose tick 0 was at ``t_start``, woken
+        ``lateness`` seconds late): replace a lost worker, hand over to a ready one, and
+        start the newest decision if its edge begins now, or apply the miss policy.
+
+        With telemetry, each decision taken and each miss is an event with where the time
+        went (see :meth:`_timing`)."""
         if not self.workers.alive():
             self.workers.replace(wait=False)
             ep.takeover = True
@@ -534,10 +538,34 @@ class Runtime:
             ep.preemptions += k < ep.edge_end
             ep.start(r, k)
             ep.corrections = r.corrections
+            if self.telemetry.stream is not None:
+                self._timing("decision", k, t_start, lateness, r)
         elif k == ep.edge_end:
             ep.misses += 1
             ep.action = self._miss_action(ep.action)
             ep.edge_end = k + 1
+            if self.telemetry.stream is not None:
+                self._timing("miss", k, t_start, lateness, r)
+
+    def _timing(self, kind: str, k: int, t_start: float, lateness: float, r: Reply | None) -> None:
+        """A decision taken at tick ``k``, or a miss there, as a telemetry event: how late
+        the plant woke for the tick (``woke_late_ms``) and, for the decision taken (or the
+        newest one not taken at a miss), the step it was meant to start at, how long after
+        that step's deadline it was published (``late_ms``, negative: before) and how long
+        it waited in the channel until this read (``read_ms``). A miss followed by a
+        decision meant for the missed step with ``late_ms`` > 0 was the worker's; a miss
+        with a large ``woke_late_ms`` the plant's; a decision with a large ``read_ms`` the
+        channel's."""
+        now = self.clock.now()
+        fields: dict[str, Any] = {"episode": self.episode_id, "step": k,
+                                  "woke_late_ms": 1e3 * lateness}  # fmt: skip
+        if r is not None:
+            deadline = t_start + r.start_step * self.period
+            fields.update(
+                meant_for=r.start_step, late_ms=1e3 * (r.time - deadline),
+                read_ms=1e3 * (now - r.time), margin_ms=r.margin_ms,
+            )  # fmt: skip
+        self.telemetry.event(kind, **fields)
 
     def _lockstep(self, ep: _Episode, k: int) -> None:
         """Simulated clock, after tick ``k``: wait for the worker's answer (a decision, a
