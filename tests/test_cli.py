@@ -242,6 +242,9 @@ def test_bench_runtime_smoke(capsys):
     assert out["load"] == 1  # one burner beside it, and none after (the tests of load)
     assert out["sim_steps"] >= 250 and out["handoffs"] >= 250  # two episodes of 200 steps
     assert out["ticks"] >= 20 and out["deadline_misses"] >= 0
+    assert sum(out["miss_causes"].values()) == out["deadline_misses"]
+    assert out["published_before_deadline_p50_ms"] > 0  # decisions come before their ticks
+    assert out["read_after_publish_p99_ms"] >= 0
     for key in ("handoff_p50_us", "handoff_p99_us", "handoff_p999_us", "handoff_max_us"):
         assert 0 < out[key] < 1e6
     assert out["handoff_p50_us"] <= out["handoff_p99_us"] <= out["handoff_max_us"]

@@ -96,7 +96,9 @@ def test_robustness_smoke_covers_both_clocks_every_planner_and_resumes(tmp_path)
     # Paired on the seeds: every row but ssp has its difference to ssp, adapt to the oracle.
     assert all(("diff" in t) == (t["planner"] != "ssp") for t in table)
     assert {t["plant"] for t in table if "adapt_ok" in t} == mismatched
-    t = next(t for t in table if t["plant"] == "Pendulum-v1" and t["planner"] == "ps")
+    t = next(
+        t for t in table if (t["clock"], t["plant"], t["planner"]) == ("sim", "Pendulum-v1", "ps")
+    )
     ssp_row = by[("sim", "Pendulum-v1", "ssp")]
     assert t["diff"] == pytest.approx(
         by[("sim", "Pendulum-v1", "ps")]["return"] - ssp_row["return"]

@@ -218,6 +218,7 @@ def bench_runtime(
             stall = max(stall, ep.worst_stall_ms or 0.0)
     rows = [json.loads(line) for line in stream.getvalue().splitlines()]
     lateness = sorted(r["lateness_ms"] for r in rows if "lateness_ms" in r)
+    timing = decision_timing(rows)
 
     sim = RuntimeConfig(
         clock="sim",
@@ -225,7 +226,7 @@ def bench_runtime(
         loop=loop_name,
         standby=False,
         max_steps=sim_steps,
-        adapt=adapt,
+        adapt="off",  # compared with the bare planner's inline runs, which fit nothing
     )
     clock = RealClock()
     with Runtime(plant, spec, sim) as rt:
@@ -272,6 +273,7 @@ def bench_runtime(
         "tick_lateness_p99_ms": q(lateness, 0.99),
         "tick_lateness_max_ms": lateness[-1] if lateness else float("nan"),
         "deadline_misses": misses,
+        **timing,
         "worker_stall_max_ms": stall,
         "worker_stall_period_fraction": stall / (1e3 / hz),
         "handoff_p50_us": 1e6 * q(handoffs, 0.50),
@@ -285,6 +287,37 @@ def bench_runtime(
         "sims_per_step": sims_per_step,
         "sim_steps": sum(e.steps for e in episodes),
         "loop": loop,
+    }
+
+
+def decision_timing(lines: list[dict[str, Any]]) -> dict[str, Any]:
+    """Where the real clock's decisions spent their time, from the telemetry's decision
+    and miss events: how long before its deadline a decision was published (p50, and the
+    latest), how long it waited for the plant's read (p99), and each miss's cause: the
+    worker's (a decision for the missed step came after its deadline), the plant's (it woke
+    later than the margin and found nothing), or none published at all."""
+    decisions = [e for e in lines if e.get("event") == "decision"]
+    misses = [e for e in lines if e.get("event") == "miss"]
+    late = {(d["episode"], d["meant_for"]) for d in decisions if d["late_ms"] > 0}
+    causes = {"worker": 0, "plant": 0, "none": 0}
+    for m in misses:
+        if (m["episode"], m["step"]) in late:
+            causes["worker"] += 1
+        elif m["woke_late_ms"] > m["margin_ms"]:
+            causes["plant"] += 1
+        else:
+            causes["none"] += 1
+    early = sorted(-d["late_ms"] for d in decisions)
+    read = sorted(d["read_ms"] for d in decisions)
+
+    def q(xs: list[float], p: float) -> float:
+        return xs[min(int(p * len(xs)), len(xs) - 1)] if xs else float("nan")
+
+    return {
+        "published_before_deadline_p50_ms": q(early, 0.5),
+        "published_before_deadline_min_ms": early[0] if early else float("nan"),
+        "read_after_publish_p99_ms": q(read, 0.99),
+        "miss_causes": causes,
     }
 
 

@@ -539,15 +539,18 @@ class Runtime:
             ep.start(r, k)
             ep.corrections = r.corrections
             if self.telemetry.stream is not None:
-                self._timing("decision", k, t_start, lateness, r)
+                self._timing("decision", k, t_start, lateness, r, r.margin_ms)
         elif k == ep.edge_end:
             ep.misses += 1
             ep.action = self._miss_action(ep.action)
             ep.edge_end = k + 1
             if self.telemetry.stream is not None:
-                self._timing("miss", k, t_start, lateness, r)
+                self._timing("miss", k, t_start, lateness, r, ep.margin_now)
 
-    def _timing(self, kind: str, k: int, t_start: float, lateness: float, r: Reply | None) -> None:
+    def _timing(
+        self, kind: str, k: int, t_start: float, lateness: float, r: Reply | None,
+        margin_ms: float,
+    ) -> None:  # fmt: skip
         """A decision taken at tick ``k``, or a miss there, as a telemetry event: how late
         the plant woke for the tick (``woke_late_ms``) and, for the decision taken (or the
         newest one not taken at a miss), the step it was meant to start at, how long after
@@ -557,13 +560,15 @@ class Runtime:
         with a large ``woke_late_ms`` the plant's; a decision with a large ``read_ms`` the
         channel's."""
         now = self.clock.now()
-        fields: dict[str, Any] = {"episode": self.episode_id, "step": k,
-                                  "woke_late_ms": 1e3 * lateness}  # fmt: skip
+        fields: dict[str, Any] = {
+            "episode": self.episode_id, "step": k, "woke_late_ms": 1e3 * lateness,
+            "margin_ms": margin_ms,
+        }  # fmt: skip
         if r is not None:
             deadline = t_start + r.start_step * self.period
             fields.update(
                 meant_for=r.start_step, late_ms=1e3 * (r.time - deadline),
-                read_ms=1e3 * (now - r.time), margin_ms=r.margin_ms,
+                read_ms=1e3 * (now - r.time),
             )  # fmt: skip
         self.telemetry.event(kind, **fields)
 
