@@ -294,15 +294,18 @@ def decision_timing(lines: list[dict[str, Any]]) -> dict[str, Any]:
     """Where the real clock's decisions spent their time, from the telemetry's decision
     and miss events: how long before its deadline a decision was published (p50, and the
     latest), how long it waited for the plant's read (p99), and each miss's cause: the
-    worker's (a decision for the missed step came after its deadline), the plant's (it woke
-    later than the margin and found nothing), or none published at all."""
+    worker's (a decision for the missed step came after its deadline), the channel's (one
+    stamped before the deadline reached the plant after its read: a writer descheduled
+    mid-publication), the plant's (it woke later than the margin and found nothing), or
+    none (nothing was published for that step)."""
     decisions = [e for e in lines if e.get("event") == "decision"]
     misses = [e for e in lines if e.get("event") == "miss"]
-    late = {(d["episode"], d["meant_for"]) for d in decisions if d["late_ms"] > 0}
-    causes = {"worker": 0, "plant": 0, "none": 0}
+    later = {(d["episode"], d["meant_for"]): d for d in decisions if d["meant_for"] < d["step"]}
+    causes = {"worker": 0, "channel": 0, "plant": 0, "none": 0}
     for m in misses:
-        if (m["episode"], m["step"]) in late:
-            causes["worker"] += 1
+        d = later.get((m["episode"], m["step"]))
+        if d is not None:  # published after the deadline, or stamped before it, seen after
+            causes["worker" if d["late_ms"] > 0 else "channel"] += 1
         elif m["woke_late_ms"] > m["margin_ms"]:
             causes["plant"] += 1
         else:
