@@ -434,7 +434,7 @@ def test_ssp_reaches_with_vector_actions_in_both_clocks(clock, options, tmp_path
     import json
 
     rows = [json.loads(line) for line in path.read_text().splitlines()]
-    actions = np.array([r["action"] for r in rows if "step" in r])
+    actions = np.array([r["action"] for r in rows if "lateness_ms" in r])  # rows, not events
     assert actions.shape == (100, 2) and np.all(np.abs(actions) <= 1.0)
     # Torques, more than one (a short search may hold the incumbent plan's action again,
     # the very same vector); no torque once at the target.

@@ -82,7 +82,7 @@ def test_real_clock_meets_its_deadlines_and_writes_telemetry(tmp_path):
             (ep,) = rt.run(1, seed=0)
     assert ep.steps == 40 and ep.misses == 0
     rows = [json.loads(line) for line in path.read_text().splitlines()]
-    steps = [r for r in rows if "step" in r]
+    steps = [r for r in rows if "lateness_ms" in r]  # rows, not events
     assert [r["step"] for r in steps] == list(range(1, 41))
     keys = {
         "time",
@@ -120,7 +120,7 @@ def test_the_margin_is_learned_from_the_workers_stalls_and_no_decision_is_missed
     # A fixed margin of 5 ms missed 2 and 1 here (RuntimeConfig(margin=0.005), one run).
     assert first.steps == ep.steps == 60 and first.misses + ep.misses <= 1, (first, ep)
     assert ep.margin_ms is not None and 1.25 * 8.0 <= ep.margin_ms <= 25.0, ep
-    rows = [json.loads(line) for line in path.read_text().splitlines() if '"step"' in line]
+    rows = [json.loads(line) for line in path.read_text().splitlines() if '"lateness_ms"' in line]
     assert max(r["margin_ms"] for r in rows) == max(first.margin_ms, ep.margin_ms)
     assert rows[0]["margin_ms"] == pytest.approx(5.0)  # the first decision: 10% of a period
     assert rows[-1]["episode"] == 2
@@ -556,7 +556,7 @@ def test_the_demo_runs_without_a_terminal(tmp_path):
     with Image.open(tmp_path / "pendulum.gif") as gif:
         assert gif.n_frames > 10
     lines = (tmp_path / "telemetry.jsonl").read_text().splitlines()
-    assert sum('"step"' in line for line in lines) == 200
+    assert sum('"lateness_ms"' in line for line in lines) == 200  # rows
     summary = json.loads(lines[-1])["summary"]
     assert summary["misses"] == 0
     # The documented push lands after step 120. The runtime cuts the edge in force at once,

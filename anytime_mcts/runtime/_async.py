@@ -31,7 +31,7 @@ from clocks import RealClock, SimulatedClock
 
 from .._config import integer, number, require
 from .._errors import AnytimeMCTSError
-from .._model import Refittable
+from .._model import CompiledModel, Refittable
 from .._plant import Plant
 from .._spaces import Discrete
 from ._channel import (
@@ -116,8 +116,10 @@ class RuntimeConfig:
             worker's error (:class:`WorkerLost`); a lost worker is replaced up to this often.
         adapt: Which of the model's physical parameters the worker fits to the plant as it
             runs (see :class:`~anytime_mcts.runtime.Estimator`): ``"auto"`` the model's
-            default set (nothing for a model that declares no parameters), ``"off"``
-            nothing, or a tuple of names. What is learned carries across the episodes of a
+            default set (nothing for a model that declares no parameters, and, on the
+            real clock, nothing for a model without a step kernel: a MuJoCo model's fit
+            is 0.3-0.8 s of Python, which would hold the worker's GIL against its search),
+            ``"off"`` nothing, or a tuple of names. What is learned carries across the episodes of a
             run; a replacement or standby worker starts from the model as built.
         plant_cpus: The CPUs the plant's process runs on (None: as it is); see
             :mod:`~anytime_mcts.runtime._sched`, restored at :meth:`Runtime.close`.
@@ -262,6 +264,15 @@ class Runtime:
         model = plant.model_spec.build()
         planner.build(model, 0)
         self.adapt = adapted_names(model, config.adapt)
+        if (
+            config.clock == "real"
+            and config.adapt == "auto"
+            and not isinstance(model, CompiledModel)
+        ):
+            # A Python model's fit (a MuJoCo one: 0.3-0.8 s of Python) holds the worker's
+            # GIL against the search for tens of periods: Reacher-v5 missed decisions.
+            # Named parameters are fit all the same.
+            self.adapt = ()
         # What the replies said was learned: per worker, the fits adopted; the newest
         # values in use and deviations, by name.
         self._adopted: dict[int, int] = {}
