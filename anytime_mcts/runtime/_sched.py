@@ -36,11 +36,14 @@ def check_cpus(cpus: tuple[int, ...] | None, what: str) -> None:
     if cpus is None:
         return
     allowed = allowed_cpus()
-    ok = bool(cpus) and all(isinstance(c, int) and not isinstance(c, bool) for c in cpus)
-    if not ok or not set(cpus) <= allowed:
+    ints = isinstance(cpus, tuple | list) and all(
+        isinstance(c, int) and not isinstance(c, bool) for c in cpus
+    )
+    if not ints or not cpus or not set(cpus) <= allowed:
+        shown = ",".join(map(str, cpus)) if ints else repr(cpus)
         raise ConfigError(
-            f"{what} is {','.join(map(str, cpus)) or 'empty'}; allowed: CPUs of "
-            f"{_ranges(allowed)} (what this process may use)"
+            f"{what} is {shown or 'empty'}; allowed: CPUs of {_ranges(allowed)} (what this "
+            "process may use)"
         )
 
 
