@@ -101,6 +101,21 @@ def test_real_clock_meets_its_deadlines_and_writes_telemetry(tmp_path):
     assert np.allclose(np.diff(times), 0.05)  # 20 Hz ticks on absolute deadlines
 
 
+def _stalling_run(tmp_path, every: int, stall: float, episodes: int, margin=None):
+    """Real-clock Pendulum episodes (60 steps) of a planner that stops for ``stall``
+    seconds in every ``every``-th slice: the episodes and the telemetry's lines."""
+    plant = plants.make("Pendulum-v1")
+    cfg = planner_config(plant, "ssp")
+    fields = {k: getattr(cfg, k) for k in cfg.__dataclass_fields__}
+    spec = PlannerSpec("faulty:stalling", {"every": every, "stall": stall, **fields})
+    path = tmp_path / "telemetry.jsonl"
+    with open(path, "w") as stream:
+        rcfg = RuntimeConfig(clock="real", max_steps=60, standby=False, margin=margin)
+        with Runtime(plant, spec, rcfg, stream) as rt:
+            result = rt.run(episodes, seed=0)
+    return result, path.read_text().splitlines()
+
+
 @pytest.mark.slow
 def test_the_margin_is_learned_from_the_workers_stalls_and_no_decision_is_missed(tmp_path):
     """A worker that stops for 8 ms every few slices (as one that another process keeps
@@ -108,19 +123,11 @@ def test_the_margin_is_learned_from_the_workers_stalls_and_no_decision_is_missed
     stall; the learned one grows past it, within half a period, and decisions are in time
     (the margin is set for two late in a thousand; one in the 24 here is let pass, for a
     stall that another process on the machine lengthens past what was learned)."""
-    plant = plants.make("Pendulum-v1")
-    cfg = planner_config(plant, "ssp")
-    fields = {k: getattr(cfg, k) for k in cfg.__dataclass_fields__}
-    spec = PlannerSpec("faulty:stalling", {"every": 6, "stall": 0.008, **fields})
-    path = tmp_path / "telemetry.jsonl"
-    with open(path, "w") as stream:
-        rcfg = RuntimeConfig(clock="real", max_steps=60, standby=False)
-        with Runtime(plant, spec, rcfg, stream) as rt:
-            first, ep = rt.run(2, seed=0)
+    (first, ep), lines = _stalling_run(tmp_path, 6, 0.008, episodes=2)
     # A fixed margin of 5 ms missed 2 and 1 here (RuntimeConfig(margin=0.005), one run).
     assert first.steps == ep.steps == 60 and first.misses + ep.misses <= 1, (first, ep)
     assert ep.margin_ms is not None and 1.25 * 8.0 <= ep.margin_ms <= 25.0, ep
-    rows = [json.loads(line) for line in path.read_text().splitlines() if '"lateness_ms"' in line]
+    rows = [json.loads(line) for line in lines if '"lateness_ms"' in line]
     assert max(r["margin_ms"] for r in rows) == max(first.margin_ms, ep.margin_ms)
     assert rows[0]["margin_ms"] == pytest.approx(5.0)  # the first decision: 10% of a period
     assert rows[-1]["episode"] == 2
@@ -131,16 +138,8 @@ def test_telemetry_says_where_the_time_of_each_decision_and_miss_went(tmp_path):
     # A worker that stops for 30 ms (more than half a 50 ms period) every 20 slices, with a
     # fixed margin of 1 ms: it misses, and the telemetry shows why (a decision meant for the
     # missed step, taken a tick later).
-    plant = plants.make("Pendulum-v1")
-    cfg = planner_config(plant, "ssp")
-    fields = {k: getattr(cfg, k) for k in cfg.__dataclass_fields__}
-    spec = PlannerSpec("faulty:stalling", {"every": 20, "stall": 0.03, **fields})
-    path = tmp_path / "telemetry.jsonl"
-    with open(path, "w") as stream:
-        rcfg = RuntimeConfig(clock="real", max_steps=60, standby=False, margin=0.001)
-        with Runtime(plant, spec, rcfg, stream) as rt:
-            (ep,) = rt.run(1, seed=0)
-    events = [json.loads(x) for x in path.read_text().splitlines() if '"event"' in x]
+    (ep,), lines = _stalling_run(tmp_path, 20, 0.03, episodes=1, margin=0.001)
+    events = [json.loads(x) for x in lines if '"event"' in x]
     decisions = [e for e in events if e["event"] == "decision"]
     misses = [e for e in events if e["event"] == "miss"]
     assert len(decisions) == ep.decisions - 1  # the first is waited for, before tick 0
