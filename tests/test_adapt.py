@@ -171,7 +171,7 @@ def _corrections_after(telemetry: str, step: int) -> list[int]:
     return [r["corrections"] for r in rows if r["step"] >= step]
 
 
-@pytest.mark.parametrize("clock", ["sim", "real"])
+@pytest.mark.parametrize("clock", ["sim", pytest.param("real", marks=pytest.mark.slow)])
 def test_the_runtime_learns_a_wrong_mass_and_plans_on_it_in_both_clocks(clock):
     plant = plants.make("Pendulum-v1", params={"m": 1.3})
     spec = planner_spec(SSPConfig(**plant.planning))

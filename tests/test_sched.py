@@ -26,6 +26,7 @@ def _may_raise_priority() -> bool:
     return subprocess.run([sys.executable, "-c", probe], capture_output=True).returncode == 0
 
 
+@pytest.mark.slow  # a real-clock episode
 @pytest.mark.skipif(len(CPUS) < 2, reason="needs two CPUs to place the plant and the worker")
 def test_the_plant_and_the_worker_run_where_they_are_told_and_the_plant_gets_back_its_own():
     plant = plants.make("Pendulum-v1")
