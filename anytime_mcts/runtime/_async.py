@@ -53,7 +53,7 @@ from ._protocol import PlannerSpec
 from ._sched import PlantPlacement, check_cpus
 from ._session import drift_of
 from ._telemetry import StepRow, Telemetry
-from ._worker import ALL_WORKERS, WorkerConfig
+from ._worker import ALL_WORKERS, WorkerConfig, estimate_len
 from ._workers import STOP_SIGNALS, WorkerProc, Workers, stop_signals_held
 
 MissPolicy = Literal["hold", "noop"] | Callable[[Any], Any]
@@ -288,7 +288,7 @@ class Runtime:
         ctx = multiprocessing.get_context("spawn")
         with stop_signals_held():  # a resource is registered for clean-up once made
             self.channel = Channel.create(
-                self._state_cap, self._action_dim, self._worker_config(0).estimate_len
+                self._state_cap, self._action_dim, estimate_len(self.adapt)
             )
             self.to_plant = ctx.Semaphore(0)
         self.workers = Workers(
@@ -309,9 +309,8 @@ class Runtime:
             raise
 
     def _worker_config(self, worker_id: int) -> WorkerConfig:
-        channel = getattr(self, "channel", None)
         return WorkerConfig(
-            channel="" if channel is None else channel.name,
+            channel=self.channel.name,
             state_cap=self._state_cap,
             action_dim=self._action_dim,
             model=self.plant.model_spec,

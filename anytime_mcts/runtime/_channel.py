@@ -317,7 +317,7 @@ class Channel:
         v = _REPLY_VALUES(r)[:-1]  # the estimate goes in the blob
         if self.action_dim > 1:  # the action's components in its place
             v = v[:7] + self._action_values(v[7]) + v[8:]
-        self.reply.write(v, np.asarray(r.estimate, np.float64).tobytes())
+        self.reply.write(v, np.asarray(r.estimate, np.float64).tobytes() if r.estimate else b"")
 
     def clear_reply(self) -> None:
         """Overwrite the reply slot with a blank message (episode 0 matches none), half-written

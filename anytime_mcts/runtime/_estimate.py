@@ -172,6 +172,11 @@ class Estimator:
         self._since += 1
 
     @property
+    def std(self) -> dict[str, float]:
+        """The newest fit's standard deviations (inf before the first fit)."""
+        return self.last.std if self.last is not None else dict.fromkeys(self.names, math.inf)
+
+    @property
     def due(self) -> bool:
         return len(self._rows) >= self.LEAST and self._since >= self._every
 

@@ -122,11 +122,9 @@ def learned(estimator: Estimator | None, adoptions_before: int) -> dict[str, Any
     without one)."""
     if estimator is None:
         return {}
-    fit = estimator.last
-    std = fit.std if fit is not None else dict.fromkeys(estimator.names, math.inf)
     return {
         "parameters": estimator.values,
-        "parameter_std": std,
+        "parameter_std": estimator.std,
         "adoptions": estimator.adoptions - adoptions_before,
     }
 

@@ -186,7 +186,6 @@ class PlannerSession:
         self.model = model
         self.estimator = estimator
         self._rebuild = rebuild
-        self._last: Any = None  # the newest observed state
         self.sims_per_step = sims_per_step
         self.corrections = 0
         self.preemptions = 0
@@ -202,7 +201,6 @@ class PlannerSession:
         self._cut = False
 
     def start(self, state: Any) -> DecisionLike:
-        self._last = state
         self.planner.reset(state)
         self.simulations = self.planner.improve(self.sims_per_step)
         return self._decide(state)
@@ -212,9 +210,8 @@ class PlannerSession:
         needed, search for one period, then None while the edge goes on, else what the
         plant does next."""
         self._left -= 1
-        if self.estimator is not None:
-            self.estimator.add(self._last, self.action, state)
-        self._last = state
+        if self.estimator is not None:  # the watch's prediction is from the last observation
+            self.estimator.add(self._watch.predicted, self.action, state)
         corrected, drifted = self._watch.step(state)
         if corrected:
             self.corrections += 1

@@ -100,8 +100,13 @@ class WorkerConfig:
 
     @property
     def estimate_len(self) -> int:
-        """Floats of a reply's estimate: adoptions, their step, values, deviations."""
-        return 2 + 2 * len(self.adapt) if self.adapt else 0
+        return estimate_len(self.adapt)
+
+
+def estimate_len(adapt: tuple[str, ...]) -> int:
+    """Floats of a reply's estimate: adoptions, their step, values, deviations (none
+    without parameters to fit)."""
+    return 2 + 2 * len(adapt) if adapt else 0
 
 
 class _Deadline:
@@ -284,7 +289,7 @@ class Worker:
         est = self.estimator
         if est is None:
             return ()
-        std = est.last.std if est.last is not None else dict.fromkeys(est.names, math.inf)
+        std = est.std
         return (
             est.adoptions, self.adopted_step, *est.values.values(), *(std[n] for n in est.names),
         )  # fmt: skip
