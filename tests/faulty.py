@@ -66,18 +66,26 @@ class FailingPlant:
 
 class _Stalling(_Crashing):
     """SSP-MCTS that stops for ``stall`` seconds in every ``every``-th improve call, as a
-    worker does that another process keeps from its core."""
+    worker does that another process keeps from its core; with ``near``, instead in every
+    slice that ends less than ``near`` plant seconds from its start (the last before a
+    deadline: after what a worker offers for it, before its decision)."""
 
-    def __init__(self, inner: Any, every: int, stall: float) -> None:
+    def __init__(self, inner: Any, every: int, stall: float, near: float | None) -> None:
         super().__init__(inner, 0, "")
-        self.every, self.stall, self.calls = every, stall, 0
+        self.every, self.stall, self.near, self.calls = every, stall, near, 0
 
     def improve(self, simulations: Any = None, budget: Any = None) -> int:
         self.calls += 1
-        if self.calls % self.every == 0:
+        if self.near is None:
+            stop = self.calls % self.every == 0
+        else:
+            stop = budget is not None and budget.deadline - budget.clock.now() < self.near
+        if stop:
             time.sleep(self.stall)
         return int(self.inner.improve(simulations, budget))
 
 
-def stalling(model: Any, seed: int, every: int, stall: float, **config: Any) -> _Stalling:
-    return _Stalling(ssp_planner(model, seed, **config), every, stall)
+def stalling(
+    model: Any, seed: int, every: int, stall: float, near: float | None = None, **config: Any
+) -> _Stalling:
+    return _Stalling(ssp_planner(model, seed, **config), every, stall, near)

@@ -101,16 +101,23 @@ def test_real_clock_meets_its_deadlines_and_writes_telemetry(tmp_path):
     assert np.allclose(np.diff(times), 0.05)  # 20 Hz ticks on absolute deadlines
 
 
-def _stalling_run(tmp_path, every: int, stall: float, episodes: int, margin=None):
+def _stalling_run(
+    tmp_path, every: int, stall: float, episodes: int, margin=None, publish="anytime",
+    **planner,
+):  # fmt: skip
     """Real-clock Pendulum episodes (60 steps) of a planner that stops for ``stall``
-    seconds in every ``every``-th slice: the episodes and the telemetry's lines."""
+    seconds in every ``every``-th slice (``planner``: more of ``faulty.stalling``'s
+    arguments, or SSPConfig fields): the episodes and the telemetry's lines."""
     plant = plants.make("Pendulum-v1")
     cfg = planner_config(plant, "ssp")
     fields = {k: getattr(cfg, k) for k in cfg.__dataclass_fields__}
-    spec = PlannerSpec("faulty:stalling", {"every": every, "stall": stall, **fields})
+    kwargs = {**fields, "every": every, "stall": stall, **planner}
+    spec = PlannerSpec("faulty:stalling", kwargs)
     path = tmp_path / "telemetry.jsonl"
     with open(path, "w") as stream:
-        rcfg = RuntimeConfig(clock="real", max_steps=60, standby=False, margin=margin)
+        rcfg = RuntimeConfig(
+            clock="real", max_steps=60, standby=False, margin=margin, publish=publish
+        )
         with Runtime(plant, spec, rcfg, stream) as rt:
             result = rt.run(episodes, seed=0)
     return result, path.read_text().splitlines()
@@ -136,9 +143,9 @@ def test_the_margin_is_learned_from_the_workers_stalls_and_no_decision_is_missed
 @pytest.mark.slow
 def test_telemetry_says_where_the_time_of_each_decision_and_miss_went(tmp_path):
     # A worker that stops for 30 ms (more than half a 50 ms period) every 20 slices, with a
-    # fixed margin of 1 ms: it misses, and the telemetry shows why (a decision meant for the
-    # missed step, taken a tick later).
-    (ep,), lines = _stalling_run(tmp_path, 20, 0.03, episodes=1, margin=0.001)
+    # fixed margin of 1 ms and no offers: it misses, and the telemetry shows why (a
+    # decision meant for the missed step, taken a tick later).
+    (ep,), lines = _stalling_run(tmp_path, 20, 0.03, episodes=1, margin=0.001, publish="final")
     events = [json.loads(x) for x in lines if '"event"' in x]
     decisions = [e for e in events if e["event"] == "decision"]
     misses = [e for e in events if e["event"] == "miss"]
@@ -152,6 +159,28 @@ def test_telemetry_says_where_the_time_of_each_decision_and_miss_went(tmp_path):
     taken_late = {d["meant_for"] for d in decisions if d["meant_for"] < d["step"]}
     assert any(m["step"] in taken_late for m in misses)
     assert all(m["margin_ms"] == pytest.approx(1.0) for m in misses)  # the margin in force
+
+
+@pytest.mark.slow
+def test_an_offer_stands_in_for_a_decision_that_comes_late(tmp_path):
+    """Anytime publication: holds of 1-2 steps, and a worker that stops for 20 ms in the
+    last slice before a deadline when it is shorter than 1.5 ms (three deadlines in four),
+    with a fixed margin of 1 ms. Publishing only the decision, those decisions are late;
+    with offers, the plant takes the best decision so far there, and misses nothing (one
+    is let pass, for a busy machine)."""
+    stalls = {
+        "every": 1, "stall": 0.02, "near": 0.0015, "episodes": 1, "margin": 0.001,
+        "tau_max": 2,
+    }  # fmt: skip
+    (final,), _ = _stalling_run(tmp_path, publish="final", **stalls)
+    (anytime,), lines = _stalling_run(tmp_path, publish="anytime", **stalls)
+    assert final.offers == 0 and final.misses >= 8, final
+    assert anytime.misses <= 1 and anytime.offers >= 8, anytime
+    events = [json.loads(x) for x in lines if '"event": "decision"' in x]
+    taken = [e for e in events if e["offer"]]
+    assert len(taken) == anytime.offers
+    # An offer is published before its deadline (the decision it stands in for, after).
+    assert all(e["meant_for"] == e["step"] and e["late_ms"] < 0 for e in taken), taken
 
 
 def test_the_learned_margin_makes_at_most_the_share_of_decisions_late_that_it_is_given():

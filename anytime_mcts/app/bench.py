@@ -297,7 +297,8 @@ def decision_timing(lines: list[dict[str, Any]]) -> dict[str, Any]:
     worker's (a decision for the missed step came after its deadline), the channel's (one
     stamped before the deadline reached the plant after its read: a writer descheduled
     mid-publication), the plant's (it woke later than the margin and found nothing), or
-    none (nothing was published for that step)."""
+    none (nothing was published for that step); and how many decisions were taken from an
+    offer (anytime publication: the decision itself came late)."""
     decisions = [e for e in lines if e.get("event") == "decision"]
     misses = [e for e in lines if e.get("event") == "miss"]
     later = {(d["episode"], d["meant_for"]): d for d in decisions if d["meant_for"] < d["step"]}
@@ -310,6 +311,7 @@ def decision_timing(lines: list[dict[str, Any]]) -> dict[str, Any]:
             causes["plant"] += 1
         else:
             causes["none"] += 1
+    offers = sum(bool(d.get("offer")) for d in decisions)
     early = sorted(-d["late_ms"] for d in decisions)
     read = sorted(d["read_ms"] for d in decisions)
 
@@ -321,6 +323,7 @@ def decision_timing(lines: list[dict[str, Any]]) -> dict[str, Any]:
         "published_before_deadline_min_ms": early[0] if early else float("nan"),
         "read_after_publish_p99_ms": q(read, 0.99),
         "miss_causes": causes,
+        "offers_taken": offers,
     }
 
 

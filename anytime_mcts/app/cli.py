@@ -50,6 +50,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             print(
                 f"episode {k + 1}/{args.episodes} seed={ep.seed} return={ep.total_return:.2f} "
                 f"steps={ep.steps} decisions={ep.decisions} misses={ep.misses} "
+                f"{'' if ep.offers is None else f'offers={ep.offers} '}"
                 f"corrections={ep.corrections} preemptions={ep.preemptions} "
                 f"restarts={ep.restarts}{_learned_text(ep, nominal)}",
                 flush=True,
@@ -81,7 +82,10 @@ def cmd_run(args: argparse.Namespace) -> int:
             adapt=args.adapt,
             **placement(args),
         )
+        from .bench import load
+
         with contextlib.ExitStack() as stack:
+            stack.enter_context(load(args.load))
             stream = None
             if args.telemetry:
                 stream = stack.enter_context(_open_telemetry(args.telemetry))
@@ -371,7 +375,8 @@ _cpus.__name__ = "value"
 
 
 def placement_options(p: argparse.ArgumentParser) -> None:
-    """Where the plant and the workers run, and the plant loop's priority (Linux)."""
+    """Where the plant and the workers run, the plant loop's priority (Linux), and how the
+    worker publishes its decisions."""
     p.add_argument(
         "--plant-cpus",
         type=_cpus,
@@ -395,6 +400,13 @@ def placement_options(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="the plant loop under SCHED_FIFO (needs the right; workers keep theirs)",
     )
+    p.add_argument(
+        "--publish",
+        default="anytime",
+        choices=["anytime", "final"],
+        help="real clock: anytime: the worker also offers its best decision so far before "
+        "each deadline, taken when the decision comes late; final: the decision only",
+    )
 
 
 def placement(args: argparse.Namespace) -> dict[str, Any]:
@@ -403,6 +415,7 @@ def placement(args: argparse.Namespace) -> dict[str, Any]:
         "worker_cpus": args.worker_cpus,
         "plant_nice": args.plant_nice,
         "realtime": args.realtime,
+        "publish": args.publish,
     }
 
 
@@ -511,11 +524,12 @@ def build_parser() -> argparse.ArgumentParser:
     planner_options(bs)
     bs.add_argument("--minutes", type=_RATE, default=30.0, help="how long (wall minutes)")
     bs.add_argument("--hz", type=_RATE, help="control rate (default: the plant's own)")
-    for b in (br, bs):
+    for b in (run, br, bs):
         b.add_argument(
             "--load", type=_SEED, default=0, metavar="N",
             help="N CPU-bound processes at nice 19 beside the run (a busy machine)",
         )  # fmt: skip
+    for b in (br, bs):
         b.add_argument("--adapt", type=_adapt, default="auto", metavar="auto|off|NAMES",
                        help=ADAPT_HELP)  # fmt: skip
     bs.set_defaults(func=cmd_bench_soak)

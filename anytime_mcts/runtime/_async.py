@@ -40,6 +40,7 @@ from ._channel import (
     CMD_TAKEOVER,
     REPLY_DECISION,
     REPLY_MISSED,
+    REPLY_OFFER,
     Channel,
     Control,
     Observation,
@@ -102,6 +103,11 @@ class RuntimeConfig:
             it, 1.25 times the margin at which the worker's recent stalls would make two
             decisions in a thousand late (``learned_margin`` in the worker); a number
             fixes it.
+        publish: Real clock: ``"anytime"`` (the worker also offers the best decision it
+            has before each deadline, anew as the search changes its mind, and the plant
+            takes the newest offer when the decision is not there at the deadline: a miss
+            then happens only when nothing at all was published for the deadline) or
+            ``"final"`` (only the decision, at the deadline minus the margin).
         miss_policy: What the plant does when no decision is ready at the end of an edge:
             ``"hold"`` the previous action one more step, ``"noop"`` (action 0 or the middle
             of the box), or a function of the previous action.
@@ -118,7 +124,7 @@ class RuntimeConfig:
             runs (see :class:`~anytime_mcts.runtime.Estimator`): ``"auto"`` the model's
             default set (nothing for a model that declares no parameters, and, on the
             real clock, nothing for a model without a step kernel: a MuJoCo model's fit
-            is 0.3-0.8 s of Python, which would hold the worker's GIL against its search),
+            is 0.3-0.8 s of Python, longer than the time between two deadlines),
             ``"off"`` nothing, or a tuple of names. What is learned carries across the episodes of a
             run; a replacement or standby worker starts from the model as built.
         plant_cpus: The CPUs the plant's process runs on (None: as it is); see
@@ -136,6 +142,7 @@ class RuntimeConfig:
     scale: float = 1.0
     period: float | None = None
     margin: float | None = None
+    publish: Literal["anytime", "final"] = "anytime"
     miss_policy: MissPolicy = "hold"
     tolerance: float = 0.0
     preempt: float | None = None
@@ -164,6 +171,7 @@ class RuntimeConfig:
             "margin",
             "a number >= 0 (seconds), or None",
         )
+        need(self.publish in ("anytime", "final"), "publish", "anytime, final")
         need(number(self.tolerance) and self.tolerance >= 0, "tolerance", "a number >= 0")
         need(
             self.preempt is None or (number(self.preempt) and self.preempt > 0),
@@ -211,8 +219,10 @@ class _Episode:
     edge_id: int = 0  # the decision in force
     edge_end: int = 0  # the tick at which its edge ends
     edge_tau: int = 0
+    started_at: int = -1  # the tick at which the decision in force started
     sims: int = 0
     decisions: int = 0
+    offers: int = 0  # decisions taken from an offer (the decision itself came late)
     misses: int = 0
     corrections: int = 0
     preemptions: int = 0
@@ -228,7 +238,8 @@ class _Episode:
         """Decision ``r`` is in force from tick ``k``."""
         self.action, self.edge_id, self.edge_tau, self.sims = r.action, r.decision_id, r.tau, r.sims
         self.margin_now = r.margin_ms
-        self.edge_end = k + r.tau
+        self.edge_end, self.started_at = k + r.tau, k
+        self.offers += r.kind == REPLY_OFFER
         self.decisions += 1
         self.taus[r.tau] += 1
 
@@ -328,6 +339,7 @@ class Runtime:
             adapt_noise=float(getattr(self.plant, "actuator_noise", 0.0)),
             cpus=self.config.worker_cpus,
             nice=self._nice,
+            offers=self.config.publish == "anytime",
         )
 
     @property
@@ -431,7 +443,7 @@ class Runtime:
         _, r = self.channel.read_reply()
         ok = (
             r.episode == self.episode_id
-            and r.kind == REPLY_DECISION
+            and r.kind in (REPLY_DECISION, REPLY_OFFER)
             and r.decision_id > after_id
             and self.active is not None
             and r.worker == self.active.id
@@ -505,6 +517,7 @@ class Runtime:
                     seed, ep.total, k, ep.decisions, dict(ep.taus), ep.corrections,
                     ep.misses, result.terminated, restarts=self.restarts,
                     preemptions=ep.preemptions, worst_stall_ms=ep.stall if real else None,
+                    offers=ep.offers if real else None,
                     margin_ms=ep.margin if real else None, **self._learned_fields(ep),
                 )  # fmt: skip
             if isinstance(clock, SimulatedClock):
@@ -543,8 +556,14 @@ class Runtime:
             ep.margin = max(ep.margin, r.margin_ms)
             self._learned(ep, r, k)
         # A decision starts at the end of the edge in force, or earlier when the worker cut
-        # the edge for it (it names the tick it is meant to start at).
-        if r is not None and (k == ep.edge_end or r.start_step == k):
+        # the edge for it (it names the tick it is meant to start at); never when it was
+        # meant for a tick at or before the one at which the edge in force started (a
+        # decision that came after the plant took an offer for the same tick).
+        if (
+            r is not None
+            and r.start_step > ep.started_at
+            and (k == ep.edge_end or r.start_step == k)
+        ):
             ep.preemptions += k < ep.edge_end
             ep.start(r, k)
             ep.corrections = r.corrections
@@ -564,8 +583,9 @@ class Runtime:
         """A decision taken at tick ``k``, or a miss there, as a telemetry event: how late
         the plant woke for the tick (``woke_late_ms``) and, for the decision taken (or the
         newest one not taken at a miss), the step it was meant to start at, how long after
-        that step's deadline it was published (``late_ms``, negative: before) and how long
-        it waited in the channel until this read (``read_ms``). A miss followed by a
+        that step's deadline it was published (``late_ms``, negative: before), whether it
+        was an offer (the best so far, taken because the decision came late: ``offer``) and
+        how long it waited in the channel until this read (``read_ms``). A miss followed by a
         decision meant for the missed step with ``late_ms`` > 0 was the worker's; a miss
         with a large ``woke_late_ms`` the plant's; a decision with a large ``read_ms`` the
         channel's."""
@@ -577,7 +597,8 @@ class Runtime:
         if r is not None:
             deadline = t_start + r.start_step * self.period
             fields.update(
-                meant_for=r.start_step, late_ms=1e3 * (r.time - deadline),
+                meant_for=r.start_step, offer=r.kind == REPLY_OFFER,
+                late_ms=1e3 * (r.time - deadline),
                 read_ms=1e3 * (now - r.time),
             )  # fmt: skip
         self.telemetry.event(kind, **fields)

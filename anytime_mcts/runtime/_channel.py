@@ -36,6 +36,7 @@ CMD_TAKEOVER = 3  # a new worker continues the episode from the newest observati
 REPLY_DECISION = 1
 REPLY_CONTINUE = 2  # simulated clock: the edge goes on
 REPLY_MISSED = 3  # simulated clock: the decision is missed, hold one more step
+REPLY_OFFER = 4  # real clock: the best decision so far for a deadline still ahead
 
 SUPPORTED_MACHINES = ("x86_64", "amd64")  # platform.machine(), lower case
 

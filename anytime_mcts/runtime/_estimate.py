@@ -26,10 +26,9 @@ bound are therefore left out of the fit when the plant's actuator noise is known
 
 The fit is deterministic (the same transitions give the same estimate). The simulated
 clock runs it when it is due, after the observation, and adopts it at once, so its runs
-stay reproducible. A fit takes milliseconds (scipy's iterations, 3-25 ms for Pendulum's
-200 transitions), more than a real-clock worker may stall: there it runs in a thread of
-the worker and is adopted between two search slices after it ends (the search's kernels
-release the GIL, and the worker switches threads every 0.2 ms).
+stay reproducible. A fit takes milliseconds (scipy's iterations, 2-10 ms for Pendulum's
+200 transitions), more than a real-clock worker may stall inside a search: there it runs
+right after a publication, between two deadlines (see ``Worker._learn``).
 """
 
 from __future__ import annotations
@@ -198,8 +197,7 @@ class Estimator:
 
     def fit(self, rows: list[tuple[Any, Any, Any]]) -> Fit:
         """Fit the parameters to ``rows`` (a :meth:`snapshot`). It reads nothing else that
-        :meth:`add` or :meth:`adopt` change, so it may run in another thread, one fit at a
-        time."""
+        :meth:`add` or :meth:`adopt` change."""
         states = np.array([np.asarray(r[0], np.float64) for r in rows])
         observed = np.array([np.asarray(r[2], np.float64) for r in rows])
         actions = [r[1] for r in rows]

@@ -40,6 +40,10 @@ class EpisodeResult:
     # in the episode (ms; learned from the worker's stalls unless RuntimeConfig.margin is
     # set); None in the simulated clock.
     margin_ms: float | None = None
+    # Real clock: decisions the plant took from the worker's offer, the best it had before
+    # the deadline, because the decision itself came late (RuntimeConfig.publish);
+    # None in the simulated clock.
+    offers: int | None = None
     # The model's parameters that the runtime fits to the plant (RuntimeConfig.adapt): the
     # values in use at the episode's end, the newest fit's standard deviations (inf where
     # the transitions did not determine a value yet), and the fits adopted in the episode.

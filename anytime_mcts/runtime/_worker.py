@@ -11,7 +11,6 @@ next tick, searched from the observed state).
 
 from __future__ import annotations
 
-import concurrent.futures
 import contextlib
 import ctypes
 import functools
@@ -37,19 +36,21 @@ from ._channel import (
     REPLY_CONTINUE,
     REPLY_DECISION,
     REPLY_MISSED,
+    REPLY_OFFER,
     Channel,
     Control,
     Observation,
     Reply,
     spin_then_wait,
 )
-from ._estimate import Estimator, Fit
+from ._estimate import Estimator
 from ._progress import show_compiles
 from ._protocol import AnytimePlanner, PlannerSpec
 from ._sched import place_worker
 from ._session import Drift, EdgeWatch, HoldCap, Missed, PlannerSession, predict
 
 ALL_WORKERS = -1
+OFFER_AFTER = 8  # simulations for a target before its first offer
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,6 +78,10 @@ class WorkerConfig:
         adapt_noise: The plant's actuator noise, if known (see :class:`Estimator`).
         cpus: The CPUs the worker runs on (None: the plant process's).
         nice: The niceness the worker runs at (the caller's, whatever the plant's is).
+        offers: Real clock, anytime publication: before each deadline the worker offers
+            the best decision it has (after :data:`OFFER_AFTER` simulations) and offers it
+            anew whenever the search changes its mind; the plant takes the newest offer
+            when the decision itself is not there at the deadline. False: only decisions.
     """
 
     channel: str
@@ -97,6 +102,7 @@ class WorkerConfig:
     adapt_noise: float = 0.0
     cpus: tuple[int, ...] | None = None  # the worker's CPUs (None: inherited)
     nice: int = 0  # the caller's niceness, which the worker keeps
+    offers: bool = True  # publish the best decision so far before each deadline
 
     @property
     def estimate_len(self) -> int:
@@ -199,8 +205,7 @@ class Worker:
             else None
         )
         self.adopted_step = -1  # the observed step after which the newest fit was adopted
-        self._fitter: concurrent.futures.ThreadPoolExecutor | None = None  # real clock
-        self._fitting: concurrent.futures.Future[Fit] | None = None
+        self.fit_time = 0.0  # the newest fit's wall time (real clock; 0 before the first)
         self.clock = RealClock(cfg.scale, cfg.origin)
         self.control_seq = 0
         self.decision_id = cfg.worker_id << 32  # ids never repeat across workers
@@ -297,25 +302,29 @@ class Worker:
     def _planner(self, ctl: Control, model: Model | None = None) -> AnytimePlanner:
         return self.cfg.planner.build(self.model if model is None else model, ctl.seed)
 
-    def _learn(self, step: int) -> bool:
-        """Real clock, between two search slices: adopt a fit that ended, and start the
-        next in the estimator's thread if one is due. True when a fit was adopted (the
-        worker's model is then the refit one)."""
+    def _learn(self, step: int, until: float) -> bool:
+        """Real clock, right after a publication: fit now if a fit is due and the last one
+        took less than the time left before plant time ``until`` (the next deadline). True
+        when the fit was adopted (the worker's model is then the refit one).
+
+        The fit runs in the search's own thread, after a publication, where a pause costs
+        the next decision some simulations and never a deadline. Measured on Pendulum's
+        200 transitions (3-19 ms a fit): in a second thread, its GIL cut the search's
+        simulations by 27% while it fitted, with gaps of up to 10-17 ms between two budget
+        checks; in a process of its own at niceness 19, by 20% with gaps of up to 9-15 ms
+        (this machine's two CPUs are not independent); here, by the fit's own time."""
         est = self.estimator
-        if est is None:
+        if est is None or not est.due:
             return False
-        adopted = False
-        if self._fitting is not None and self._fitting.done():
-            refit = est.adopt(self._fitting.result())  # a failed fit raises here
-            self._fitting = None
-            if refit is not None:
-                self.model, self.adopted_step, adopted = refit, step, True
-        if self._fitting is None and est.due:
-            if self._fitter is None:
-                self._fitter = concurrent.futures.ThreadPoolExecutor(1, "estimator")
-                sys.setswitchinterval(0.0002)  # the search waits at most this for the GIL
-            self._fitting = self._fitter.submit(est.fit, est.snapshot())
-        return adopted
+        if self.clock.now() + self.fit_time * self.cfg.scale >= until:
+            return False  # the next deadline is too near: fit after the next publication
+        t0 = self.clock.now()
+        refit = est.step()
+        self.fit_time = (self.clock.now() - t0) / self.cfg.scale
+        if refit is None:
+            return False
+        self.model, self.adopted_step = refit, step
+        return True
 
     # -- simulated clock: lockstep ---------------------------------------------------------
 
@@ -361,6 +370,12 @@ class Worker:
         cap, edge_start, cut = HoldCap(planner), last.step, False
         exec_action, exec_end = last.applied_action, last.edge_end
         pending: tuple[int, Any, int] | None = None  # (decision id, action, tau) not started
+        # Anytime publication: the ids of the offers made for a target whose edge the plant
+        # has not been seen to start, the last offer's (action, tau), and whether to make
+        # them (not for the first decision of an episode, which the plant waits for).
+        offered: set[int] = set()
+        offer: tuple[Any, int] | None = None
+        offering = cfg.offers and ctl.command != CMD_RESET
         sims = 0
         if ctl.command == CMD_RESET:
             target = ctl.step  # the plant waits for the first decision
@@ -370,6 +385,7 @@ class Worker:
             planner.reset(predict(model, last.state, exec_action, target - last.step))
         budget = self.budget
         budget.restart()  # the waits before the first search are not stalls
+        published = False  # a decision was published in the last turn: a fit may run
 
         while True:
             if not self.alive():
@@ -404,6 +420,11 @@ class Worker:
                     if obs.edge_end != target:  # the plant started it late
                         reroot = True
                     pending = None
+                    offered.clear()
+                elif obs.edge_id in offered:  # the plant took an offer: the decision was late
+                    reroot = True
+                    pending, offer = None, None
+                    offered.clear()
                 exec_action, exec_end = obs.applied_action, obs.edge_end
                 last = obs
                 if obs.done:
@@ -412,7 +433,7 @@ class Worker:
                 self.preemptions += 1
                 cap.cut(last.step - edge_start)
                 cut = True
-                pending, target = None, last.step
+                pending, target, offer = None, last.step, None
                 planner.correct(last.state)
                 sims = 0
             elif reroot:
@@ -422,8 +443,11 @@ class Worker:
                     root = predict(model, root, pending[1], pending[2])
                     target = exec_end + pending[2]
                 planner.correct(root)
-                sims = 0
-            if self._learn(last.step):  # the next decision on the refit model: a new tree
+                sims, offer = 0, None
+            # Observation times are tick times, so ticks ahead are counted from the newest.
+            deadline = last.time + (target - last.step) * cfg.period - self.margin
+            if published and self._learn(last.step, deadline):
+                # The next decision on the refit model: a new tree.
                 model = watch.model = self.model
                 planner = self._planner(ctl)
                 cap.rebind(planner)
@@ -434,9 +458,8 @@ class Worker:
                     if pending is not None:
                         root = predict(model, root, pending[1], pending[2])
                 planner.reset(root)
-                sims = 0
-            # Observation times are tick times, so ticks ahead are counted from the newest.
-            deadline = last.time + (target - last.step) * cfg.period - self.margin
+                sims, offer = 0, None
+            published = False
             if clock.expired(deadline) and planner.can_decide:
                 d = planner.decide()
                 self._reply(ctl, target, REPLY_DECISION, d, start=target, sims=sims)
@@ -445,7 +468,8 @@ class Worker:
                 pending = (self.decision_id, d.action, int(d.tau))
                 planner.advance(d)
                 target += int(d.tau)
-                sims = 0
+                sims, offer, offering = 0, None, cfg.offers
+                published = True
                 continue
             # Search in slices so that observations are read while the edge executes.
             # No simulation starts that would end after the deadline (an emulator's can take
@@ -461,6 +485,13 @@ class Worker:
                 self.rate = rate if self.rate == 0.0 else 0.9 * self.rate + 0.1 * rate
             if not planner.can_decide:
                 sims += planner.improve(1)
+            elif offering and pending is None and sims >= OFFER_AFTER:
+                d = planner.decide()
+                key = (_key(d.action), int(d.tau))
+                if key != offer:  # the best so far changed: offer it in place of the last
+                    self._reply(ctl, target, REPLY_OFFER, d, start=target, sims=sims)
+                    offered.add(self.decision_id)
+                    offer = key
 
 
 def _die_with_parent() -> None:
@@ -525,6 +556,11 @@ def worker_main(
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)
+
+
+def _key(action: Any) -> Any:
+    """An action as a comparable value: a float, or a tuple of a vector's components."""
+    return float(action) if np.ndim(action) == 0 else tuple(np.ravel(action).tolist())
 
 
 def _action(action: Any) -> Any:
