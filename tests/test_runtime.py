@@ -183,6 +183,35 @@ def test_an_offer_stands_in_for_a_decision_that_comes_late(tmp_path):
     assert all(e["meant_for"] == e["step"] and e["late_ms"] < 0 for e in taken), taken
 
 
+def test_the_learned_margin_grows_with_the_stalls_and_shrinks_back_when_they_stop():
+    from anytime_mcts.runtime._worker import _Deadline, learned_margin
+
+    class Clock:
+        t = 0.0
+
+        def now(self):
+            return self.t
+
+    clock = Clock()
+    budget = _Deadline(clock)
+
+    def checks(n, gap, stall_every=0, stall=0.0):
+        for i in range(n):
+            clock.t += stall if stall_every and i % stall_every == 0 else gap
+            budget.exhausted(0)
+
+    least, most = 0.005, 0.025
+    checks(_Deadline.GAPS, 0.0005)  # a quiet machine: chunks of half a millisecond
+    assert learned_margin(budget.gaps, least, most) == least
+    checks(_Deadline.GAPS, 0.0005, stall_every=50, stall=0.012)  # 12 ms stalls, 1 in 50
+    grown = learned_margin(budget.gaps, least, most)
+    assert 0.012 < grown <= most
+    checks(_Deadline.GAPS // 2, 0.0005)  # half the kept gaps quiet again: still stalls
+    assert least < learned_margin(budget.gaps, least, most) <= grown
+    checks(_Deadline.GAPS // 2, 0.0005)  # all of them: back to the least
+    assert learned_margin(budget.gaps, least, most) == least
+
+
 def test_the_learned_margin_makes_at_most_the_share_of_decisions_late_that_it_is_given():
     from anytime_mcts.runtime._worker import learned_margin
 
