@@ -243,6 +243,8 @@ def test_bench_runtime_smoke(capsys):
     assert out["sim_steps"] >= 250 and out["handoffs"] >= 250  # two episodes of 200 steps
     assert out["ticks"] >= 20 and out["deadline_misses"] >= 0
     assert sum(out["miss_causes"].values()) == out["deadline_misses"]
+    assert 0 <= out["offers_taken"] <= out["ticks"]
+    assert out["cpu_steal_ms"] >= 0  # what the host took from this machine meanwhile
     assert out["published_before_deadline_p50_ms"] > 0  # decisions come before their ticks
     assert out["read_after_publish_p99_ms"] >= 0
     for key in ("handoff_p50_us", "handoff_p99_us", "handoff_p999_us", "handoff_max_us"):
@@ -259,7 +261,7 @@ def test_bench_runtime_smoke(capsys):
 def test_bench_soak_smoke(capsys):
     out = _run_json(
         capsys, "bench", "soak", "--plant", "Pendulum-v1", "--depth", "10", "--minutes", "0.05",
-        "--json", "--plant-opt", 'params={"m": 1.3}', "--adapt", "m",  # fits in a thread
+        "--json", "--plant-opt", 'params={"m": 1.3}', "--adapt", "m",  # fits after publications
     )  # fmt: skip
     assert out["episodes"] >= 1 and out["steps"] >= 200
     assert out["restarts"] == 0 and out["shm_left"] == [] and out["fds_left"] <= 0
