@@ -80,6 +80,8 @@ class Decision:
         tau: Hold (base steps).
         value: Mean discounted return of the edge (reward units).
         visits: Simulations through the chosen edge.
+        best: The edge's backed-up value (reward units): its best return with ``backup``
+            "max", what the decision rule ranks edges by; its mean return otherwise.
         root_visits: Simulations through the root, reused ones included.
         simulations: Simulations run since the last reset or advance.
         children: Live edges at the root.
@@ -103,6 +105,7 @@ class Decision:
     node: int = -1
     tree_bytes: int = 0
     tree_full: bool = False
+    best: float = float("nan")
 
 
 class SSPPlanner:
@@ -276,6 +279,7 @@ class SSPPlanner:
             node=child,
             tree_bytes=T.tree_bytes(tree),
             tree_full=int(tree.meta_i[T.M_NO_ROOM]) > self._no_room_at_root,
+            best=float(nf[child, T.N_VALUE]),
         )
 
     def advance(self, decision: Decision, observed_state: Any = None) -> bool:

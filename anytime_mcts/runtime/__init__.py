@@ -5,6 +5,7 @@ from .._plant import ModelSpec, Plant, StepResult
 from ._async import Interrupted, Runtime, RuntimeConfig, stop_on_signals
 from ._estimate import Estimator, Fit, adapted_names, estimator_for
 from ._inline import EpisodeResult, PlannerFactory, ci95, run_episode_inline
+from ._parallel import RootParallel, merge, planner_seed
 from ._progress import show_compiles
 from ._protocol import (
     AnytimePlanner,
@@ -32,6 +33,7 @@ __all__ = [
     "PlannerSession",
     "PlannerSpec",
     "Plant",
+    "RootParallel",
     "Runtime",
     "RuntimeConfig",
     "StepResult",
@@ -40,6 +42,8 @@ __all__ = [
     "ci95",
     "drift_of",
     "estimator_for",
+    "merge",
+    "planner_seed",
     "planner_spec",
     "run_episode_inline",
     "show_compiles",

@@ -15,6 +15,7 @@ from .._errors import ConfigError
 from .._model import Model
 from .._plant import Plant
 from ._estimate import Estimator
+from ._parallel import grouped
 from ._protocol import AnytimePlanner
 from ._session import Drift, Missed, PlannerSession
 
@@ -79,15 +80,21 @@ def run_episode_inline(
     tolerance: float = 0.0,
     drift: Drift | None = None,
     estimator: Estimator | None = None,
+    planners: int = 1,
 ) -> EpisodeResult:
     """Run one episode with the simulated clock, planner and plant in lockstep in this
     process (the budget, correction and pre-emption rules are :class:`PlannerSession`'s).
+
+    With ``planners`` > 1, that many planners from ``make_planner`` search from the same
+    root, each with ``sims_per_step`` simulations a step and its own random stream, and
+    each decision is merged from theirs (:class:`~._parallel.RootParallel`).
 
     With an ``estimator`` the model's parameters are fit to the plant as it runs, from the
     estimator's model on (pass the same estimator to every episode of a run: what it
     learned carries over, the plant being the same)."""
     if sims_per_step < 1:
         raise ConfigError(f"sims_per_step is {sims_per_step}; allowed: an integer >= 1")
+    make_planner = grouped(make_planner, planners)
     state = plant.reset(seed)
     rebuild = None
     if estimator is not None:
