@@ -210,12 +210,20 @@ def bench_runtime(
     real = RuntimeConfig(
         clock="real", loop=loop_name, period=1.0 / hz, standby=False, adapt=adapt, **placement
     )
+    import psutil
+
+    steal = psutil.cpu_times()
     with Runtime(plant, spec, real, stream) as rt:
         done, misses, seed, stall = 0, 0, 0, 0.0
         while done < steps:
             (ep,) = rt.run(1, seed)
             done, misses, seed = done + ep.steps, misses + ep.misses, seed + 1
             stall = max(stall, ep.worst_stall_ms or 0.0)
+    # CPU time the host took from this machine (a VM's steal) during the real-clock run:
+    # a vCPU taken for 100 ms is a stall that no margin covers.
+    steal_ms = 1e3 * max(
+        getattr(psutil.cpu_times(), "steal", 0.0) - getattr(steal, "steal", 0.0), 0
+    )
     rows = [json.loads(line) for line in stream.getvalue().splitlines()]
     lateness = sorted(r["lateness_ms"] for r in rows if "lateness_ms" in r)
     timing = decision_timing(rows)
@@ -276,6 +284,7 @@ def bench_runtime(
         **timing,
         "worker_stall_max_ms": stall,
         "worker_stall_period_fraction": stall / (1e3 / hz),
+        "cpu_steal_ms": steal_ms,
         "handoff_p50_us": 1e6 * q(handoffs, 0.50),
         "handoff_p99_us": 1e6 * q(handoffs, 0.99),
         "handoff_p999_us": 1e6 * q(handoffs, 0.999),
