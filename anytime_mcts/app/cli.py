@@ -56,18 +56,21 @@ def cmd_run(args: argparse.Namespace) -> int:
                 flush=True,
             )
 
+    from .bench import load
+
     episodes: list[EpisodeResult] = []
     if args.mode == "inline":
         model = plant.model_spec.build()
         estimator = estimator_for(plant, model, args.adapt)  # one for the run: it learns
-        for k in range(args.episodes):
-            ep = run_episode_inline(
-                plant, model, planner_spec(cfg).build, sims_per_step=args.sims_per_step,
-                seed=args.seed + k, max_steps=args.max_steps, tolerance=args.tolerance,
-                drift=drift_of(plant, preempt), estimator=estimator,
-            )  # fmt: skip
-            episodes.append(ep)
-            report(k, ep)
+        with load(args.load):
+            for k in range(args.episodes):
+                ep = run_episode_inline(
+                    plant, model, planner_spec(cfg).build, sims_per_step=args.sims_per_step,
+                    seed=args.seed + k, max_steps=args.max_steps, tolerance=args.tolerance,
+                    drift=drift_of(plant, preempt), estimator=estimator,
+                )  # fmt: skip
+                episodes.append(ep)
+                report(k, ep)
     else:
         rcfg = RuntimeConfig(
             clock=args.clock,
@@ -82,8 +85,6 @@ def cmd_run(args: argparse.Namespace) -> int:
             adapt=args.adapt,
             **placement(args),
         )
-        from .bench import load
-
         with contextlib.ExitStack() as stack:
             stack.enter_context(load(args.load))
             stream = None
