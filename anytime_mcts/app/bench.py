@@ -271,23 +271,20 @@ def bench_runtime(
     assert same, "the lockstep runs differ from the inline ones"
     sims = sum(e.steps + 1 for e in episodes) * sims_per_step
 
-    def q(xs: list[float], p: float) -> float:
-        return xs[min(int(p * len(xs)), len(xs) - 1)] if xs else float("nan")
-
     return {
         "hz": hz,
         "ticks": len(lateness),
-        "tick_lateness_p50_ms": q(lateness, 0.50),
-        "tick_lateness_p99_ms": q(lateness, 0.99),
+        "tick_lateness_p50_ms": _q(lateness, 0.50),
+        "tick_lateness_p99_ms": _q(lateness, 0.99),
         "tick_lateness_max_ms": lateness[-1] if lateness else float("nan"),
         "deadline_misses": misses,
         **timing,
         "worker_stall_max_ms": stall,
         "worker_stall_period_fraction": stall / (1e3 / hz),
         "cpu_steal_ms": steal_ms,
-        "handoff_p50_us": 1e6 * q(handoffs, 0.50),
-        "handoff_p99_us": 1e6 * q(handoffs, 0.99),
-        "handoff_p999_us": 1e6 * q(handoffs, 0.999),
+        "handoff_p50_us": 1e6 * _q(handoffs, 0.50),
+        "handoff_p99_us": 1e6 * _q(handoffs, 0.99),
+        "handoff_p999_us": 1e6 * _q(handoffs, 0.999),
         "handoff_max_us": 1e6 * handoffs[-1] if handoffs else float("nan"),
         "handoffs": len(handoffs),
         "runtime_sims_per_s": sims / runtime_s,
@@ -324,16 +321,18 @@ def decision_timing(lines: list[dict[str, Any]]) -> dict[str, Any]:
     early = sorted(-d["late_ms"] for d in decisions)
     read = sorted(d["read_ms"] for d in decisions)
 
-    def q(xs: list[float], p: float) -> float:
-        return xs[min(int(p * len(xs)), len(xs) - 1)] if xs else float("nan")
-
     return {
-        "published_before_deadline_p50_ms": q(early, 0.5),
+        "published_before_deadline_p50_ms": _q(early, 0.5),
         "published_before_deadline_min_ms": early[0] if early else float("nan"),
-        "read_after_publish_p99_ms": q(read, 0.99),
+        "read_after_publish_p99_ms": _q(read, 0.99),
         "miss_causes": causes,
         "offers_taken": offers,
     }
+
+
+def _q(xs: list[float], p: float) -> float:
+    """The ``p`` quantile of the sorted ``xs`` (nan for none)."""
+    return xs[min(int(p * len(xs)), len(xs) - 1)] if xs else float("nan")
 
 
 class _TimedPlant:
@@ -424,7 +423,7 @@ def bench_soak(
         "minutes": minutes,
         "episodes": len(episodes),
         "steps": len(late),
-        "tick_lateness_p99_ms": late[min(int(0.99 * len(late)), len(late) - 1)],
+        "tick_lateness_p99_ms": _q(late, 0.99),
         "tick_lateness_max_ms": late[-1],
         "misses": sum(e.misses for e in episodes),
         "worker_stall_max_ms": max(e.worst_stall_ms or 0.0 for e in episodes),

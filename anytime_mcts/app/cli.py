@@ -59,10 +59,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .bench import load
 
     episodes: list[EpisodeResult] = []
-    if args.mode == "inline":
-        model = plant.model_spec.build()
-        estimator = estimator_for(plant, model, args.adapt)  # one for the run: it learns
-        with load(args.load):
+    with load(args.load):  # a busy machine, if asked for, in either mode
+        if args.mode == "inline":
+            model = plant.model_spec.build()
+            estimator = estimator_for(plant, model, args.adapt)  # one for the run: it learns
             for k in range(args.episodes):
                 ep = run_episode_inline(
                     plant, model, planner_spec(cfg).build, sims_per_step=args.sims_per_step,
@@ -71,40 +71,39 @@ def cmd_run(args: argparse.Namespace) -> int:
                 )  # fmt: skip
                 episodes.append(ep)
                 report(k, ep)
-    else:
-        rcfg = RuntimeConfig(
-            clock=args.clock,
-            sims_per_step=args.sims_per_step,
-            loop=args.loop,
-            scale=args.scale,
-            period=1.0 / args.hz if args.hz else None,
-            max_steps=args.max_steps,
-            tolerance=args.tolerance,
-            preempt=preempt,
-            margin=args.margin,
-            adapt=args.adapt,
-            **placement(args),
-        )
-        with contextlib.ExitStack() as stack:
-            stack.enter_context(load(args.load))
-            stream = None
-            if args.telemetry:
-                stream = stack.enter_context(_open_telemetry(args.telemetry))
-            runtime: Runtime | None = None
-            stopped: dict[str, Any] = {}
-            try:
-                runtime = stack.enter_context(Runtime(plant, planner_spec(cfg), rcfg, stream))
-                for k in range(args.episodes):
-                    (ep,) = runtime.run(1, args.seed + k)
-                    episodes.append(ep)
-                    report(k, ep)
-            except Interrupted as err:
-                during = "start-up" if runtime is None else f"episode {len(episodes) + 1}"
-                stopped = {"stopped_by": signal.Signals(err.signum).name, "stopped_in": during}
-                raise
-            finally:  # a stopped run too: what it finished, and where it stopped
-                telemetry = runtime.telemetry if runtime is not None else Telemetry(stream)
-                telemetry.summary(episodes=len(episodes), **_summary(episodes), **stopped)
+        else:
+            rcfg = RuntimeConfig(
+                clock=args.clock,
+                sims_per_step=args.sims_per_step,
+                loop=args.loop,
+                scale=args.scale,
+                period=1.0 / args.hz if args.hz else None,
+                max_steps=args.max_steps,
+                tolerance=args.tolerance,
+                preempt=preempt,
+                margin=args.margin,
+                adapt=args.adapt,
+                **placement(args),
+            )
+            with contextlib.ExitStack() as stack:
+                stream = None
+                if args.telemetry:
+                    stream = stack.enter_context(_open_telemetry(args.telemetry))
+                runtime: Runtime | None = None
+                stopped: dict[str, Any] = {}
+                try:
+                    runtime = stack.enter_context(Runtime(plant, planner_spec(cfg), rcfg, stream))
+                    for k in range(args.episodes):
+                        (ep,) = runtime.run(1, args.seed + k)
+                        episodes.append(ep)
+                        report(k, ep)
+                except Interrupted as err:
+                    during = "start-up" if runtime is None else f"episode {len(episodes) + 1}"
+                    stopped = {"stopped_by": signal.Signals(err.signum).name, "stopped_in": during}
+                    raise
+                finally:  # a stopped run too: what it finished, and where it stopped
+                    telemetry = runtime.telemetry if runtime is not None else Telemetry(stream)
+                    telemetry.summary(episodes=len(episodes), **_summary(episodes), **stopped)
     plant.close()
     out = {
         "plant": args.plant,

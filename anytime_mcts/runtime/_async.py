@@ -280,9 +280,9 @@ class Runtime:
             and config.adapt == "auto"
             and not isinstance(model, CompiledModel)
         ):
-            # A Python model's fit (a MuJoCo one: 0.3-0.8 s of Python) holds the worker's
-            # GIL against the search for tens of periods: Reacher-v5 missed decisions.
-            # Named parameters are fit all the same.
+            # A Python model's fit (a MuJoCo one: 0.3-0.8 s of Python) is longer than the
+            # time between two deadlines, where the worker fits: Reacher-v5 missed
+            # decisions. Named parameters are fit all the same.
             self.adapt = ()
         # What the replies said was learned: per worker, the fits adopted; the newest
         # values in use and deviations, by name.

@@ -28,11 +28,9 @@ import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
-import numpy as np
-
 from .._errors import ConfigError
 from .._model import Model, action_noise, draws_noise
-from ._protocol import AnytimePlanner, DecisionLike, HoldLimited
+from ._protocol import AnytimePlanner, DecisionLike, HoldLimited, edge_key
 from ._session import predict
 
 SEED_STRIDE = 1_000_003  # planner i of an episode seeded s searches with s + i * stride
@@ -42,12 +40,6 @@ def planner_seed(seed: int, index: int) -> int:
     """The random stream of planner ``index`` of a group seeded ``seed`` (planner 0 has the
     group's own seed, so one planner is the planner of today)."""
     return seed + index * SEED_STRIDE
-
-
-def _key(d: DecisionLike) -> tuple[Any, int]:
-    a = d.action
-    action = float(a) if np.ndim(a) == 0 else tuple(np.ravel(a).tolist())
-    return action, int(d.tau)
 
 
 def merge(candidates: Sequence[DecisionLike], deterministic: bool) -> int:
@@ -66,7 +58,7 @@ def merge(candidates: Sequence[DecisionLike], deterministic: bool) -> int:
     pooled: dict[tuple[Any, int], list[float]] = {}  # key -> [visits-weighted sum, visits]
     first: dict[tuple[Any, int], int] = {}
     for i, d in enumerate(candidates):
-        k = _key(d)
+        k = edge_key(d)
         visits = max(int(getattr(d, "visits", 1)), 1)
         entry = pooled.setdefault(k, [0.0, 0.0])
         entry[0] += visits * float(getattr(d, "value", 0.0))
@@ -131,11 +123,11 @@ class RootParallel:
         winner kept its subtree."""
         if not self._candidates:
             self._candidates = [p.decide() for p in self.planners]
-        chosen = _key(decision)
+        chosen = edge_key(decision)
         root = predict(self.model, self._root, decision.action, int(decision.tau))
         kept = False
         for i, (p, own) in enumerate(zip(self.planners, self._candidates, strict=True)):
-            if _key(own) == chosen:
+            if edge_key(own) == chosen:
                 k = bool(p.advance(own, observed_state))
                 kept = kept or (i == self.winner and k)
             else:

@@ -7,6 +7,8 @@ import importlib
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
+import numpy as np
+
 from .._errors import ConfigError
 from .._model import Model
 from .._planner import Budget
@@ -21,6 +23,14 @@ class DecisionLike(Protocol):
 
     @property
     def tau(self) -> int: ...
+
+
+def edge_key(decision: DecisionLike) -> tuple[Any, int]:
+    """The edge a decision takes, as a comparable value: its action (a float, or a tuple of
+    a vector's components) and its hold."""
+    a = decision.action
+    action = float(a) if np.ndim(a) == 0 else tuple(np.ravel(a).tolist())
+    return action, int(decision.tau)
 
 
 @runtime_checkable

@@ -45,7 +45,7 @@ from ._channel import (
 )
 from ._estimate import Estimator
 from ._progress import show_compiles
-from ._protocol import AnytimePlanner, PlannerSpec
+from ._protocol import AnytimePlanner, PlannerSpec, edge_key
 from ._sched import place_worker
 from ._session import Drift, EdgeWatch, HoldCap, Missed, PlannerSession, predict
 
@@ -312,7 +312,8 @@ class Worker:
         200 transitions (3-19 ms a fit): in a second thread, its GIL cut the search's
         simulations by 27% while it fitted, with gaps of up to 10-17 ms between two budget
         checks; in a process of its own at niceness 19, by 20% with gaps of up to 9-15 ms
-        (this machine's two CPUs are not independent); here, by the fit's own time."""
+        (the machine's two vCPUs share a host that takes them away at times); here, by
+        the fit's own time."""
         est = self.estimator
         if est is None or not est.due:
             return False
@@ -487,7 +488,7 @@ class Worker:
                 sims += planner.improve(1)
             elif offering and pending is None and sims >= OFFER_AFTER:
                 d = planner.decide()
-                key = (_key(d.action), int(d.tau))
+                key = edge_key(d)
                 if key != offer:  # the best so far changed: offer it in place of the last
                     self._reply(ctl, target, REPLY_OFFER, d, start=target, sims=sims)
                     offered.add(self.decision_id)
@@ -556,11 +557,6 @@ def worker_main(
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)
-
-
-def _key(action: Any) -> Any:
-    """An action as a comparable value: a float, or a tuple of a vector's components."""
-    return float(action) if np.ndim(action) == 0 else tuple(np.ravel(action).tolist())
 
 
 def _action(action: Any) -> Any:
