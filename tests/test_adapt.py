@@ -76,6 +76,28 @@ def test_the_fit_recovers_two_pendulum_parameters_from_40_transitions(names, kno
         assert fit.std[name] < 1e-6 * truth[name]
 
 
+def test_a_fit_in_slices_goes_on_where_it_stopped_and_ends_where_a_whole_one_does():
+    # The real clock's worker fits in slices between its searches: here, one iteration a
+    # slice. Fits on other transitions coming in between do not disturb the one under way.
+    plant = plants.make("Pendulum-v1", params={"m": 1.3})
+    _, fit = _fit(plant, ("m", "g"), 40)
+    assert fit is not None
+    sliced = Estimator(plant.model_spec.build(), ("m", "g"), plant.drift_scale)
+    rows = _transitions(plant, 40, 3)
+    for row in rows:
+        sliced.add(*row)
+    slices = 0
+    while sliced.step(stop=lambda: True) is None:
+        slices += 1
+        assert sliced.due and sliced.adoptions == 0 and slices < 40
+        sliced.add(*rows[slices % len(rows)])  # kept for the next fit, not this one
+    assert slices >= 2  # it was sliced
+    assert sliced.adoptions == 1 and sliced.last is not None
+    assert sliced.last.transitions == 40
+    for name in ("m", "g"):
+        assert sliced.values[name] == pytest.approx(fit.values[name], rel=1e-7)
+
+
 def test_all_three_pendulum_parameters_are_not_determined_and_never_adopted():
     plant = plants.make("Pendulum-v1", params={"m": 1.3})
     est, fit = _fit(plant, ("m", "l", "g"), 40)
@@ -120,10 +142,8 @@ def test_no_fit_is_adopted_on_the_exact_plant_over_five_episodes(noise):
     plant = plants.make("Pendulum-v1", actuator_noise=noise)
     est = estimator_for(plant, plant.model_spec.build(), "auto")
     assert est is not None
-    fits: list[Any] = []
-    est.fit = lambda rows, fit=est.fit: fits.append(fit(rows)) or fits[-1]  # type: ignore[method-assign]
     episodes = _episodes(plant, 5, est)
-    assert len(fits) >= 5  # it did fit, all along (less often as fits change nothing)
+    assert est.fits >= 5  # it did fit, all along (less often as fits change nothing)
     assert est.adoptions == 0 and all(ep.adoptions == 0 for ep in episodes)
     assert episodes[-1].parameters == {"m": 1.0, "g": 10.0}
 

@@ -207,6 +207,9 @@ def test_bench_quality_smoke(capsys):
         (["--depth", "0"], "argument --depth: '0'; allowed: an integer >= 1"),
         (["--sims-per-step", "nan"], "argument --sims-per-step: 'nan'; allowed: an integer >= 1"),
         (["--scale", "inf"], "argument --scale: 'inf'; allowed: a number > 0"),
+        (["--planners", "0"], "argument --planners: '0'; allowed: auto, or an integer from 1"),
+        (["--planners", "two"], "argument --planners: 'two'; allowed: auto, or an integer"),
+        (["--planners", "65"], "argument --planners: '65'; allowed: auto, or an integer from"),
     ],
 )
 def test_bad_arguments_are_one_line_and_exit_2(capsys, argv, message):
@@ -214,7 +217,8 @@ def test_bad_arguments_are_one_line_and_exit_2(capsys, argv, message):
         main(["run", *argv])
     assert exit_info.value.code == 2
     err = capsys.readouterr().err
-    assert err.strip().splitlines() == [f"anytime-mcts run: error: {message}"]
+    (line,) = err.strip().splitlines()
+    assert line.startswith(f"anytime-mcts run: error: {message}")
 
 
 @pytest.mark.parametrize(

@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 import dataclasses
+import io
+import json
+import os
+import signal
+import threading
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -14,6 +19,9 @@ from anytime_mcts import Box, ConfigError
 from anytime_mcts.app.compose import planner_config
 from anytime_mcts.runtime import (
     RootParallel,
+    Runtime,
+    RuntimeConfig,
+    estimator_for,
     merge,
     planner_seed,
     planner_spec,
@@ -133,3 +141,96 @@ def test_one_planner_is_todays_planner_and_two_search_apart_and_repeat():
     for bad in (0, -1, 1.5, True, "2"):
         with pytest.raises(ConfigError, match=r"planners is .*; allowed: an integer >= 1"):
             episode(bad)
+
+
+# -- several planning workers in the runtime --------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "options",
+    [{}, {"actuator_noise": 0.2}, {"params": {"m": 1.3}}],
+    ids=["exact", "noisy", "heavier"],
+)
+def test_two_planning_workers_in_the_simulated_clock_are_the_inline_run_with_two_planners(
+    options,
+):
+    # The plant merges the workers' candidates and each worker follows the decision, as
+    # RootParallel does in one process: bit for bit, corrections, a refit model and all.
+    plant = plants.make("Pendulum-v1", **options)
+    cfg = dataclasses.replace(planner_config(plant, "ssp"), depth=30)
+    model = plant.model_spec.build()
+    adapt = "auto" if "params" in options else "off"
+    est = estimator_for(plant, model, adapt)  # one for the run: what it learns carries on
+
+    def inline(seed: int) -> Any:
+        return run_episode_inline(
+            plant, model, planner_spec(cfg).build, sims_per_step=30, seed=seed, max_steps=80,
+            planners=2, estimator=est,
+        )  # fmt: skip
+
+    expected = [inline(4), inline(5)]
+    rcfg = RuntimeConfig(clock="sim", sims_per_step=30, max_steps=80, planners=2, adapt=adapt)
+    with Runtime(plant, planner_spec(cfg), rcfg) as rt:
+        assert rt.planners == 2 and rt.spare is None  # the other worker stands in
+        got = rt.run(2, seed=4)
+    one = run_episode_inline(
+        plant, model, planner_spec(cfg).build, sims_per_step=30, seed=4, max_steps=80
+    )
+    for a, b in zip(got, expected, strict=True):
+        assert (a.total_return, a.steps, a.decisions, a.tau_hist) == (
+            b.total_return, b.steps, b.decisions, b.tau_hist,
+        )  # fmt: skip
+        assert (a.corrections, a.misses) == (b.corrections, b.misses)
+    assert got[0].total_return != one.total_return  # the second worker changed decisions
+    if adapt == "auto":
+        assert got[0].adoptions == 1 and got[0].parameters["m"] == pytest.approx(1.3, rel=0.03)
+
+
+def test_a_planning_worker_that_dies_costs_no_decision_and_is_replaced_in_the_background():
+    plant = plants.make("Pendulum-v1")
+    tel = io.StringIO()
+    rcfg = RuntimeConfig(clock="real", planners=2, max_steps=200, scale=0.5)
+    with Runtime(plant, planner_spec(planner_config(plant, "ssp")), rcfg, telemetry=tel) as rt:
+        victim = rt.links[1].workers.active
+        assert victim is not None and rt.spare is None
+        timer = threading.Timer(2.0, os.kill, (victim.process.pid, signal.SIGKILL))
+        timer.start()
+        try:
+            with pytest.warns(RuntimeWarning, match=r"worker \d+ failed .*; replaced"):
+                (ep,) = rt.run(1, seed=0)
+        finally:
+            timer.cancel()
+        replacement = rt.links[1].workers.active
+    events = [json.loads(line) for line in tel.getvalue().splitlines()]
+    events = [e for e in events if "event" in e]
+    decisions = [e for e in events if e["event"] == "decision"]
+    lost = next(e for e in events if e["event"] == "worker_lost")
+    assert lost["worker"] == victim.id and ep.restarts == 1
+    assert ep.steps == 200 and ep.misses == 0
+    # Both workers' candidates won merges before the death; the other went on alone, and
+    # the replacement took over in the background and won again.
+    before = {d["worker"] for d in decisions if d["step"] < 30}
+    assert before == {rt.links[0].workers.active.id, victim.id}
+    assert any(e["event"] == "takeover" and e["worker"] == replacement.id for e in events)
+    assert any(d["worker"] == replacement.id for d in decisions)
+
+
+@pytest.mark.parametrize("bad", [0, -1, 1.5, True, "2", 65])
+def test_a_bad_number_of_planners_is_one_line(bad):
+    with pytest.raises(ConfigError, match=r"planners is .*; allowed: an integer from 1 to 64"):
+        RuntimeConfig(planners=bad)
+
+
+def test_run_with_two_planners_is_the_same_inline_and_async(capsys):
+    from anytime_mcts.app.cli import main
+
+    def run(*mode: str) -> list[float]:
+        argv = ["run", "--plant", "Pendulum-v1", "--clock", "sim", "--planners", "2",
+                "--sims-per-step", "20", "--max-steps", "40", "--episodes", "2",
+                "--json"]  # fmt: skip
+        assert main([*argv, *mode]) == 0
+        return [e["return"] for e in json.loads(capsys.readouterr().out)["episodes"]]
+
+    inline = run("--mode", "inline")
+    assert run("--mode", "async") == inline
+    assert run("--mode", "inline", "--planners", "1") != inline

@@ -22,6 +22,7 @@ from ..runtime import (
     Runtime,
     RuntimeConfig,
     WorkerLost,
+    auto_planners,
     ci95,
     drift_of,
     estimator_for,
@@ -68,6 +69,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                     plant, model, planner_spec(cfg).build, sims_per_step=args.sims_per_step,
                     seed=args.seed + k, max_steps=args.max_steps, tolerance=args.tolerance,
                     drift=drift_of(plant, preempt), estimator=estimator,
+                    planners=auto_planners() if args.planners == "auto" else args.planners,
                 )  # fmt: skip
                 episodes.append(ep)
                 report(k, ep)
@@ -357,6 +359,26 @@ def _adapt(text: str) -> Any:
 _adapt.__name__ = "value"
 
 
+def _planners(text: str) -> Any:
+    """--planners: auto, or an integer from 1 to MAX_PLANNERS."""
+    from ..runtime._async import MAX_PLANNERS
+
+    if text == "auto":
+        return text
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if not 1 <= value <= MAX_PLANNERS:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}; allowed: auto, or an integer from 1 to {MAX_PLANNERS}"
+        )
+    return value
+
+
+_planners.__name__ = "value"
+
+
 def _cpus(text: str) -> tuple[int, ...]:
     """--plant-cpus, --worker-cpus: CPU numbers and ranges, ``0`` or ``0,2-3``."""
     out: list[int] = []
@@ -401,6 +423,14 @@ def placement_options(p: argparse.ArgumentParser) -> None:
         help="the plant loop under SCHED_FIFO (needs the right; workers keep theirs)",
     )
     p.add_argument(
+        "--planners",
+        type=_planners,
+        default=1,
+        metavar="N|auto",
+        help="planning workers searching from the same root, their candidates merged at "
+        "each decision (auto: one per CPU less one; default 1)",
+    )
+    p.add_argument(
         "--publish",
         default="anytime",
         choices=["anytime", "final"],
@@ -416,6 +446,7 @@ def placement(args: argparse.Namespace) -> dict[str, Any]:
         "plant_nice": args.plant_nice,
         "realtime": args.realtime,
         "publish": args.publish,
+        "planners": args.planners,
     }
 
 
@@ -601,6 +632,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--plant-opt", action="append", metavar="KEY=VALUE",
         help="plant option as for run, e.g. params='{\"m\": 1.3}' (a heavier pendulum)",
     )  # fmt: skip
+    demo.add_argument(
+        "--planners",
+        type=_planners,
+        default=1,
+        metavar="N|auto",
+        help="planning workers, their candidates merged at each decision",
+    )
     demo.add_argument("--adapt", type=_adapt, default="auto", metavar="auto|off|NAMES",
                       help=ADAPT_HELP)  # fmt: skip
     demo.set_defaults(func=cmd_demo)

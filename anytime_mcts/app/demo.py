@@ -81,6 +81,7 @@ def _run_episode(
     live: Live | None,
     adapt: Any = "auto",
     started: list[Runtime] | None = None,
+    planners: Any = 1,
 ) -> EpisodeResult:
     """One real-time episode of ``plant`` with ``live`` shown while it runs (None: no
     terminal), its telemetry and summary written to ``telemetry``; the plant is closed.
@@ -88,7 +89,7 @@ def _run_episode(
     with open(telemetry, "w") as stream:
         rcfg = RuntimeConfig(
             clock="real", standby=False, preempt=plant.preempt, max_steps=max_steps,
-            adapt=adapt,
+            adapt=adapt, planners=planners,
         )  # fmt: skip
         with Runtime(plant, planner_spec(cfg), rcfg, stream, on_step=on_step) as runtime:
             if started is not None:
@@ -173,7 +174,10 @@ def run_mujoco_demo(args: argparse.Namespace) -> int:
         f"process, seed {args.seed}; starting the worker..."
     )
     telemetry = out / "telemetry.jsonl"
-    result = _run_episode(plant, cfg, telemetry, args.seed, args.max_steps, on_step, live)
+    result = _run_episode(
+        plant, cfg, telemetry, args.seed, args.max_steps, on_step, live,
+        planners=args.planners,
+    )  # fmt: skip
     console.print(
         f"decisions {result.decisions}, misses {result.misses}, corrections "
         f"{result.corrections}, pre-emptions {result.preemptions}"
@@ -264,7 +268,16 @@ def run_demo(args: argparse.Namespace) -> int:
     )
     telemetry = out / "telemetry.jsonl"
     result = _run_episode(
-        plant, cfg, telemetry, args.seed, None, on_step, live, args.adapt, started
+        plant,
+        cfg,
+        telemetry,
+        args.seed,
+        None,
+        on_step,
+        live,
+        args.adapt,
+        started,
+        args.planners,
     )
     gif = out / "pendulum.gif"
     images = [draw_pendulum(t, a, note=n) for t, a, n in frames]

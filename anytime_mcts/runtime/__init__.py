@@ -2,10 +2,10 @@
 with a planner worker process over shared memory."""
 
 from .._plant import ModelSpec, Plant, StepResult
-from ._async import Interrupted, Runtime, RuntimeConfig, stop_on_signals
+from ._async import Interrupted, Runtime, RuntimeConfig, auto_planners, stop_on_signals
 from ._estimate import Estimator, Fit, adapted_names, estimator_for
 from ._inline import EpisodeResult, PlannerFactory, ci95, run_episode_inline
-from ._parallel import RootParallel, merge, planner_seed
+from ._parallel import Member, RootParallel, merge, planner_seed
 from ._progress import show_compiles
 from ._protocol import (
     AnytimePlanner,
@@ -28,6 +28,7 @@ __all__ = [
     "HoldCap",
     "HoldLimited",
     "Interrupted",
+    "Member",
     "ModelSpec",
     "PlannerFactory",
     "PlannerSession",
@@ -39,6 +40,7 @@ __all__ = [
     "StepResult",
     "WorkerLost",
     "adapted_names",
+    "auto_planners",
     "ci95",
     "drift_of",
     "estimator_for",

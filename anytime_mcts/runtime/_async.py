@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import functools
+import itertools
 import math
 import multiprocessing
 import os
@@ -21,7 +22,7 @@ import signal
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import IO, Any, Literal
 
@@ -50,6 +51,7 @@ from ._channel import (
 )
 from ._estimate import Adapt, adapted_names
 from ._inline import EpisodeResult
+from ._parallel import is_deterministic, merge
 from ._protocol import PlannerSpec
 from ._sched import PlantPlacement, check_cpus
 from ._session import drift_of
@@ -58,6 +60,7 @@ from ._worker import ALL_WORKERS, WorkerConfig, estimate_len
 from ._workers import STOP_SIGNALS, WorkerProc, Workers, stop_signals_held
 
 MissPolicy = Literal["hold", "noop"] | Callable[[Any], Any]
+MAX_PLANNERS = 64
 
 
 @contextlib.contextmanager
@@ -134,6 +137,12 @@ class RuntimeConfig:
             the right to it); the workers keep the caller's.
         realtime: Run the plant process under ``SCHED_FIFO`` while the runtime is open (the
             workers do not inherit it).
+        planners: Planning workers, each searching its own tree from the same root with its
+            own random stream (root parallelisation, :mod:`~anytime_mcts.runtime._parallel`);
+            the plant merges their candidates at each decision point and every worker
+            follows the decision. ``"auto"``: :func:`auto_planners`. With more than one, a
+            lost worker is replaced in the background while the others decide (no spare is
+            kept), and a simulated-clock run is the inline run with as many planners.
     """
 
     clock: Literal["sim", "real"] = "real"
@@ -154,6 +163,7 @@ class RuntimeConfig:
     worker_cpus: tuple[int, ...] | None = None
     plant_nice: int | None = None
     realtime: bool = False
+    planners: int | Literal["auto"] = 1
 
     def __post_init__(self) -> None:
         need = functools.partial(require, self)
@@ -208,6 +218,12 @@ class RuntimeConfig:
         )
         check_cpus(self.plant_cpus, "plant_cpus")
         check_cpus(self.worker_cpus, "worker_cpus")
+        need(
+            self.planners == "auto"
+            or (integer(self.planners, 1) and self.planners <= MAX_PLANNERS),
+            "planners",
+            f"an integer from 1 to {MAX_PLANNERS}, or auto",
+        )
 
 
 @dataclass(slots=True)
@@ -230,7 +246,6 @@ class _Episode:
     stall: float = 0.0  # the worst stall a decision reported (ms)
     margin: float = 0.0  # the largest margin a decision was published with (ms)
     margin_now: float = 0.0  # the margin of the decision in force (ms)
-    takeover: bool = False  # a new worker is starting: it takes over once ready
     taus: Counter[int] = field(default_factory=Counter)
     adoptions: int = 0  # fits adopted in the episode, as the replies told
 
@@ -244,8 +259,24 @@ class _Episode:
         self.taus[r.tau] += 1
 
 
+@dataclass(slots=True)
+class _Link:
+    """One planning worker's channel and processes (the active worker, and its spare)."""
+
+    channel: Channel
+    workers: Workers
+    joining: bool = False  # real clock: a new worker is starting; it takes over once ready
+
+
+def auto_planners() -> int:
+    """Planning workers for ``planners="auto"``: one per CPU this process may run on,
+    less one for the plant loop and the rest of the machine, and at least one."""
+    return max(1, len(os.sched_getaffinity(0)) - 1)
+
+
 class Runtime:
-    """Runs episodes of ``plant`` planned by ``planner`` in a worker process.
+    """Runs episodes of ``plant`` planned by ``planner`` in worker processes (one, or
+    ``config.planners``).
 
     Use as a context manager: leaving it stops the workers and releases the shared memory,
     whatever happened.
@@ -296,21 +327,37 @@ class Runtime:
         self._action_dim = space.dim
         _kind, blob = pack_state(start_state)
         self._state_cap = max(64, 2 * len(blob))
+        self.deterministic = is_deterministic(model)  # how candidates are merged
+        n = auto_planners() if config.planners == "auto" else int(config.planners)
         ctx = multiprocessing.get_context("spawn")
-        with stop_signals_held():  # a resource is registered for clean-up once made
-            self.channel = Channel.create(
-                self._state_cap, self._action_dim, estimate_len(self.adapt)
-            )
-            self.to_plant = ctx.Semaphore(0)
-        self.workers = Workers(
-            ctx, self._worker_config, self.to_plant, start_state, config.standby,
-            config.max_restarts, self.telemetry, self.clock, self.channel.clear_reply,
-        )  # fmt: skip
-        self.episode_id = 0
-        self.handoffs: list[float] = []  # simulated clock: worker publish to plant read (s)
+        ids = itertools.count(1)
+        self.links: list[_Link] = []
         self._closed = False
         try:
-            self.workers.start()
+            with stop_signals_held():  # a resource is registered for clean-up once made
+                self.to_plant = ctx.Semaphore(0)
+                for member in range(n):
+                    channel = Channel.create(
+                        self._state_cap, self._action_dim, estimate_len(self.adapt)
+                    )
+                    workers = Workers(
+                        ctx, functools.partial(self._worker_config, member=member, members=n),
+                        self.to_plant, start_state, config.standby and n == 1,
+                        config.max_restarts, self.telemetry, self.clock, channel.clear_reply,
+                        ids,
+                    )  # fmt: skip
+                    self.links.append(_Link(channel, workers))
+        except BaseException:
+            self.close()
+            raise
+        self.channel, self.workers = self.links[0].channel, self.links[0].workers
+        self.episode_id = 0
+        self.handoffs: list[float] = []  # simulated clock: worker publish to plant read (s)
+        try:
+            for link in self.links:  # every worker starts (compiles) at once
+                link.workers.start(wait=False)
+            for link in self.links:
+                link.workers.await_started()
             if config.plant_cpus or config.plant_nice is not None or config.realtime:
                 self._placement = PlantPlacement.apply(
                     config.plant_cpus, config.plant_nice, config.realtime
@@ -319,9 +366,9 @@ class Runtime:
             self.close()
             raise
 
-    def _worker_config(self, worker_id: int) -> WorkerConfig:
+    def _worker_config(self, worker_id: int, member: int = 0, members: int = 1) -> WorkerConfig:
         return WorkerConfig(
-            channel=self.channel.name,
+            channel=self.links[member].channel.name,
             state_cap=self._state_cap,
             action_dim=self._action_dim,
             model=self.plant.model_spec,
@@ -340,6 +387,8 @@ class Runtime:
             cpus=self.config.worker_cpus,
             nice=self._nice,
             offers=self.config.publish == "anytime",
+            member=member,
+            members=members,
         )
 
     @property
@@ -347,9 +396,11 @@ class Runtime:
         """Fits adopted in the run so far, as the workers' replies told."""
         return sum(self._adopted.values())
 
-    def _learned(self, ep: _Episode, r: Reply, k: int) -> None:
-        """What reply ``r`` tells of the worker's estimator; a new adoption is an event."""
-        if not r.estimate:
+    def _learned(self, ep: _Episode, r: Reply, k: int, member: int = 0) -> None:
+        """What reply ``r`` tells of the worker's estimator; a new adoption is an event.
+        Several planning workers learn alike (the same fits of the same transitions): the
+        first one's adoptions are counted."""
+        if not r.estimate or member != 0:
             return
         p = len(self.adapt)
         count, step = int(r.estimate[0]), int(r.estimate[1])
@@ -377,78 +428,102 @@ class Runtime:
     @property
     def restarts(self) -> int:
         """Workers replaced since the runtime started."""
-        return self.workers.restarts
+        return sum(link.workers.restarts for link in self.links)
+
+    @property
+    def planners(self) -> int:
+        """Planning workers."""
+        return len(self.links)
 
     # -- messages --------------------------------------------------------------------------
 
-    def _control(self, command: int, seed: int, step: int, worker: int | None = None) -> None:
-        assert self.active is not None
-        self.channel.send_control(
-            Control(
-                episode=self.episode_id,
-                seed=seed,
-                command=command,
-                worker=self.active.id if worker is None else worker,
-                real_clock=self.config.clock == "real",
-                sims_per_step=self.config.sims_per_step,
-                step=step,
+    def _control(
+        self, command: int, seed: int, step: int, links: Sequence[_Link] | None = None
+    ) -> None:
+        """Send a command to the active worker of each of ``links`` (default: all)."""
+        for link in self.links if links is None else links:
+            active = link.workers.active
+            assert active is not None
+            link.channel.send_control(
+                Control(
+                    episode=self.episode_id,
+                    seed=seed,
+                    command=command,
+                    worker=active.id,
+                    real_clock=self.config.clock == "real",
+                    sims_per_step=self.config.sims_per_step,
+                    step=step,
+                )
             )
-        )
-        self.active.wake.release()
+            active.wake.release()
 
     def _publish(
         self, step: int, state: Any, action: float, done: bool, edge_id: int, edge_end: int,
         time: float,
     ) -> None:  # fmt: skip
-        self.channel.send_observation(
-            Observation(self.episode_id, step, action, done, edge_id, edge_end, time, state)
+        observation = Observation(
+            self.episode_id, step, action, done, edge_id, edge_end, time, state
         )
-        if self.config.clock == "sim" and self.active is not None:
-            self.active.wake.release()
+        for link in self.links:
+            link.channel.send_observation(observation)
+            if self.config.clock == "sim" and link.workers.active is not None:
+                link.workers.active.wake.release()
 
-    def _reply_for(self, step: int) -> Reply | None:
-        _, r = self.channel.read_reply()
+    def _reply_for(self, link: _Link, step: int) -> Reply | None:
+        _, r = link.channel.read_reply()
+        active = link.workers.active
         if (
             r.episode == self.episode_id
-            and self.active is not None
-            and r.worker == self.active.id
+            and active is not None
+            and r.worker == active.id
             and r.for_step == step
         ):
             return r
         return None
 
-    def _wait_reply(self, step: int) -> Reply | None:
-        """Block until the active worker answers for ``step`` (None if it died)."""
+    def _wait_replies(self, step: int) -> list[Reply | None]:
+        """Block until every planning worker answers for ``step`` (None for one that
+        died)."""
+        return [self._wait_reply(link, step) for link in self.links]
+
+    def _wait_reply(self, link: _Link, step: int) -> Reply | None:
         got: list[Reply] = []
         seen = [-1]  # the reply slot's sequence word when last read
 
         def ready() -> bool:
             # The spin reads one word until it changes: decoding a reply on every turn took
             # microseconds and made garbage, whose collection landed in the handoff.
-            seq = self.channel.reply.seq
+            seq = link.channel.reply.seq
             if seq == seen[0]:
                 return False
             seen[0] = seq
-            r = self._reply_for(step)
+            r = self._reply_for(link, step)
             if r is not None:
                 got.append(r)
             return bool(got)
 
-        if spin_then_wait(ready, self.to_plant, self.workers.alive):
+        if spin_then_wait(ready, self.to_plant, link.workers.alive):
             self.handoffs.append(self.clock.now() - got[0].time)
             return got[0]
         return None
 
-    def _newest_decision(self, after_id: int) -> Reply | None:
-        _, r = self.channel.read_reply()
+    def _newest_decision(self, link: _Link, in_force: int) -> Reply | None:
+        _, r = link.channel.read_reply()
+        active = link.workers.active
         ok = (
             r.episode == self.episode_id
             and r.kind in (REPLY_DECISION, REPLY_OFFER)
-            and r.decision_id > after_id
-            and self.active is not None
-            and r.worker == self.active.id
+            and r.decision_id != in_force
+            and active is not None
+            and r.worker == active.id
         )
         return r if ok else None
+
+    def _merged(self, replies: Sequence[Reply]) -> Reply:
+        """The decision of several workers' candidates (:func:`~._parallel.merge`)."""
+        if len(replies) == 1:
+            return replies[0]
+        return replies[merge(replies, self.deterministic)]
 
     def _miss_action(self, previous: Any) -> Any:
         policy = self.config.miss_policy
@@ -476,7 +551,8 @@ class Runtime:
         """Run one episode; the plant keeps running through worker faults."""
         real = self.config.clock == "real"
         self.episode_id += 1
-        self.workers.episode_restarts = 0
+        for link in self.links:
+            link.workers.episode_restarts = 0
         plant = self.plant
         # Ticks follow wall time, or the simulations: sims_per_step of them are one period.
         clock: RealClock | SimulatedClock = (
@@ -486,10 +562,12 @@ class Runtime:
         # Time of tick 0: the plant gives the first decision one period while it waits.
         self._publish(0, state, math.nan, False, 0, 0, clock.now() + self.period)
         self._control(CMD_RESET, seed, 0)
-        first = self._first_decision(0, seed)
-        ep = _Episode(seed, stall=first.stall_ms, margin=first.margin_ms)
+        firsts = self._first_decision(0, seed)
+        first = self._merged(firsts)
+        ep = _Episode(seed)
         ep.start(first, 0)
-        self._learned(ep, first, 0)
+        for member, r in enumerate(firsts):
+            self._heard(ep, r, 0, member)
         t_start = clock.now()
         k = 0
         next_yield = time.monotonic()
@@ -539,31 +617,37 @@ class Runtime:
     def _pick_up(self, ep: _Episode, k: int, t_start: float, lateness: float) -> None:
         """Real clock, tick ``k`` (of an episode whose tick 0 was at ``t_start``, woken
         ``lateness`` seconds late): replace a lost worker, hand over to a ready one, and
-        start the newest decision if its edge begins now, or apply the miss policy.
+        start the newest decision if its edge begins now, or apply the miss policy. With
+        several planning workers the decision is merged from their newest candidates for
+        this tick; a lost one is replaced while the others decide.
 
         With telemetry, each decision taken and each miss is an event with where the time
         went (see :meth:`_timing`)."""
-        if not self.workers.alive():
-            self.workers.replace(wait=False)
-            ep.takeover = True
-        if ep.takeover and self.active is not None and self.active.ready.is_set():
-            self._control(CMD_TAKEOVER, ep.seed, k)
-            self.telemetry.event("takeover", worker=self.active.id, step=k, time=self.clock.now())
-            ep.takeover = False
-        r = self._newest_decision(ep.edge_id)
-        if r is not None:
-            ep.stall = max(ep.stall, r.stall_ms)
-            ep.margin = max(ep.margin, r.margin_ms)
-            self._learned(ep, r, k)
-        # A decision starts at the end of the edge in force, or earlier when the worker cut
-        # the edge for it (it names the tick it is meant to start at); never when it was
-        # meant for a tick at or before the one at which the edge in force started (a
-        # decision that came after the plant took an offer for the same tick).
-        if (
-            r is not None
-            and r.start_step > ep.started_at
-            and (k == ep.edge_end or r.start_step == k)
-        ):
+        candidates: list[Reply] = []
+        newest: Reply | None = None
+        for member, link in enumerate(self.links):
+            if not link.workers.alive():
+                link.workers.replace(wait=False)
+                link.joining = True
+            active = link.workers.active
+            if link.joining and active is not None and active.ready.is_set():
+                self._control(CMD_TAKEOVER, ep.seed, k, [link])
+                self.telemetry.event("takeover", worker=active.id, step=k, time=self.clock.now())
+                link.joining = False
+            r = self._newest_decision(link, ep.edge_id)
+            if r is None:
+                continue
+            self._heard(ep, r, k, member)
+            newest = r if newest is None or r.time > newest.time else newest
+            # A decision starts at the end of the edge in force, or earlier when the worker
+            # cut the edge for it (it names the tick it is meant to start at); never when
+            # it was meant for a tick at or before the one at which the edge in force
+            # started (a decision that came after the plant took an offer for that tick).
+            if r.start_step > ep.started_at and (k == ep.edge_end or r.start_step == k):
+                candidates.append(r)
+        cut = [r for r in candidates if r.start_step == k < ep.edge_end]  # a pre-emption
+        if cut or candidates:
+            r = self._merged(cut or candidates)
             ep.preemptions += k < ep.edge_end
             ep.start(r, k)
             ep.corrections = r.corrections
@@ -574,7 +658,14 @@ class Runtime:
             ep.action = self._miss_action(ep.action)
             ep.edge_end = k + 1
             if self.telemetry.stream is not None:
-                self._timing("miss", k, t_start, lateness, r, ep.margin_now)
+                self._timing("miss", k, t_start, lateness, newest, ep.margin_now)
+
+    def _heard(self, ep: _Episode, r: Reply, k: int, member: int) -> None:
+        """What reply ``r`` tells besides its decision: the worker's stall and margin, and
+        what its estimator learned."""
+        ep.stall = max(ep.stall, r.stall_ms)
+        ep.margin = max(ep.margin, r.margin_ms)
+        self._learned(ep, r, k, member)
 
     def _timing(
         self, kind: str, k: int, t_start: float, lateness: float, r: Reply | None,
@@ -585,8 +676,10 @@ class Runtime:
         newest one not taken at a miss), the step it was meant to start at, how long after
         that step's deadline it was published (``late_ms``, negative: before), whether it
         was an offer (the best so far, taken because the decision came late: ``offer``) and
-        how long it waited in the channel until this read (``read_ms``). A miss followed by a
-        decision meant for the missed step with ``late_ms`` > 0 was the worker's; a miss
+        how long it waited in the channel until this read (``read_ms``), and the worker that
+        published it (``worker``: with several planning workers, the merge's winner). A miss
+        followed by a decision meant for the missed step with ``late_ms`` > 0 was the
+        worker's; a miss
         with a large ``woke_late_ms`` the plant's; a decision with a large ``read_ms`` the
         channel's."""
         now = self.clock.now()
@@ -597,36 +690,47 @@ class Runtime:
         if r is not None:
             deadline = t_start + r.start_step * self.period
             fields.update(
-                meant_for=r.start_step, offer=r.kind == REPLY_OFFER,
+                worker=r.worker, meant_for=r.start_step, offer=r.kind == REPLY_OFFER,
                 late_ms=1e3 * (r.time - deadline),
                 read_ms=1e3 * (now - r.time),
             )  # fmt: skip
         self.telemetry.event(kind, **fields)
 
     def _lockstep(self, ep: _Episode, k: int) -> None:
-        """Simulated clock, after tick ``k``: wait for the worker's answer (a decision, a
-        miss, or nothing new while the edge runs); a lost worker is replaced from here."""
-        r = self._wait_reply(k)
-        if r is None:  # the worker died: a new one starts from this state
-            self.workers.replace()
+        """Simulated clock, after tick ``k``: wait for the workers' answers (a decision, a
+        miss, or nothing new while the edge runs); a lost worker is replaced from here, and
+        then every worker takes over from this state (so that they search from one root)."""
+        replies = self._wait_replies(k)
+        if any(r is None for r in replies):
+            self._replace_lost()
             self._control(CMD_TAKEOVER, ep.seed, k)
-            r = self._first_decision(k, ep.seed)
-        ep.corrections, ep.preemptions = r.corrections, r.preemptions
-        self._learned(ep, r, k)
-        if r.kind == REPLY_MISSED:
+            replies = list(self._first_decision(k, ep.seed))
+        got = [r for r in replies if r is not None]
+        ep.corrections, ep.preemptions = got[0].corrections, got[0].preemptions
+        for member, r in enumerate(replies):
+            if r is not None:
+                self._learned(ep, r, k, member)
+        decisions = [r for r in got if r.kind == REPLY_DECISION]
+        if any(r.kind == REPLY_MISSED for r in got):  # one planner with nothing to decide
             ep.misses += 1
             ep.edge_end = k + 1
-        elif r.kind == REPLY_DECISION:
-            ep.start(r, k)
+        elif decisions:
+            ep.start(self._merged(decisions), k)
 
-    def _first_decision(self, step: int, seed: int) -> Reply:
-        """The plant waits for the decision that starts at ``step``."""
+    def _replace_lost(self) -> None:
+        for link in self.links:
+            if not link.workers.alive():
+                link.workers.replace()
+
+    def _first_decision(self, step: int, seed: int) -> list[Reply]:
+        """The plant waits for the decisions that start at ``step``, one from each worker;
+        when one is lost, it is replaced and every worker starts anew."""
         while True:
-            r = self._wait_reply(step)
-            if r is not None and r.kind == REPLY_DECISION:
-                return r
-            if r is None:
-                self.workers.replace()
+            replies = self._wait_replies(step)
+            if all(r is not None and r.kind == REPLY_DECISION for r in replies):
+                return [r for r in replies if r is not None]
+            if any(r is None for r in replies):
+                self._replace_lost()
                 self._control(CMD_TAKEOVER if step else CMD_RESET, seed, step)
 
     # -- running ---------------------------------------------------------------------------
@@ -678,15 +782,18 @@ class Runtime:
         if self._closed:
             return
         self._closed = True
-        self.workers.stop(
-            lambda: self.channel.send_control(
-                Control(self.episode_id, 0, CMD_STOP, ALL_WORKERS, False, 1, 0)
+        for link in self.links:
+            link.workers.stop(
+                functools.partial(
+                    link.channel.send_control,
+                    Control(getattr(self, "episode_id", 0), 0, CMD_STOP, ALL_WORKERS, False, 1, 0),
+                )
             )
-        )
         try:
             self.telemetry.flush()
         finally:
-            self.channel.close()
+            for link in self.links:
+                link.channel.close()
             if self._placement is not None:
                 self._placement.restore()
 

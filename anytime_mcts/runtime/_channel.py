@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import math
 import operator
 import platform
 import struct
@@ -57,8 +58,8 @@ def _reply_fields(action_dim: int) -> struct.Struct:
     # episode, worker id, for step, kind, decision id, start step, tau, action (action_dim
     # floats), sims, publish time (plant s), corrections and pre-emptions so far in the
     # episode, the worker's worst stall so far in the episode (ms), the margin it
-    # published this decision with (ms)
-    return struct.Struct(f"<qqqqqqq{action_dim}dqdqqdd")
+    # published this decision with (ms), the decision's value, best value and visits
+    return struct.Struct(f"<qqqqqqq{action_dim}dqdqqddddq")
 
 
 @dataclass(frozen=True, slots=True)
@@ -90,6 +91,11 @@ class Reply:
     preemptions: int
     stall_ms: float  # real clock: the longest gap between two budget checks (0: sim clock)
     margin_ms: float = 0.0  # real clock: how long before its deadline it was due (0: sim)
+    # The decision's value, best value and visits (nan, nan, 0 for no decision): what
+    # several workers' candidates are merged by (see ``_parallel.merge``).
+    value: float = math.nan
+    best: float = math.nan
+    visits: int = 0
     # What the worker's estimator learned (empty without one): fits adopted so far in the
     # run, the observed step of the newest adoption, the values in use, the newest fit's
     # standard deviations; carried as the reply's blob.
@@ -186,7 +192,8 @@ def unpack_state(kind: int, blob: bytes) -> Any:
 
 class Channel:
     """The plant's and one worker's shared memory: control and replies in single slots,
-    observations in a ring so that a worker reads every step."""
+    observations in a ring so that a worker reads every step. Several planning workers
+    (``RuntimeConfig.planners``) have a channel each."""
 
     RING = 64
 

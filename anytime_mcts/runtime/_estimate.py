@@ -26,15 +26,19 @@ bound are therefore left out of the fit when the plant's actuator noise is known
 
 The fit is deterministic (the same transitions give the same estimate). The simulated
 clock runs it when it is due, after the observation, and adopts it at once, so its runs
-stay reproducible. A fit takes milliseconds (scipy's iterations, 2-10 ms for Pendulum's
-200 transitions), more than a real-clock worker may stall inside a search: there it runs
-right after a publication, between two deadlines (see ``Worker._learn``).
+stay reproducible. A fit takes milliseconds (scipy's iterations, 5-10 ms for Pendulum's
+200 transitions, of which scipy's own work is about 1 ms an iteration), more than a
+real-clock worker may stall inside a search: there it runs in slices, right after a
+publication (see ``Worker._learn``). A slice stops the fit after the iteration in which
+its time ran out (``least_squares``' callback) and keeps the transitions and the point it
+reached; the next slice goes on from there, and only a fit that converged is adopted.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -84,6 +88,26 @@ def estimator_for(plant: Any, model: Model, adapt: Adapt) -> Estimator | None:
 
 
 @dataclass(frozen=True, slots=True)
+class _Problem:
+    """The transitions of one fit, as the predictions take them."""
+
+    states: np.ndarray
+    actions: list[Any]
+    flat_actions: np.ndarray
+    observed: np.ndarray
+
+    @staticmethod
+    def of(rows: list[tuple[Any, Any, Any]]) -> _Problem:
+        actions = [r[1] for r in rows]
+        return _Problem(
+            np.array([np.asarray(r[0], np.float64) for r in rows]),
+            actions,
+            np.array(actions, np.float64),
+            np.array([np.asarray(r[2], np.float64) for r in rows]),
+        )
+
+
+@dataclass(frozen=True, slots=True)
 class Fit:
     """One fit: the values and their standard deviations (inf where the transitions do
     not determine them), over ``transitions`` transitions."""
@@ -101,6 +125,7 @@ class Estimator:
     known (transitions near the action bounds are then left out).
     """
 
+    MAX_NFEV = 40  # function evaluations of one fit, all its slices together
     WINDOW = 200  # transitions kept, the newest
     EVERY = 5  # new transitions between two fits, at first and after an adoption; each
     # fit that is not adopted doubles it, up to WINDOW (a fit of a MuJoCo model steps its
@@ -152,6 +177,9 @@ class Estimator:
         if isinstance(model, CompiledModel):
             self._copy = _kernels.specialise(model.step_kernel)
         self._entry: Any = None  # the copy's step_rows, compiled
+        self._work: _Problem | None = None  # the transitions of a sliced fit under way
+        self._spent = 0  # function evaluations of the fit under way
+        self.fits = 0  # fits that ran to their end, adopted or not
         self.last: Fit | None = None  # the newest fit, adopted or not
         self.adoptions = 0
 
@@ -177,7 +205,10 @@ class Estimator:
 
     @property
     def due(self) -> bool:
-        return len(self._rows) >= self.LEAST and self._since >= self._every
+        """A fit is due, or a sliced one is under way."""
+        return self._work is not None or (
+            len(self._rows) >= self.LEAST and self._since >= self._every
+        )
 
     def warm(self, state: Any) -> None:
         """Compile (or load) and run once what a fit runs, on transitions the model makes
@@ -185,9 +216,9 @@ class Estimator:
         space = self.model.action_space
         action = space.middle() if isinstance(space, Box) else 0
         after = self.model.step(state, action)[0]
-        kept = self._x, self.last
+        kept = self._x, self.last, self._spent, self.fits
         self.fit([(state, action, after)] * (len(self.names) + 2))
-        self._x, self.last = kept
+        self._x, self.last, self._spent, self.fits = kept
 
     def snapshot(self) -> list[tuple[Any, Any, Any]]:
         """The transitions kept, for a fit (counted as fit: the next is due in
@@ -195,44 +226,68 @@ class Estimator:
         self._since = 0
         return list(self._rows)
 
-    def fit(self, rows: list[tuple[Any, Any, Any]]) -> Fit:
-        """Fit the parameters to ``rows`` (a :meth:`snapshot`). It reads nothing else that
-        :meth:`add` or :meth:`adopt` change."""
-        states = np.array([np.asarray(r[0], np.float64) for r in rows])
-        observed = np.array([np.asarray(r[2], np.float64) for r in rows])
-        actions = [r[1] for r in rows]
-        scale = np.ones(states.shape[1]) if self._scale is None else self._scale
-        flat_actions = np.array(actions, np.float64)
+    def fit(
+        self, rows: list[tuple[Any, Any, Any]], stop: Callable[[], bool] | None = None
+    ) -> Fit | None:
+        """Fit the parameters to ``rows`` (a :meth:`snapshot`), from the point the last fit
+        reached. It reads nothing else that :meth:`add` or :meth:`adopt` change. ``stop``,
+        asked after each iteration, ends the fit early when it says so: the fit then
+        returns None (it has not converged), and :meth:`step` goes on from where it
+        stopped."""
+        self._spent = 0
+        return self._fit(_Problem.of(rows), stop)
 
-        def predict(model: Model) -> np.ndarray:
-            if self._copy is not None:
-                return self._compiled_rows(model, states, flat_actions)
-            return self._python_rows(model, states, actions)
+    def _fit(self, problem: _Problem, stop: Callable[[], bool] | None) -> Fit | None:
+        scale = np.ones(problem.states.shape[1]) if self._scale is None else self._scale
 
         def residuals(x: np.ndarray) -> np.ndarray:
             values = dict(zip(self.names, (x * self._nominal).tolist(), strict=True))
-            return ((predict(refit(self.model, values)) - observed) / scale).ravel()
+            model = refit(self.model, values)
+            if self._copy is not None:
+                predicted = self._compiled_rows(model, problem.states, problem.flat_actions)
+            else:
+                predicted = self._python_rows(model, problem.states, problem.actions)
+            return ((predicted - problem.observed) / scale).ravel()
+
+        def sliced(x: np.ndarray) -> None:
+            if stop is not None and stop():
+                raise StopIteration  # least_squares returns the point reached, status -2
 
         x0 = np.clip(self._x, *self._bounds)
         # Differences of 1e-4 (relative) for the Jacobian: a model that rounds a term to
         # float32, as gymnasium's Pendulum does, is flat below 1e-7.
         result = least_squares(
             residuals, x0, bounds=self._bounds, method="trf", diff_step=1e-4, xtol=1e-10,
-            ftol=1e-10, gtol=1e-10, max_nfev=40,
+            ftol=1e-10, gtol=1e-10, max_nfev=self.MAX_NFEV - self._spent,
+            callback=None if stop is None else sliced,
         )  # fmt: skip
         self._x = result.x
+        self._spent += result.nfev
+        if result.status == -2 and self._spent < self.MAX_NFEV:
+            return None  # stopped: the next slice goes on from here
         std = self._std(result.jac, 2.0 * result.cost, result.fun.size)
         fit = Fit(
             dict(zip(self.names, (result.x * self._nominal).tolist(), strict=True)),
             dict(zip(self.names, (std * np.abs(self._nominal)).tolist(), strict=True)),
-            len(rows),
+            len(problem.actions),
         )
         self.last = fit
+        self.fits += 1
         return fit
 
-    def step(self) -> Model | None:
-        """Fit now if due; the refit model if the fit is adopted, else None."""
-        return self.adopt(self.fit(self.snapshot())) if self.due else None
+    def step(self, stop: Callable[[], bool] | None = None) -> Model | None:
+        """Fit now if due (or go on with a sliced fit); the refit model if the fit is
+        adopted, else None. ``stop``: as :meth:`fit`'s; a fit it stops goes on at the next
+        call, on the same transitions."""
+        if not self.due:
+            return None
+        if self._work is None:
+            self._work, self._spent = _Problem.of(self.snapshot()), 0
+        fit = self._fit(self._work, stop)
+        if fit is None:
+            return None
+        self._work = None
+        return self.adopt(fit)
 
     def adopt(self, fit: Fit) -> Model | None:
         """The model refit to ``fit`` if it is adoptable (it is then the model in use),

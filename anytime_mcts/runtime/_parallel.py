@@ -18,7 +18,11 @@ end of that edge.
 
 :class:`RootParallel` is such a group behind the planner calls
 (:class:`~.AnytimePlanner`), so the simulated clock's :class:`~.PlannerSession` drives N
-planners as it drives one.
+planners as it drives one. With ``RuntimeConfig.planners`` > 1 each planner is a worker
+process of its own, the plant merges their candidates (the same rule) and every worker is
+told which decision the plant started: :class:`Member` is one planner of such a group, and
+follows that decision as :class:`RootParallel` would have, so that a simulated-clock run
+with N workers is the inline run with N planners.
 """
 
 from __future__ import annotations
@@ -140,6 +144,62 @@ class RootParallel:
         for p in self.planners:
             if isinstance(p, HoldLimited):
                 p.limit_tau(cap)
+
+
+class Member:
+    """One planner of a group whose other planners are other workers' (see the module).
+
+    It decides and advances on its own candidate as a planner alone; :meth:`follow` then
+    tells it the decision the plant started."""
+
+    def __init__(self, planner: AnytimePlanner, model: Model) -> None:
+        self.planner = planner
+        self.model = model
+        self._root: Any = None
+        self._decided: tuple[Any, tuple[Any, int]] | None = None  # (root, own edge)
+
+    def reset(self, state: Any) -> None:
+        self._root = state
+        self.planner.reset(state)
+
+    def correct(self, state: Any) -> None:
+        self._root = state
+        self.planner.correct(state)
+
+    def improve(self, simulations: int | None = None, budget: Any = None) -> int:
+        return self.planner.improve(simulations, budget=budget)
+
+    @property
+    def can_decide(self) -> bool:
+        return self.planner.can_decide
+
+    def decide(self) -> DecisionLike:
+        return self.planner.decide()
+
+    def advance(self, decision: Any, observed_state: Any = None) -> bool:
+        self._decided = self._root, edge_key(decision)
+        kept = bool(self.planner.advance(decision, observed_state))
+        if observed_state is None:
+            observed_state = predict(self.model, self._root, decision.action, int(decision.tau))
+        self._root = observed_state
+        return kept
+
+    def follow(self, decision: DecisionLike) -> bool:
+        """The plant started ``decision`` where this planner had advanced on its own
+        candidate: True when that was the same edge (nothing changes), else the planner is
+        reset at the root the model predicts at the end of ``decision``."""
+        if self._decided is None:
+            raise ConfigError("follow comes after a decision and its advance")
+        root, own = self._decided
+        self._decided = None
+        if edge_key(decision) == own:
+            return True
+        self.reset(predict(self.model, root, decision.action, int(decision.tau)))
+        return False
+
+    def limit_tau(self, cap: int | None) -> None:
+        if isinstance(self.planner, HoldLimited):
+            self.planner.limit_tau(cap)
 
 
 def grouped(

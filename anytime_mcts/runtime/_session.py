@@ -199,6 +199,7 @@ class PlannerSession:
         self._watch = EdgeWatch(model, tolerance, drift)
         self._cap = HoldCap(planner)
         self._cut = False
+        self._decided_at: Any = None  # the state the newest decision was taken at
 
     def start(self, state: Any) -> DecisionLike:
         self.planner.reset(state)
@@ -244,10 +245,25 @@ class PlannerSession:
         self.action = decision.action
         self._left = self._tau = int(decision.tau)
         self._watch.start(state, decision.action)
+        self._decided_at = state
         self.planner.advance(decision)
         self.decision_sims = self.simulations
         self.simulations = 0
         return decision
+
+    def follow(self, decision: DecisionLike) -> None:
+        """The plant started ``decision`` in place of the one this session just took (or
+        held the action one more step, ``tau`` 1, for a miss): with several planning
+        workers, another's candidate won the merge. The planner (a
+        :class:`~._parallel.Member`) follows it, and the edge in force is that one."""
+        follow = getattr(self.planner, "follow", None)
+        if follow is None:
+            raise ConfigError("follow needs a planner of a group (a Member)")
+        if follow(decision):
+            return
+        self.action = decision.action
+        self._left = self._tau = int(decision.tau)
+        self._watch.start(self._decided_at, decision.action)
 
     def _adopt(self, model: Model, root: Any) -> None:
         assert self._rebuild is not None

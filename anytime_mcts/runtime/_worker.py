@@ -29,6 +29,7 @@ from clocks import RealClock
 
 from .._model import Model
 from .._plant import ModelSpec
+from .._spaces import Discrete
 from ._channel import (
     CMD_RESET,
     CMD_STOP,
@@ -44,6 +45,7 @@ from ._channel import (
     spin_then_wait,
 )
 from ._estimate import Estimator
+from ._parallel import Member, planner_seed
 from ._progress import show_compiles
 from ._protocol import AnytimePlanner, PlannerSpec, edge_key
 from ._sched import place_worker
@@ -82,6 +84,10 @@ class WorkerConfig:
             the best decision it has (after :data:`OFFER_AFTER` simulations) and offers it
             anew whenever the search changes its mind; the plant takes the newest offer
             when the decision itself is not there at the deadline. False: only decisions.
+        member, members: This worker's place among ``members`` planning workers: it
+            searches with the random stream :func:`~._parallel.planner_seed` of the
+            episode's seed and its place, and follows the decision the plant merged from
+            theirs (see :mod:`~._parallel`).
     """
 
     channel: str
@@ -103,6 +109,8 @@ class WorkerConfig:
     cpus: tuple[int, ...] | None = None  # the worker's CPUs (None: inherited)
     nice: int = 0  # the caller's niceness, which the worker keeps
     offers: bool = True  # publish the best decision so far before each deadline
+    member: int = 0  # this worker's place among the planning workers (its random stream)
+    members: int = 1  # planning workers (RuntimeConfig.planners)
 
     @property
     def estimate_len(self) -> int:
@@ -194,6 +202,8 @@ class _Superseded(Exception):
 
 
 class Worker:
+    FIT_SLICE = 0.001  # plant seconds of a fit's slice (it ends after that iteration)
+
     def __init__(self, cfg: WorkerConfig, to_worker: Any, to_plant: Any) -> None:
         self.cfg = cfg
         self.channel = Channel.attach(cfg.channel, cfg.state_cap, cfg.action_dim, cfg.estimate_len)
@@ -285,6 +295,9 @@ class Worker:
                 preemptions=self.preemptions,
                 stall_ms=1e3 * self.budget.stall,
                 margin_ms=1e3 * self.margin if ctl.real_clock else 0.0,
+                value=float(getattr(decision, "value", math.nan)),
+                best=float(getattr(decision, "best", math.nan)),
+                visits=int(getattr(decision, "visits", 0)),
                 estimate=self._estimate(),
             )
         )
@@ -300,12 +313,18 @@ class Worker:
         )  # fmt: skip
 
     def _planner(self, ctl: Control, model: Model | None = None) -> AnytimePlanner:
-        return self.cfg.planner.build(self.model if model is None else model, ctl.seed)
+        model = self.model if model is None else model
+        planner = self.cfg.planner.build(model, planner_seed(ctl.seed, self.cfg.member))
+        if self.cfg.members > 1 and not ctl.real_clock:
+            return Member(planner, model)  # the simulated clock follows the merge exactly
+        return planner
 
     def _learn(self, step: int, until: float) -> bool:
-        """Real clock, right after a publication: fit now if a fit is due and the last one
-        took less than the time left before plant time ``until`` (the next deadline). True
-        when the fit was adopted (the worker's model is then the refit one).
+        """Real clock, right after a publication: one slice of a fit (at most
+        :attr:`FIT_SLICE` plant seconds, and the iteration in which they run out) if a fit
+        is due or under way and the last slice took less than the time left before plant
+        time ``until`` (the next deadline). True when the fit converged and was adopted
+        (the worker's model is then the refit one).
 
         The fit runs in the search's own thread, after a publication, where a pause costs
         the next decision some simulations and never a deadline. Measured on Pendulum's
@@ -313,15 +332,17 @@ class Worker:
         simulations by 27% while it fitted, with gaps of up to 10-17 ms between two budget
         checks; in a process of its own at niceness 19, by 20% with gaps of up to 9-15 ms
         (the machine's two vCPUs share a host that takes them away at times); here, by
-        the fit's own time."""
+        the fit's own time, in slices so that the worker's stall stays that of a slice."""
         est = self.estimator
         if est is None or not est.due:
             return False
-        if self.clock.now() + self.fit_time * self.cfg.scale >= until:
+        now = self.clock.now
+        if now() + self.fit_time * self.cfg.scale >= until:
             return False  # the next deadline is too near: fit after the next publication
-        t0 = self.clock.now()
-        refit = est.step()
-        self.fit_time = (self.clock.now() - t0) / self.cfg.scale
+        t0 = now()
+        end = t0 + self.FIT_SLICE * self.cfg.scale
+        refit = est.step(stop=lambda: now() >= end)
+        self.fit_time = (now() - t0) / self.cfg.scale
         if refit is None:
             return False
         self.model, self.adopted_step = refit, step
@@ -341,12 +362,19 @@ class Worker:
         adoptions = 0 if est is None else est.adoptions
         d = session.start(first.state)
         self._reply(ctl, step, REPLY_DECISION, d, sims=session.decision_sims)
+        decided = step  # the step of this worker's newest decision, until it is followed
         while True:
             step += 1
             obs = self._observation(ctl, step, wait=True)
             assert obs is not None
             if obs.done:
                 return
+            if decided >= 0:
+                if self.cfg.members > 1 and obs.edge_id != self.decision_id:
+                    # Another worker's candidate won (or the plant missed): follow it.
+                    session.follow(_Edge(_as_action(self.model, obs.applied_action),
+                                         obs.edge_end - decided))  # fmt: skip
+                decided = -1
             outcome = session.observe(obs.state)
             if est is not None and est.adoptions != adoptions:
                 adoptions, self.adopted_step, self.model = est.adoptions, step, session.model
@@ -357,6 +385,7 @@ class Worker:
                 self._reply(ctl, step, REPLY_MISSED)
             else:
                 self._reply(ctl, step, REPLY_DECISION, outcome, sims=session.decision_sims)
+                decided = step
 
     # -- real clock: deadlines -------------------------------------------------------------
 
@@ -396,6 +425,7 @@ class Worker:
                 obs = self._observation(ctl, last.step + 1, wait=False)
                 if obs is None:
                     break
+                began = False
                 if obs.step != last.step + 1:  # this worker fell behind the ring: catch up
                     watch = EdgeWatch(model, cfg.tolerance, cfg.drift, at=obs.state)
                     watched, edge_start = obs.edge_id, obs.step
@@ -405,6 +435,7 @@ class Worker:
                     if est is not None:
                         est.add(last.state, obs.applied_action, obs.state)
                     if obs.edge_id != watched:  # an edge began with the step that led here
+                        began = True
                         watch.start(last.state, obs.applied_action)
                         watched, edge_start = obs.edge_id, last.step
                         if not cut:
@@ -424,6 +455,15 @@ class Worker:
                     offered.clear()
                 elif obs.edge_id in offered:  # the plant took an offer: the decision was late
                     reroot = True
+                    pending, offer = None, None
+                    offered.clear()
+                elif began and cfg.members > 1:  # another worker's candidate won the merge
+                    own = pending is not None and (
+                        edge_key(_Edge(obs.applied_action, obs.edge_end - last.step))
+                        == edge_key(_Edge(pending[1], pending[2]))
+                        and obs.edge_end == target
+                    )  # the same edge as this worker's, in time: its tree is on it already
+                    reroot = reroot or not own
                     pending, offer = None, None
                     offered.clear()
                 exec_action, exec_end = obs.applied_action, obs.edge_end
@@ -557,6 +597,20 @@ def worker_main(
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)
+
+
+@dataclass(frozen=True, slots=True)
+class _Edge:
+    """The edge the plant started, as an observation tells it."""
+
+    action: Any
+    tau: int
+
+
+def _as_action(model: Model, value: Any) -> Any:
+    """An action as the channel carries it (floats) as the model takes it: an index of a
+    discrete space is an int."""
+    return int(value) if isinstance(model.action_space, Discrete) else value
 
 
 def _action(action: Any) -> Any:

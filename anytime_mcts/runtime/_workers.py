@@ -3,12 +3,14 @@
 A worker is a spawned process running :func:`~anytime_mcts.runtime._worker.worker_main`; it
 sleeps on its own semaphore and sends its traceback down a pipe if it fails. The plant
 loop talks to the active one through the channel and replaces it when it dies, up to
-``max_restarts`` times in one episode.
+``max_restarts`` times in one episode. Several planning workers have a :class:`Workers`
+each.
 """
 
 from __future__ import annotations
 
 import contextlib
+import itertools
 import signal
 import threading
 import warnings
@@ -87,12 +89,13 @@ class Workers:
         max_restarts: Workers lost in one episode before :class:`WorkerLost`.
         telemetry, clock: Where worker events go, and their time.
         clear_reply: Resets the reply slot once its writer is dead.
+        ids: Worker ids (shared by the planning workers of one runtime: ids never repeat).
     """
 
     def __init__(
         self, ctx: Any, config_for: Callable[[int], WorkerConfig], to_plant: Any,
         warm_state: Any, standby: bool, max_restarts: int, telemetry: Telemetry, clock: Any,
-        clear_reply: Callable[[], None],
+        clear_reply: Callable[[], None], ids: Iterator[int] | None = None,
     ) -> None:  # fmt: skip
         self._ctx = ctx
         self._config_for = config_for
@@ -103,28 +106,32 @@ class Workers:
         self.telemetry = telemetry
         self.clock = clock
         self._clear_reply = clear_reply
-        self._next_id = 1
+        self._ids = itertools.count(1) if ids is None else ids
         self.active: WorkerProc | None = None
         self.spare: WorkerProc | None = None
         self.restarts = 0
         self.episode_restarts = 0
 
-    def start(self) -> None:
-        """The first worker and the spare, started together, and wait until both are ready:
-        a spare still compiling while the first episode runs takes the worker's core away
-        (Reacher-v5, real clock: a decision 2.2 ms past its deadline and a miss in the
-        first episode of one run in three; none with the spare ready first)."""
+    def start(self, wait: bool = True) -> None:
+        """The first worker and the spare, started together, and (``wait``) wait until both
+        are ready: a spare still compiling while the first episode runs takes the worker's
+        core away (Reacher-v5, real clock: a decision 2.2 ms past its deadline and a miss
+        in the first episode of one run in three; none with the spare ready first)."""
         self.active = self.spawn()
         if self._standby:
             self.spare = self.spawn()
-        self.await_ready(self.active)
-        if self.spare is not None:
-            self.await_ready(self.spare)
+        if wait:
+            self.await_started()
+
+    def await_started(self) -> None:
+        """Wait until the workers :meth:`start` started are ready."""
+        for w in (self.active, self.spare):
+            if w is not None:
+                self.await_ready(w)
 
     def spawn(self) -> WorkerProc:
         """Start a worker (it builds its model and planner; see :meth:`await_ready`)."""
-        wid = self._next_id
-        self._next_id += 1
+        wid = next(self._ids)
         cfg = self._config_for(wid)
         proc = errors = None
         try:
