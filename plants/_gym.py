@@ -227,6 +227,11 @@ class GymPlant:
     def state(self) -> Any:
         return self._get_state(self.env.unwrapped)
 
+    def state_of(self, unwrapped: Any) -> Any:
+        """The true state of another environment of this id (its ``unwrapped``), read as
+        :meth:`state` reads this plant's."""
+        return self._get_state(unwrapped)
+
     def close(self) -> None:
         self.env.close()
 

@@ -361,7 +361,7 @@ _adapt.__name__ = "value"
 
 def _planners(text: str) -> Any:
     """--planners: auto, or an integer from 1 to MAX_PLANNERS."""
-    from ..runtime._async import MAX_PLANNERS
+    from ..runtime._controller import MAX_PLANNERS
 
     if text == "auto":
         return text

@@ -2,7 +2,8 @@
 with a planner worker process over shared memory."""
 
 from .._plant import ModelSpec, Plant, StepResult
-from ._async import Interrupted, Runtime, RuntimeConfig, auto_planners, stop_on_signals
+from ._async import Interrupted, Runtime, stop_on_signals
+from ._controller import Controller, RuntimeConfig, auto_planners
 from ._estimate import Estimator, Fit, adapted_names, estimator_for
 from ._inline import EpisodeResult, PlannerFactory, ci95, run_episode_inline
 from ._parallel import Member, RootParallel, merge, planner_seed
@@ -19,6 +20,7 @@ from ._workers import WorkerLost
 
 __all__ = [
     "AnytimePlanner",
+    "Controller",
     "DecisionLike",
     "Drift",
     "EdgeWatch",

@@ -1,9 +1,10 @@
-"""The asynchronous runtime: an asyncio plant loop and a planner in a worker process.
+"""The asynchronous runtime: an asyncio plant loop around a :class:`~._controller.Controller`.
 
-The plant loop owns the shared memory and the workers. With the real clock it ticks
-against absolute deadlines and never waits for the worker: at the end of an edge it takes
-the newest decision, or applies the miss policy. With the simulated clock it runs in
-lockstep with the worker, which makes the run the inline run.
+The plant loop owns the loop and the :class:`~anytime_mcts.runtime.Plant`; the controller
+owns the planning (the workers, the shared memory, what a tick does with a decision). With
+the real clock the loop ticks against absolute deadlines and never waits for a worker: at
+the end of an edge it takes the newest decision, or applies the miss policy. With the
+simulated clock it runs in lockstep with the workers, which makes the run the inline run.
 
 Late decisions are re-targeted: a decision that arrives after its edge should have begun
 starts at the next decision point, and the worker re-roots its tree from the observations.
@@ -13,54 +14,39 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import functools
-import itertools
-import math
-import multiprocessing
-import os
 import signal
 import threading
 import time
-from collections import Counter
-from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field
-from typing import IO, Any, Literal
-
-import numpy as np
+from collections.abc import Callable, Iterator
+from typing import IO, Any
 
 from clocks import RealClock, SimulatedClock
 
-from .._config import integer, number, require
 from .._errors import AnytimeMCTSError
-from .._model import CompiledModel, Refittable
 from .._plant import Plant
-from .._spaces import Discrete
-from ._channel import (
-    CMD_RESET,
-    CMD_STOP,
-    CMD_TAKEOVER,
-    REPLY_DECISION,
-    REPLY_MISSED,
-    REPLY_OFFER,
-    Channel,
-    Control,
-    Observation,
-    Reply,
-    pack_state,
-    spin_then_wait,
+from ._channel import Channel
+from ._controller import (
+    MAX_PLANNERS,
+    Controller,
+    MissPolicy,
+    RuntimeConfig,
+    _Link,
+    auto_planners,
 )
-from ._estimate import Adapt, adapted_names
 from ._inline import EpisodeResult
-from ._parallel import is_deterministic, merge
 from ._protocol import PlannerSpec
-from ._sched import PlantPlacement, check_cpus
-from ._session import drift_of
 from ._telemetry import StepRow, Telemetry
-from ._worker import ALL_WORKERS, WorkerConfig, estimate_len
-from ._workers import STOP_SIGNALS, WorkerProc, Workers, stop_signals_held
+from ._workers import STOP_SIGNALS, WorkerProc, Workers
 
-MissPolicy = Literal["hold", "noop"] | Callable[[Any], Any]
-MAX_PLANNERS = 64
+__all__ = [
+    "MAX_PLANNERS",
+    "Interrupted",
+    "MissPolicy",
+    "Runtime",
+    "RuntimeConfig",
+    "auto_planners",
+    "stop_on_signals",
+]
 
 
 @contextlib.contextmanager
@@ -91,192 +77,9 @@ class Interrupted(AnytimeMCTSError):
         self.signum = signum
 
 
-@dataclass(frozen=True, slots=True)
-class RuntimeConfig:
-    """How the runtime runs a plant and a planner.
-
-    Attributes:
-        clock: ``"sim"`` (simulations gate time, deterministic) or ``"real"`` (wall time).
-        sims_per_step: Simulated clock: simulations per base step.
-        loop: ``"uvloop"`` or ``"asyncio"``.
-        scale: Real clock: plant seconds per wall second (0.25 runs at quarter speed).
-        period: Plant seconds per base step; None takes the plant's control period.
-        margin: Real clock: plant seconds before a deadline at which the worker publishes.
-            None learns it from the machine: at least 10% of the period, at most half of
-            it, 1.25 times the margin at which the worker's recent stalls would make two
-            decisions in a thousand late (``learned_margin`` in the worker); a number
-            fixes it.
-        publish: Real clock: ``"anytime"`` (the worker also offers the best decision it
-            has before each deadline, anew as the search changes its mind, and the plant
-            takes the newest offer when the decision is not there at the deadline: a miss
-            then happens only when nothing at all was published for the deadline) or
-            ``"final"`` (only the decision, at the deadline minus the margin).
-        miss_policy: What the plant does when no decision is ready at the end of an edge:
-            ``"hold"`` the previous action one more step, ``"noop"`` (action 0 or the middle
-            of the box), or a function of the previous action.
-        tolerance: Largest state difference that is not a correction (0: any difference).
-        preempt: Cut the edge in force when the plant's state leaves the trajectory the
-            decision was planned on by more than this scaled distance (see
-            :class:`~anytime_mcts.runtime.Drift`; the scale is the plant's
-            ``drift_scale``); None never cuts an edge.
-        standby: Keep a warmed-up spare worker so that a lost worker is replaced at once.
-        max_steps: Cut every episode after this many base steps.
-        max_restarts: Workers lost in one episode before the run fails with the last
-            worker's error (:class:`WorkerLost`); a lost worker is replaced up to this often.
-        adapt: Which of the model's physical parameters the worker fits to the plant as it
-            runs (see :class:`~anytime_mcts.runtime.Estimator`): ``"auto"`` the model's
-            default set (nothing for a model that declares no parameters, and, on the
-            real clock, nothing for a model without a step kernel: a MuJoCo model's fit
-            is 0.3-0.8 s of Python, longer than the time between two deadlines),
-            ``"off"`` nothing, or a tuple of names. What is learned carries across the episodes of a
-            run; a replacement or standby worker starts from the model as built.
-        plant_cpus: The CPUs the plant's process runs on (None: as it is); see
-            :mod:`~anytime_mcts.runtime._sched`, restored at :meth:`Runtime.close`.
-        worker_cpus: The CPUs every worker runs on (None: the caller's).
-        plant_nice: The plant process's niceness while the runtime is open (below 0 needs
-            the right to it); the workers keep the caller's.
-        realtime: Run the plant process under ``SCHED_FIFO`` while the runtime is open (the
-            workers do not inherit it).
-        planners: Planning workers, each searching its own tree from the same root with its
-            own random stream (root parallelisation, :mod:`~anytime_mcts.runtime._parallel`);
-            the plant merges their candidates at each decision point and every worker
-            follows the decision. ``"auto"``: :func:`auto_planners`. With more than one, a
-            lost worker is replaced in the background while the others decide (no spare is
-            kept), and a simulated-clock run is the inline run with as many planners.
-    """
-
-    clock: Literal["sim", "real"] = "real"
-    sims_per_step: int = 100
-    loop: Literal["uvloop", "asyncio"] = "uvloop"
-    scale: float = 1.0
-    period: float | None = None
-    margin: float | None = None
-    publish: Literal["anytime", "final"] = "anytime"
-    miss_policy: MissPolicy = "hold"
-    tolerance: float = 0.0
-    preempt: float | None = None
-    standby: bool = True
-    max_steps: int | None = None
-    max_restarts: int = 3
-    adapt: Adapt = "auto"
-    plant_cpus: tuple[int, ...] | None = None
-    worker_cpus: tuple[int, ...] | None = None
-    plant_nice: int | None = None
-    realtime: bool = False
-    planners: int | Literal["auto"] = 1
-
-    def __post_init__(self) -> None:
-        need = functools.partial(require, self)
-        need(self.clock in ("sim", "real"), "clock", "sim, real")
-        need(self.loop in ("uvloop", "asyncio"), "loop", "uvloop, asyncio")
-        need(integer(self.sims_per_step, 1), "sims_per_step", "an integer >= 1")
-        need(number(self.scale) and self.scale > 0, "scale", "a number > 0")
-        need(
-            self.period is None or (number(self.period) and self.period > 0),
-            "period",
-            "a number > 0 (seconds), or None",
-        )
-        need(
-            self.margin is None or (number(self.margin) and self.margin >= 0),
-            "margin",
-            "a number >= 0 (seconds), or None",
-        )
-        need(self.publish in ("anytime", "final"), "publish", "anytime, final")
-        need(number(self.tolerance) and self.tolerance >= 0, "tolerance", "a number >= 0")
-        need(
-            self.preempt is None or (number(self.preempt) and self.preempt > 0),
-            "preempt",
-            "a number > 0, or None",
-        )
-        need(self.standby in (True, False), "standby", "true or false")
-        need(integer(self.max_restarts, 0), "max_restarts", "an integer >= 0")
-        need(
-            self.max_steps is None or integer(self.max_steps, 1),
-            "max_steps",
-            "an integer >= 1, or None",
-        )
-        need(
-            callable(self.miss_policy) or self.miss_policy in ("hold", "noop"),
-            "miss_policy",
-            "hold, noop, a function",
-        )
-        need(
-            self.adapt in ("auto", "off")
-            or (
-                isinstance(self.adapt, tuple)
-                and bool(self.adapt)
-                and all(isinstance(n, str) and n for n in self.adapt)
-            ),
-            "adapt",
-            "auto, off, or a tuple of parameter names",
-        )
-        need(self.realtime in (True, False), "realtime", "true or false")
-        need(
-            self.plant_nice is None or (integer(self.plant_nice, -20) and self.plant_nice <= 19),
-            "plant_nice",
-            "an integer from -20 to 19, or None",
-        )
-        check_cpus(self.plant_cpus, "plant_cpus")
-        check_cpus(self.worker_cpus, "worker_cpus")
-        need(
-            self.planners == "auto"
-            or (integer(self.planners, 1) and self.planners <= MAX_PLANNERS),
-            "planners",
-            f"an integer from 1 to {MAX_PLANNERS}, or auto",
-        )
-
-
-@dataclass(slots=True)
-class _Episode:
-    """What the plant loop knows in an episode: the edge in force and the counts so far."""
-
-    seed: int
-    action: float = math.nan
-    edge_id: int = 0  # the decision in force
-    edge_end: int = 0  # the tick at which its edge ends
-    edge_tau: int = 0
-    started_at: int = -1  # the tick at which the decision in force started
-    sims: int = 0
-    decisions: int = 0
-    offers: int = 0  # decisions taken from an offer (the decision itself came late)
-    misses: int = 0
-    corrections: int = 0
-    preemptions: int = 0
-    total: float = 0.0
-    stall: float = 0.0  # the worst stall a decision reported (ms)
-    margin: float = 0.0  # the largest margin a decision was published with (ms)
-    margin_now: float = 0.0  # the margin of the decision in force (ms)
-    taus: Counter[int] = field(default_factory=Counter)
-    adoptions: int = 0  # fits adopted in the episode, as the replies told
-
-    def start(self, r: Reply, k: int) -> None:
-        """Decision ``r`` is in force from tick ``k``."""
-        self.action, self.edge_id, self.edge_tau, self.sims = r.action, r.decision_id, r.tau, r.sims
-        self.margin_now = r.margin_ms
-        self.edge_end, self.started_at = k + r.tau, k
-        self.offers += r.kind == REPLY_OFFER
-        self.decisions += 1
-        self.taus[r.tau] += 1
-
-
-@dataclass(slots=True)
-class _Link:
-    """One planning worker's channel and processes (the active worker, and its spare)."""
-
-    channel: Channel
-    workers: Workers
-    joining: bool = False  # real clock: a new worker is starting; it takes over once ready
-
-
-def auto_planners() -> int:
-    """Planning workers for ``planners="auto"``: one per CPU this process may run on,
-    less one for the plant loop and the rest of the machine, and at least one."""
-    return max(1, len(os.sched_getaffinity(0)) - 1)
-
-
 class Runtime:
     """Runs episodes of ``plant`` planned by ``planner`` in worker processes (one, or
-    ``config.planners``).
+    ``config.planners``): the asyncio plant loop around a :class:`Controller`.
 
     Use as a context manager: leaving it stops the workers and releases the shared memory,
     whatever happened.
@@ -294,297 +97,108 @@ class Runtime:
         self.on_step = on_step
         self.planner = planner
         self.config = config
-        self.telemetry = Telemetry(telemetry)
-        self.period = config.period or plant.control_period
-        self.margin = config.margin if config.margin is not None else 0.1 * self.period
-        self.margin_cap = 0.5 * self.period if config.margin is None else self.margin
-        self.clock = RealClock(config.scale)
-        self._nice = os.getpriority(os.PRIO_PROCESS, 0)  # the caller's, for the workers
-        self._placement: PlantPlacement | None = None
-        # Build the model and planner here once, so that a bad configuration is one error
-        # in this process rather than a traceback from every worker.
-        model = plant.model_spec.build()
-        planner.build(model, 0)
-        self.adapt = adapted_names(model, config.adapt)
-        if (
-            config.clock == "real"
-            and config.adapt == "auto"
-            and not isinstance(model, CompiledModel)
-        ):
-            # A Python model's fit (a MuJoCo one: 0.3-0.8 s of Python) is longer than the
-            # time between two deadlines, where the worker fits: Reacher-v5 missed
-            # decisions. Named parameters are fit all the same.
-            self.adapt = ()
-        # What the replies said was learned: per worker, the fits adopted; the newest
-        # values in use and deviations, by name.
-        self._adopted: dict[int, int] = {}
-        values = model.parameter_values if isinstance(model, Refittable) else {}
-        self.parameters = {n: float(values[n]) for n in self.adapt}
-        self.parameter_std = dict.fromkeys(self.adapt, math.inf)
-        start_state = plant.reset(0)
-        space = plant.action_space
-        # Components of an action: the channel's width for actions (1: a scalar, an index).
-        self._action_dim = space.dim
-        _kind, blob = pack_state(start_state)
-        self._state_cap = max(64, 2 * len(blob))
-        self.deterministic = is_deterministic(model)  # how candidates are merged
-        n = auto_planners() if config.planners == "auto" else int(config.planners)
-        ctx = multiprocessing.get_context("spawn")
-        ids = itertools.count(1)
-        self.links: list[_Link] = []
-        self._closed = False
-        try:
-            with stop_signals_held():  # a resource is registered for clean-up once made
-                self.to_plant = ctx.Semaphore(0)
-                for member in range(n):
-                    channel = Channel.create(
-                        self._state_cap, self._action_dim, estimate_len(self.adapt)
-                    )
-                    workers = Workers(
-                        ctx, functools.partial(self._worker_config, member=member, members=n),
-                        self.to_plant, start_state, config.standby and n == 1,
-                        config.max_restarts, self.telemetry, self.clock, channel.clear_reply,
-                        ids,
-                    )  # fmt: skip
-                    self.links.append(_Link(channel, workers))
-        except BaseException:
-            self.close()
-            raise
-        self.channel, self.workers = self.links[0].channel, self.links[0].workers
-        self.episode_id = 0
-        self.handoffs: list[float] = []  # simulated clock: worker publish to plant read (s)
-        try:
-            for link in self.links:  # every worker starts (compiles) at once
-                link.workers.start(wait=False)
-            for link in self.links:
-                link.workers.await_started()
-            if config.plant_cpus or config.plant_nice is not None or config.realtime:
-                self._placement = PlantPlacement.apply(
-                    config.plant_cpus, config.plant_nice, config.realtime
-                )
-        except BaseException:
-            self.close()
-            raise
+        self.controller = Controller(plant, planner, config, telemetry)
 
-    def _worker_config(self, worker_id: int, member: int = 0, members: int = 1) -> WorkerConfig:
-        return WorkerConfig(
-            channel=self.links[member].channel.name,
-            state_cap=self._state_cap,
-            action_dim=self._action_dim,
-            model=self.plant.model_spec,
-            planner=self.planner,
-            worker_id=worker_id,
-            scale=self.config.scale,
-            origin=self.clock.origin,
-            period=self.period,
-            margin=self.margin,
-            margin_cap=self.margin_cap,
-            tolerance=self.config.tolerance,
-            drift=drift_of(self.plant, self.config.preempt),
-            adapt=self.adapt,
-            adapt_scale=self.plant.drift_scale,
-            adapt_noise=float(getattr(self.plant, "actuator_noise", 0.0)),
-            cpus=self.config.worker_cpus,
-            nice=self._nice,
-            offers=self.config.publish == "anytime",
-            member=member,
-            members=members,
-        )
+    # What the controller knows, as the runtime's (its tests and benchmarks read them).
 
     @property
-    def adoptions(self) -> int:
-        """Fits adopted in the run so far, as the workers' replies told."""
-        return sum(self._adopted.values())
+    def telemetry(self) -> Telemetry:
+        return self.controller.telemetry
 
-    def _learned(self, ep: _Episode, r: Reply, k: int, member: int = 0) -> None:
-        """What reply ``r`` tells of the worker's estimator; a new adoption is an event.
-        Several planning workers learn alike (the same fits of the same transitions): the
-        first one's adoptions are counted."""
-        if not r.estimate or member != 0:
-            return
-        p = len(self.adapt)
-        count, step = int(r.estimate[0]), int(r.estimate[1])
-        self.parameters = dict(zip(self.adapt, r.estimate[2 : 2 + p], strict=True))
-        self.parameter_std = dict(zip(self.adapt, r.estimate[2 + p :], strict=True))
-        if count > self._adopted.get(r.worker, 0):
-            ep.adoptions += count - self._adopted.get(r.worker, 0)
-            self._adopted[r.worker] = count
-            std = {n: (v if math.isfinite(v) else None) for n, v in self.parameter_std.items()}
-            self.telemetry.event(
-                "adopted", episode=self.episode_id, step=step, seen=k, values=self.parameters,
-                std=std,
-            )  # fmt: skip
+    @property
+    def period(self) -> float:
+        return self.controller.period
+
+    @property
+    def clock(self) -> RealClock:
+        return self.controller.clock
+
+    @property
+    def links(self) -> list[_Link]:
+        return self.controller.links
+
+    @property
+    def channel(self) -> Channel:
+        """The first planning worker's channel."""
+        return self.controller.channel
+
+    @property
+    def workers(self) -> Workers:
+        """The first planning worker's processes."""
+        return self.controller.workers
 
     @property
     def active(self) -> WorkerProc | None:
-        """The worker that plans now."""
-        return self.workers.active
+        """The (first) worker that plans now."""
+        return self.controller.active
 
     @property
     def spare(self) -> WorkerProc | None:
         """The warmed-up worker that takes over when the active one is lost."""
-        return self.workers.spare
+        return self.controller.spare
 
     @property
     def restarts(self) -> int:
         """Workers replaced since the runtime started."""
-        return sum(link.workers.restarts for link in self.links)
+        return self.controller.restarts
 
     @property
     def planners(self) -> int:
         """Planning workers."""
-        return len(self.links)
+        return self.controller.planners
 
-    # -- messages --------------------------------------------------------------------------
+    @property
+    def handoffs(self) -> list[float]:
+        """Simulated clock: each reply's time from the worker's publication to the read."""
+        return self.controller.handoffs
 
-    def _control(
-        self, command: int, seed: int, step: int, links: Sequence[_Link] | None = None
-    ) -> None:
-        """Send a command to the active worker of each of ``links`` (default: all)."""
-        for link in self.links if links is None else links:
-            active = link.workers.active
-            assert active is not None
-            link.channel.send_control(
-                Control(
-                    episode=self.episode_id,
-                    seed=seed,
-                    command=command,
-                    worker=active.id,
-                    real_clock=self.config.clock == "real",
-                    sims_per_step=self.config.sims_per_step,
-                    step=step,
-                )
-            )
-            active.wake.release()
+    @property
+    def adoptions(self) -> int:
+        """Fits adopted in the run so far, as the workers' replies told."""
+        return self.controller.adoptions
 
-    def _publish(
-        self, step: int, state: Any, action: float, done: bool, edge_id: int, edge_end: int,
-        time: float,
-    ) -> None:  # fmt: skip
-        observation = Observation(
-            self.episode_id, step, action, done, edge_id, edge_end, time, state
-        )
-        for link in self.links:
-            link.channel.send_observation(observation)
-            if self.config.clock == "sim" and link.workers.active is not None:
-                link.workers.active.wake.release()
+    @property
+    def parameters(self) -> dict[str, float]:
+        """The model's fitted parameters in use, as the newest reply told."""
+        return self.controller.parameters
 
-    def _reply_for(self, link: _Link, step: int) -> Reply | None:
-        _, r = link.channel.read_reply()
-        active = link.workers.active
-        if (
-            r.episode == self.episode_id
-            and active is not None
-            and r.worker == active.id
-            and r.for_step == step
-        ):
-            return r
-        return None
-
-    def _wait_replies(self, step: int) -> list[Reply | None]:
-        """Block until every planning worker answers for ``step`` (None for one that
-        died)."""
-        return [self._wait_reply(link, step) for link in self.links]
-
-    def _wait_reply(self, link: _Link, step: int) -> Reply | None:
-        got: list[Reply] = []
-        seen = [-1]  # the reply slot's sequence word when last read
-
-        def ready() -> bool:
-            # The spin reads one word until it changes: decoding a reply on every turn took
-            # microseconds and made garbage, whose collection landed in the handoff.
-            seq = link.channel.reply.seq
-            if seq == seen[0]:
-                return False
-            seen[0] = seq
-            r = self._reply_for(link, step)
-            if r is not None:
-                got.append(r)
-            return bool(got)
-
-        if spin_then_wait(ready, self.to_plant, link.workers.alive):
-            self.handoffs.append(self.clock.now() - got[0].time)
-            return got[0]
-        return None
-
-    def _newest_decision(self, link: _Link, in_force: int) -> Reply | None:
-        _, r = link.channel.read_reply()
-        active = link.workers.active
-        ok = (
-            r.episode == self.episode_id
-            and r.kind in (REPLY_DECISION, REPLY_OFFER)
-            and r.decision_id != in_force
-            and active is not None
-            and r.worker == active.id
-        )
-        return r if ok else None
-
-    def _merged(self, replies: Sequence[Reply]) -> Reply:
-        """The decision of several workers' candidates (:func:`~._parallel.merge`)."""
-        if len(replies) == 1:
-            return replies[0]
-        return replies[merge(replies, self.deterministic)]
-
-    def _miss_action(self, previous: Any) -> Any:
-        policy = self.config.miss_policy
-        if policy == "hold":
-            return previous
-        if policy == "noop":
-            space = self.plant.action_space
-            return 0.0 if isinstance(space, Discrete) else space.middle()
-        assert callable(policy)
-        return self.plant.action_space.check(policy(previous))
-
-    def _row_action(self, action: Any) -> Any:
-        """The action as a telemetry row holds it: a float, or a list for a vector."""
-        return float(action) if self._action_dim == 1 else np.asarray(action).tolist()
-
-    def _to_plant(self, action: Any) -> Any:
-        space = self.plant.action_space
-        if isinstance(space, Discrete):
-            return int(action)
-        return float(action) if self._action_dim == 1 else np.asarray(action, np.float64)
+    @property
+    def parameter_std(self) -> dict[str, float]:
+        return self.controller.parameter_std
 
     # -- one episode -----------------------------------------------------------------------
 
     async def episode(self, seed: int) -> EpisodeResult:
         """Run one episode; the plant keeps running through worker faults."""
+        ctl = self.controller
         real = self.config.clock == "real"
-        self.episode_id += 1
-        for link in self.links:
-            link.workers.episode_restarts = 0
         plant = self.plant
+        period = ctl.period
         # Ticks follow wall time, or the simulations: sims_per_step of them are one period.
         clock: RealClock | SimulatedClock = (
-            self.clock if real else SimulatedClock(self.config.sims_per_step / self.period)
+            ctl.clock if real else SimulatedClock(self.config.sims_per_step / period)
         )
         state = plant.reset(seed)
         # Time of tick 0: the plant gives the first decision one period while it waits.
-        self._publish(0, state, math.nan, False, 0, 0, clock.now() + self.period)
-        self._control(CMD_RESET, seed, 0)
-        firsts = self._first_decision(0, seed)
-        first = self._merged(firsts)
-        ep = _Episode(seed)
-        ep.start(first, 0)
-        for member, r in enumerate(firsts):
-            self._heard(ep, r, 0, member)
+        ctl.begin(seed, state, clock.now() + period)
+        ep = ctl.ep
         t_start = clock.now()
         k = 0
         next_yield = time.monotonic()
         while True:
-            lateness = await clock.sleep_until(t_start + k * self.period)
+            lateness = await clock.sleep_until(t_start + k * period)
             if real:
-                self._pick_up(ep, k, t_start, lateness)
-            result = plant.step(self._to_plant(ep.action))
+                ctl.pick_up(k, t_start, lateness)
+            result = plant.step(ctl.plant_action(ep.action))
             k += 1
             ep.total += result.reward
             done = result.terminated or result.truncated or k == self.config.max_steps
             state_after = plant.state()
-            tick = t_start + k * self.period
-            self._publish(k, state_after, ep.action, done, ep.edge_id, ep.edge_end, tick)
+            tick = t_start + k * period
+            ctl.publish(k, state_after, done, tick)
             row = StepRow(
-                self.episode_id, tick, k, self._row_action(ep.action), ep.edge_tau, ep.sims,
-                1000.0 * lateness, result.reward, ep.misses, ep.corrections, self.restarts,
+                ctl.episode_id, tick, k, ctl.row_action(ep.action), ep.edge_tau, ep.sims,
+                1000.0 * lateness, result.reward, ep.misses, ep.corrections, ctl.restarts,
                 ep.preemptions, ep.margin_now,
             )  # fmt: skip
             self.telemetry.row(row)
@@ -593,145 +207,17 @@ class Runtime:
             if done:
                 return EpisodeResult(
                     seed, ep.total, k, ep.decisions, dict(ep.taus), ep.corrections,
-                    ep.misses, result.terminated, restarts=self.restarts,
+                    ep.misses, result.terminated, restarts=ctl.restarts,
                     preemptions=ep.preemptions, worst_stall_ms=ep.stall if real else None,
                     offers=ep.offers if real else None,
-                    margin_ms=ep.margin if real else None, **self._learned_fields(ep),
+                    margin_ms=ep.margin if real else None, **ctl.learned_fields(ep),
                 )  # fmt: skip
             if isinstance(clock, SimulatedClock):
-                self._lockstep(ep, k)
+                ctl.lockstep(k)
                 clock.charge(self.config.sims_per_step)
                 if time.monotonic() > next_yield:  # lockstep never sleeps: let signal
                     await asyncio.sleep(0)  # handlers run at least every 20 ms
                     next_yield = time.monotonic() + 0.02
-
-    def _learned_fields(self, ep: _Episode) -> dict[str, Any]:
-        if not self.adapt:
-            return {}
-        return {
-            "parameters": dict(self.parameters),
-            "parameter_std": dict(self.parameter_std),
-            "adoptions": ep.adoptions,
-        }
-
-    def _pick_up(self, ep: _Episode, k: int, t_start: float, lateness: float) -> None:
-        """Real clock, tick ``k`` (of an episode whose tick 0 was at ``t_start``, woken
-        ``lateness`` seconds late): replace a lost worker, hand over to a ready one, and
-        start the newest decision if its edge begins now, or apply the miss policy. With
-        several planning workers the decision is merged from their newest candidates for
-        this tick; a lost one is replaced while the others decide.
-
-        With telemetry, each decision taken and each miss is an event with where the time
-        went (see :meth:`_timing`)."""
-        candidates: list[Reply] = []
-        newest: Reply | None = None
-        for member, link in enumerate(self.links):
-            if not link.workers.alive():
-                link.workers.replace(wait=False)
-                link.joining = True
-            active = link.workers.active
-            if link.joining and active is not None and active.ready.is_set():
-                self._control(CMD_TAKEOVER, ep.seed, k, [link])
-                self.telemetry.event("takeover", worker=active.id, step=k, time=self.clock.now())
-                link.joining = False
-            r = self._newest_decision(link, ep.edge_id)
-            if r is None:
-                continue
-            self._heard(ep, r, k, member)
-            newest = r if newest is None or r.time > newest.time else newest
-            # A decision starts at the end of the edge in force, or earlier when the worker
-            # cut the edge for it (it names the tick it is meant to start at); never when
-            # it was meant for a tick at or before the one at which the edge in force
-            # started (a decision that came after the plant took an offer for that tick).
-            if r.start_step > ep.started_at and (k == ep.edge_end or r.start_step == k):
-                candidates.append(r)
-        cut = [r for r in candidates if r.start_step == k < ep.edge_end]  # a pre-emption
-        if cut or candidates:
-            r = self._merged(cut or candidates)
-            ep.preemptions += k < ep.edge_end
-            ep.start(r, k)
-            ep.corrections = r.corrections
-            if self.telemetry.stream is not None:
-                self._timing("decision", k, t_start, lateness, r, r.margin_ms)
-        elif k == ep.edge_end:
-            ep.misses += 1
-            ep.action = self._miss_action(ep.action)
-            ep.edge_end = k + 1
-            if self.telemetry.stream is not None:
-                self._timing("miss", k, t_start, lateness, newest, ep.margin_now)
-
-    def _heard(self, ep: _Episode, r: Reply, k: int, member: int) -> None:
-        """What reply ``r`` tells besides its decision: the worker's stall and margin, and
-        what its estimator learned."""
-        ep.stall = max(ep.stall, r.stall_ms)
-        ep.margin = max(ep.margin, r.margin_ms)
-        self._learned(ep, r, k, member)
-
-    def _timing(
-        self, kind: str, k: int, t_start: float, lateness: float, r: Reply | None,
-        margin_ms: float,
-    ) -> None:  # fmt: skip
-        """A decision taken at tick ``k``, or a miss there, as a telemetry event: how late
-        the plant woke for the tick (``woke_late_ms``) and, for the decision taken (or the
-        newest one not taken at a miss), the step it was meant to start at, how long after
-        that step's deadline it was published (``late_ms``, negative: before), whether it
-        was an offer (the best so far, taken because the decision came late: ``offer``) and
-        how long it waited in the channel until this read (``read_ms``), and the worker that
-        published it (``worker``: with several planning workers, the merge's winner). A miss
-        followed by a decision meant for the missed step with ``late_ms`` > 0 was the
-        worker's; a miss
-        with a large ``woke_late_ms`` the plant's; a decision with a large ``read_ms`` the
-        channel's."""
-        now = self.clock.now()
-        fields: dict[str, Any] = {
-            "episode": self.episode_id, "step": k, "woke_late_ms": 1e3 * lateness,
-            "margin_ms": margin_ms,
-        }  # fmt: skip
-        if r is not None:
-            deadline = t_start + r.start_step * self.period
-            fields.update(
-                worker=r.worker, meant_for=r.start_step, offer=r.kind == REPLY_OFFER,
-                late_ms=1e3 * (r.time - deadline),
-                read_ms=1e3 * (now - r.time),
-            )  # fmt: skip
-        self.telemetry.event(kind, **fields)
-
-    def _lockstep(self, ep: _Episode, k: int) -> None:
-        """Simulated clock, after tick ``k``: wait for the workers' answers (a decision, a
-        miss, or nothing new while the edge runs); a lost worker is replaced from here, and
-        then every worker takes over from this state (so that they search from one root)."""
-        replies = self._wait_replies(k)
-        if any(r is None for r in replies):
-            self._replace_lost()
-            self._control(CMD_TAKEOVER, ep.seed, k)
-            replies = list(self._first_decision(k, ep.seed))
-        got = [r for r in replies if r is not None]
-        ep.corrections, ep.preemptions = got[0].corrections, got[0].preemptions
-        for member, r in enumerate(replies):
-            if r is not None:
-                self._learned(ep, r, k, member)
-        decisions = [r for r in got if r.kind == REPLY_DECISION]
-        if any(r.kind == REPLY_MISSED for r in got):  # one planner with nothing to decide
-            ep.misses += 1
-            ep.edge_end = k + 1
-        elif decisions:
-            ep.start(self._merged(decisions), k)
-
-    def _replace_lost(self) -> None:
-        for link in self.links:
-            if not link.workers.alive():
-                link.workers.replace()
-
-    def _first_decision(self, step: int, seed: int) -> list[Reply]:
-        """The plant waits for the decisions that start at ``step``, one from each worker;
-        when one is lost, it is replaced and every worker starts anew."""
-        while True:
-            replies = self._wait_replies(step)
-            if all(r is not None and r.kind == REPLY_DECISION for r in replies):
-                return [r for r in replies if r is not None]
-            if any(r is None for r in replies):
-                self._replace_lost()
-                self._control(CMD_TAKEOVER if step else CMD_RESET, seed, step)
 
     # -- running ---------------------------------------------------------------------------
 
@@ -779,23 +265,7 @@ class Runtime:
 
     def close(self) -> None:
         """Stop every worker and release the shared memory (idempotent)."""
-        if self._closed:
-            return
-        self._closed = True
-        for link in self.links:
-            link.workers.stop(
-                functools.partial(
-                    link.channel.send_control,
-                    Control(getattr(self, "episode_id", 0), 0, CMD_STOP, ALL_WORKERS, False, 1, 0),
-                )
-            )
-        try:
-            self.telemetry.flush()
-        finally:
-            for link in self.links:
-                link.channel.close()
-            if self._placement is not None:
-                self._placement.restore()
+        self.controller.close()
 
     def __enter__(self) -> Runtime:
         return self

@@ -1,0 +1,825 @@
+"""Planning for a loop: the workers, their channels, and what a base step does with their
+decisions, behind a small synchronous API.
+
+:class:`Controller` owns the planning: the worker processes (one, or ``planners``), the
+shared memory, corrections, pre-emption, the merge of several workers' candidates, the
+miss policy, restarts and the telemetry events. It does not own the loop: a caller tells
+it each base step's state and gets the action to apply. Two callers use it the same way:
+
+- a loop the user owns (a robot's timer, a game loop, a gymnasium ``env.step`` loop):
+  :meth:`Controller.reset` at the start of an episode, then :meth:`Controller.act` once per
+  base step with the state just observed;
+- the project's own asyncio plant loop, :class:`~anytime_mcts.runtime.Runtime`, which
+  steps a :class:`~anytime_mcts.runtime.Plant` on its ticks and calls the same steps
+  (:meth:`Controller.begin`, :meth:`Controller.publish`, :meth:`Controller.pick_up`,
+  :meth:`Controller.lockstep`) that ``act`` is made of.
+
+With the real clock the controller never waits for a worker (except for the first
+decision of an episode): at the end of an edge it takes the newest decision, or applies
+the miss policy. With the simulated clock it runs in lockstep with the workers, which
+makes the run the inline run.
+"""
+
+from __future__ import annotations
+
+import functools
+import itertools
+import math
+import multiprocessing
+import os
+import threading
+from collections import Counter
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import IO, Any, Literal
+
+import numpy as np
+
+from clocks import RealClock
+
+from .._config import integer, number, require
+from .._errors import ConfigError
+from .._model import CompiledModel, Refittable
+from .._plant import Plant
+from .._spaces import Discrete
+from ._channel import (
+    CMD_RESET,
+    CMD_STOP,
+    CMD_TAKEOVER,
+    REPLY_DECISION,
+    REPLY_MISSED,
+    REPLY_OFFER,
+    STATE_VECTOR,
+    Channel,
+    Control,
+    Observation,
+    Reply,
+    pack_state,
+    spin_then_wait,
+)
+from ._estimate import Adapt, adapted_names
+from ._parallel import is_deterministic, merge
+from ._protocol import PlannerSpec
+from ._sched import PlantPlacement, check_cpus
+from ._session import drift_of
+from ._telemetry import Telemetry
+from ._worker import ALL_WORKERS, WorkerConfig, estimate_len
+from ._workers import WorkerProc, Workers, stop_signals_held
+
+MissPolicy = Literal["hold", "noop"] | Callable[[Any], Any]
+MAX_PLANNERS = 64
+
+
+@dataclass(frozen=True, slots=True)
+class RuntimeConfig:
+    """How the runtime runs a plant and a planner.
+
+    Attributes:
+        clock: ``"sim"`` (simulations gate time, deterministic) or ``"real"`` (wall time).
+        sims_per_step: Simulated clock: simulations per base step.
+        loop: ``"uvloop"`` or ``"asyncio"``.
+        scale: Real clock: plant seconds per wall second (0.25 runs at quarter speed).
+        period: Plant seconds per base step; None takes the plant's control period.
+        margin: Real clock: plant seconds before a deadline at which the worker publishes.
+            None learns it from the machine: at least 10% of the period, at most half of
+            it, 1.25 times the margin at which the worker's recent stalls would make two
+            decisions in a thousand late (``learned_margin`` in the worker); a number
+            fixes it.
+        publish: Real clock: ``"anytime"`` (the worker also offers the best decision it
+            has before each deadline, anew as the search changes its mind, and the plant
+            takes the newest offer when the decision is not there at the deadline: a miss
+            then happens only when nothing at all was published for the deadline) or
+            ``"final"`` (only the decision, at the deadline minus the margin).
+        miss_policy: What the plant does when no decision is ready at the end of an edge:
+            ``"hold"`` the previous action one more step, ``"noop"`` (action 0 or the middle
+            of the box), or a function of the previous action.
+        tolerance: Largest state difference that is not a correction (0: any difference).
+        preempt: Cut the edge in force when the plant's state leaves the trajectory the
+            decision was planned on by more than this scaled distance (see
+            :class:`~anytime_mcts.runtime.Drift`; the scale is the plant's
+            ``drift_scale``); None never cuts an edge.
+        standby: Keep a warmed-up spare worker so that a lost worker is replaced at once.
+        max_steps: Cut every episode after this many base steps.
+        max_restarts: Workers lost in one episode before the run fails with the last
+            worker's error (:class:`WorkerLost`); a lost worker is replaced up to this often.
+        adapt: Which of the model's physical parameters the worker fits to the plant as it
+            runs (see :class:`~anytime_mcts.runtime.Estimator`): ``"auto"`` the model's
+            default set (nothing for a model that declares no parameters, and, on the
+            real clock, nothing for a model without a step kernel: a MuJoCo model's fit
+            is 0.3-0.8 s of Python, longer than the time between two deadlines),
+            ``"off"`` nothing, or a tuple of names. What is learned carries across the episodes of a
+            run; a replacement or standby worker starts from the model as built.
+        plant_cpus: The CPUs the plant's process runs on (None: as it is); see
+            :mod:`~anytime_mcts.runtime._sched`, restored at :meth:`Runtime.close`.
+        worker_cpus: The CPUs every worker runs on (None: the caller's).
+        plant_nice: The plant process's niceness while the runtime is open (below 0 needs
+            the right to it); the workers keep the caller's.
+        realtime: Run the plant process under ``SCHED_FIFO`` while the runtime is open (the
+            workers do not inherit it).
+        planners: Planning workers, each searching its own tree from the same root with its
+            own random stream (root parallelisation, :mod:`~anytime_mcts.runtime._parallel`);
+            the plant merges their candidates at each decision point and every worker
+            follows the decision. ``"auto"``: :func:`auto_planners`. With more than one, a
+            lost worker is replaced in the background while the others decide (no spare is
+            kept), and a simulated-clock run is the inline run with as many planners.
+    """
+
+    clock: Literal["sim", "real"] = "real"
+    sims_per_step: int = 100
+    loop: Literal["uvloop", "asyncio"] = "uvloop"
+    scale: float = 1.0
+    period: float | None = None
+    margin: float | None = None
+    publish: Literal["anytime", "final"] = "anytime"
+    miss_policy: MissPolicy = "hold"
+    tolerance: float = 0.0
+    preempt: float | None = None
+    standby: bool = True
+    max_steps: int | None = None
+    max_restarts: int = 3
+    adapt: Adapt = "auto"
+    plant_cpus: tuple[int, ...] | None = None
+    worker_cpus: tuple[int, ...] | None = None
+    plant_nice: int | None = None
+    realtime: bool = False
+    planners: int | Literal["auto"] = 1
+
+    def __post_init__(self) -> None:
+        need = functools.partial(require, self)
+        need(self.clock in ("sim", "real"), "clock", "sim, real")
+        need(self.loop in ("uvloop", "asyncio"), "loop", "uvloop, asyncio")
+        need(integer(self.sims_per_step, 1), "sims_per_step", "an integer >= 1")
+        need(number(self.scale) and self.scale > 0, "scale", "a number > 0")
+        need(
+            self.period is None or (number(self.period) and self.period > 0),
+            "period",
+            "a number > 0 (seconds), or None",
+        )
+        need(
+            self.margin is None or (number(self.margin) and self.margin >= 0),
+            "margin",
+            "a number >= 0 (seconds), or None",
+        )
+        need(self.publish in ("anytime", "final"), "publish", "anytime, final")
+        need(number(self.tolerance) and self.tolerance >= 0, "tolerance", "a number >= 0")
+        need(
+            self.preempt is None or (number(self.preempt) and self.preempt > 0),
+            "preempt",
+            "a number > 0, or None",
+        )
+        need(self.standby in (True, False), "standby", "true or false")
+        need(integer(self.max_restarts, 0), "max_restarts", "an integer >= 0")
+        need(
+            self.max_steps is None or integer(self.max_steps, 1),
+            "max_steps",
+            "an integer >= 1, or None",
+        )
+        need(
+            callable(self.miss_policy) or self.miss_policy in ("hold", "noop"),
+            "miss_policy",
+            "hold, noop, a function",
+        )
+        need(
+            self.adapt in ("auto", "off")
+            or (
+                isinstance(self.adapt, tuple)
+                and bool(self.adapt)
+                and all(isinstance(n, str) and n for n in self.adapt)
+            ),
+            "adapt",
+            "auto, off, or a tuple of parameter names",
+        )
+        need(self.realtime in (True, False), "realtime", "true or false")
+        need(
+            self.plant_nice is None or (integer(self.plant_nice, -20) and self.plant_nice <= 19),
+            "plant_nice",
+            "an integer from -20 to 19, or None",
+        )
+        check_cpus(self.plant_cpus, "plant_cpus")
+        check_cpus(self.worker_cpus, "worker_cpus")
+        need(
+            self.planners == "auto"
+            or (integer(self.planners, 1) and self.planners <= MAX_PLANNERS),
+            "planners",
+            f"an integer from 1 to {MAX_PLANNERS}, or auto",
+        )
+
+
+@dataclass(slots=True)
+class _Episode:
+    """What the plant loop knows in an episode: the edge in force and the counts so far."""
+
+    seed: int
+    action: float = math.nan
+    edge_id: int = 0  # the decision in force
+    edge_end: int = 0  # the tick at which its edge ends
+    edge_tau: int = 0
+    started_at: int = -1  # the tick at which the decision in force started
+    sims: int = 0
+    decisions: int = 0
+    offers: int = 0  # decisions taken from an offer (the decision itself came late)
+    misses: int = 0
+    corrections: int = 0
+    preemptions: int = 0
+    total: float = 0.0
+    stall: float = 0.0  # the worst stall a decision reported (ms)
+    margin: float = 0.0  # the largest margin a decision was published with (ms)
+    margin_now: float = 0.0  # the margin of the decision in force (ms)
+    taus: Counter[int] = field(default_factory=Counter)
+    adoptions: int = 0  # fits adopted in the episode, as the replies told
+
+    def start(self, r: Reply, k: int) -> None:
+        """Decision ``r`` is in force from tick ``k``."""
+        self.action, self.edge_id, self.edge_tau, self.sims = r.action, r.decision_id, r.tau, r.sims
+        self.margin_now = r.margin_ms
+        self.edge_end, self.started_at = k + r.tau, k
+        self.offers += r.kind == REPLY_OFFER
+        self.decisions += 1
+        self.taus[r.tau] += 1
+
+
+@dataclass(slots=True)
+class _Link:
+    """One planning worker's channel and processes (the active worker, and its spare)."""
+
+    channel: Channel
+    workers: Workers
+    joining: bool = False  # real clock: a new worker is starting; it takes over once ready
+
+
+def auto_planners() -> int:
+    """Planning workers for ``planners="auto"``: one per CPU this process may run on,
+    less one for the plant loop and the rest of the machine, and at least one."""
+    return max(1, len(os.sched_getaffinity(0)) - 1)
+
+
+class Controller:
+    """Planning workers behind one call per base step, for a loop the caller owns.
+
+    Args:
+        plant: What the planning needs to know of the plant (it is never stepped here):
+            its ``model_spec``, ``action_space``, ``control_period``, ``drift_scale``,
+            ``preempt`` and, if it has one, ``actuator_noise``; ``reset(0)`` is called once
+            for a state to warm the workers up on. ``plants.make(env_id)`` is one.
+        planner: The planner the workers build (:func:`~anytime_mcts.runtime.planner_spec`).
+        config: How to plan: the clock, the period, the margin, the workers... (the
+            fields of :class:`RuntimeConfig` that concern a plant loop, ``loop`` and
+            ``max_steps``, are the caller's business here).
+        telemetry: A text stream for the JSON-lines events (decisions, misses, adoptions,
+            workers lost and started), or None.
+
+    The calls: :meth:`reset` (an episode starts: returns the first action, after waiting
+    for the first decision), :meth:`act` (one base step later: returns at once with the
+    action for this step), :meth:`close` (or use it as a context manager). Every call is
+    thread-safe (one lock): a ROS executor's thread may call ``act`` while another thread
+    opened the controller. A call after :meth:`close` is an error.
+
+    Time: ``act(state, time)`` takes the caller's clock (seconds, any origin: simulated
+    time, a ROS clock); its offset to the controller's monotonic clock is fixed at
+    :meth:`reset`, so that both tick at the same rate. Without ``time`` the controller's
+    clock is read. Each call is one base step, and the deadlines of the decisions ahead are
+    counted from the newest call's time: a step that comes late moves them later, one that
+    comes early finds the newest decision (or offer) the worker has, or the miss policy. A
+    call less than half a period after the one before is taken for the same step called
+    twice (a frame loop faster than the control period): it returns the same action and
+    folds nothing in (counted in ``repeats``). The simulated clock has no time: every
+    call is a step, and ``act`` waits for the workers' lockstep reply.
+    """
+
+    def __init__(
+        self,
+        plant: Plant,
+        planner: PlannerSpec,
+        config: RuntimeConfig | None = None,
+        telemetry: IO[str] | Telemetry | None = None,
+    ) -> None:
+        config = RuntimeConfig() if config is None else config
+        self._lock = threading.RLock()
+        self._closed = False
+        self.links: list[_Link] = []
+        self.plant = plant
+        self.planner = planner
+        self.config = config
+        self.telemetry = telemetry if isinstance(telemetry, Telemetry) else Telemetry(telemetry)
+        self.period = config.period or plant.control_period
+        self.margin = config.margin if config.margin is not None else 0.1 * self.period
+        self.margin_cap = 0.5 * self.period if config.margin is None else self.margin
+        self.clock = RealClock(config.scale)
+        self._nice = os.getpriority(os.PRIO_PROCESS, 0)  # the caller's, for the workers
+        self._placement: PlantPlacement | None = None
+        # Build the model and planner here once, so that a bad configuration is one error
+        # in this process rather than a traceback from every worker.
+        model = plant.model_spec.build()
+        planner.build(model, 0)
+        self.adapt = adapted_names(model, config.adapt)
+        if (
+            config.clock == "real"
+            and config.adapt == "auto"
+            and not isinstance(model, CompiledModel)
+        ):
+            # A Python model's fit (a MuJoCo one: 0.3-0.8 s of Python) is longer than the
+            # time between two deadlines, where the worker fits: Reacher-v5 missed
+            # decisions. Named parameters are fit all the same.
+            self.adapt = ()
+        # What the replies said was learned: per worker, the fits adopted; the newest
+        # values in use and deviations, by name.
+        self._adopted: dict[int, int] = {}
+        values = model.parameter_values if isinstance(model, Refittable) else {}
+        self.parameters = {n: float(values[n]) for n in self.adapt}
+        self.parameter_std = dict.fromkeys(self.adapt, math.inf)
+        start_state = plant.reset(0)
+        space = plant.action_space
+        # Components of an action: the channel's width for actions (1: a scalar, an index).
+        self._action_dim = space.dim
+        kind, blob = pack_state(start_state)
+        self._state_cap = max(64, 2 * len(blob))
+        # What a caller's state must be: a vector of this shape (None: opaque bytes).
+        self._state_shape = np.shape(start_state) if kind == STATE_VECTOR else None
+        self.deterministic = is_deterministic(model)  # how candidates are merged
+        n = auto_planners() if config.planners == "auto" else int(config.planners)
+        ctx = multiprocessing.get_context("spawn")
+        ids = itertools.count(1)
+        try:
+            with stop_signals_held():  # a resource is registered for clean-up once made
+                self.to_plant = ctx.Semaphore(0)
+                for member in range(n):
+                    channel = Channel.create(
+                        self._state_cap, self._action_dim, estimate_len(self.adapt)
+                    )
+                    workers = Workers(
+                        ctx, functools.partial(self._worker_config, member=member, members=n),
+                        self.to_plant, start_state, config.standby and n == 1,
+                        config.max_restarts, self.telemetry, self.clock, channel.clear_reply,
+                        ids,
+                    )  # fmt: skip
+                    self.links.append(_Link(channel, workers))
+        except BaseException:
+            self.close()
+            raise
+        self.channel, self.workers = self.links[0].channel, self.links[0].workers
+        self.episode_id = 0
+        self.handoffs: list[float] = []  # simulated clock: worker publish to plant read (s)
+        self.ep = _Episode(0)  # the episode in hand
+        # A caller's loop (reset and act): its step, the time of its last step (the
+        # controller's clock), the offset of the caller's clock, and the tick-0 time.
+        self._k = -1
+        self._last_time = -math.inf
+        self._offset = 0.0
+        self._t_start = 0.0
+        try:
+            for link in self.links:  # every worker starts (compiles) at once
+                link.workers.start(wait=False)
+            for link in self.links:
+                link.workers.await_started()
+            if config.plant_cpus or config.plant_nice is not None or config.realtime:
+                self._placement = PlantPlacement.apply(
+                    config.plant_cpus, config.plant_nice, config.realtime
+                )
+        except BaseException:
+            self.close()
+            raise
+
+    def _worker_config(self, worker_id: int, member: int = 0, members: int = 1) -> WorkerConfig:
+        return WorkerConfig(
+            channel=self.links[member].channel.name,
+            state_cap=self._state_cap,
+            action_dim=self._action_dim,
+            model=self.plant.model_spec,
+            planner=self.planner,
+            worker_id=worker_id,
+            scale=self.config.scale,
+            origin=self.clock.origin,
+            period=self.period,
+            margin=self.margin,
+            margin_cap=self.margin_cap,
+            tolerance=self.config.tolerance,
+            drift=drift_of(self.plant, self.config.preempt),
+            adapt=self.adapt,
+            adapt_scale=self.plant.drift_scale,
+            adapt_noise=float(getattr(self.plant, "actuator_noise", 0.0)),
+            cpus=self.config.worker_cpus,
+            nice=self._nice,
+            offers=self.config.publish == "anytime",
+            member=member,
+            members=members,
+        )
+
+    @property
+    @property
+    def adoptions(self) -> int:
+        """Fits adopted in the run so far, as the workers' replies told."""
+        return sum(self._adopted.values())
+
+    def _learned(self, ep: _Episode, r: Reply, k: int, member: int = 0) -> None:
+        """What reply ``r`` tells of the worker's estimator; a new adoption is an event.
+        Several planning workers learn alike (the same fits of the same transitions): the
+        first one's adoptions are counted."""
+        if not r.estimate or member != 0:
+            return
+        p = len(self.adapt)
+        count, step = int(r.estimate[0]), int(r.estimate[1])
+        self.parameters = dict(zip(self.adapt, r.estimate[2 : 2 + p], strict=True))
+        self.parameter_std = dict(zip(self.adapt, r.estimate[2 + p :], strict=True))
+        if count > self._adopted.get(r.worker, 0):
+            ep.adoptions += count - self._adopted.get(r.worker, 0)
+            self._adopted[r.worker] = count
+            std = {n: (v if math.isfinite(v) else None) for n, v in self.parameter_std.items()}
+            self.telemetry.event(
+                "adopted", episode=self.episode_id, step=step, seen=k, values=self.parameters,
+                std=std,
+            )  # fmt: skip
+
+    @property
+    def active(self) -> WorkerProc | None:
+        """The worker that plans now."""
+        return self.workers.active
+
+    @property
+    def spare(self) -> WorkerProc | None:
+        """The warmed-up worker that takes over when the active one is lost."""
+        return self.workers.spare
+
+    @property
+    def restarts(self) -> int:
+        """Workers replaced since the runtime started."""
+        return sum(link.workers.restarts for link in self.links)
+
+    @property
+    def planners(self) -> int:
+        """Planning workers."""
+        return len(self.links)
+
+    # -- messages --------------------------------------------------------------------------
+
+    def _control(
+        self, command: int, seed: int, step: int, links: Sequence[_Link] | None = None
+    ) -> None:
+        """Send a command to the active worker of each of ``links`` (default: all)."""
+        for link in self.links if links is None else links:
+            active = link.workers.active
+            assert active is not None
+            link.channel.send_control(
+                Control(
+                    episode=self.episode_id,
+                    seed=seed,
+                    command=command,
+                    worker=active.id,
+                    real_clock=self.config.clock == "real",
+                    sims_per_step=self.config.sims_per_step,
+                    step=step,
+                )
+            )
+            active.wake.release()
+
+    def publish(self, step: int, state: Any, done: bool, time: float) -> None:
+        """The observation of base step ``step`` (the state after it; plant time ``time``,
+        the tick at which the step ends) to every worker, with the action applied on the
+        step that led to it and the edge in force."""
+        ep = self.ep
+        observation = Observation(
+            self.episode_id, step, ep.action, done, ep.edge_id, ep.edge_end, time, state
+        )
+        for link in self.links:
+            link.channel.send_observation(observation)
+            if self.config.clock == "sim" and link.workers.active is not None:
+                link.workers.active.wake.release()
+
+    def _reply_for(self, link: _Link, step: int) -> Reply | None:
+        _, r = link.channel.read_reply()
+        active = link.workers.active
+        if (
+            r.episode == self.episode_id
+            and active is not None
+            and r.worker == active.id
+            and r.for_step == step
+        ):
+            return r
+        return None
+
+    def _wait_replies(self, step: int) -> list[Reply | None]:
+        """Block until every planning worker answers for ``step`` (None for one that
+        died)."""
+        return [self._wait_reply(link, step) for link in self.links]
+
+    def _wait_reply(self, link: _Link, step: int) -> Reply | None:
+        got: list[Reply] = []
+        seen = [-1]  # the reply slot's sequence word when last read
+
+        def ready() -> bool:
+            # The spin reads one word until it changes: decoding a reply on every turn took
+            # microseconds and made garbage, whose collection landed in the handoff.
+            seq = link.channel.reply.seq
+            if seq == seen[0]:
+                return False
+            seen[0] = seq
+            r = self._reply_for(link, step)
+            if r is not None:
+                got.append(r)
+            return bool(got)
+
+        if spin_then_wait(ready, self.to_plant, link.workers.alive):
+            self.handoffs.append(self.clock.now() - got[0].time)
+            return got[0]
+        return None
+
+    def _newest_decision(self, link: _Link, in_force: int) -> Reply | None:
+        _, r = link.channel.read_reply()
+        active = link.workers.active
+        ok = (
+            r.episode == self.episode_id
+            and r.kind in (REPLY_DECISION, REPLY_OFFER)
+            and r.decision_id != in_force
+            and active is not None
+            and r.worker == active.id
+        )
+        return r if ok else None
+
+    def _merged(self, replies: Sequence[Reply]) -> Reply:
+        """The decision of several workers' candidates (:func:`~._parallel.merge`)."""
+        if len(replies) == 1:
+            return replies[0]
+        return replies[merge(replies, self.deterministic)]
+
+    def _miss_action(self, previous: Any) -> Any:
+        policy = self.config.miss_policy
+        if policy == "hold":
+            return previous
+        if policy == "noop":
+            space = self.plant.action_space
+            return 0.0 if isinstance(space, Discrete) else space.middle()
+        assert callable(policy)
+        return self.plant.action_space.check(policy(previous))
+
+    def row_action(self, action: Any) -> Any:
+        """The action as a telemetry row holds it: a float, or a list for a vector."""
+        return float(action) if self._action_dim == 1 else np.asarray(action).tolist()
+
+    def plant_action(self, action: Any) -> Any:
+        """An action as the plant takes it: an int index, a float, or a float64 vector."""
+        space = self.plant.action_space
+        if isinstance(space, Discrete):
+            return int(action)
+        return float(action) if self._action_dim == 1 else np.asarray(action, np.float64)
+
+    # -- one episode -----------------------------------------------------------------------
+
+    def begin(self, seed: int, state: Any, time: float) -> None:
+        """An episode starts at ``state``: the workers are told (the first decision is
+        due at plant time ``time``), and the controller waits for the first decision."""
+        self.episode_id += 1
+        for link in self.links:
+            link.workers.episode_restarts = 0
+        self.ep = _Episode(seed)
+        self.publish(0, state, False, time)
+        self._control(CMD_RESET, seed, 0)
+        firsts = self._first_decision(0, seed)
+        self.ep.start(self._merged(firsts), 0)
+        for member, r in enumerate(firsts):
+            self._heard(self.ep, r, 0, member)
+
+    def learned_fields(self, ep: _Episode) -> dict[str, Any]:
+        if not self.adapt:
+            return {}
+        return {
+            "parameters": dict(self.parameters),
+            "parameter_std": dict(self.parameter_std),
+            "adoptions": ep.adoptions,
+        }
+
+    def pick_up(self, k: int, t_start: float, lateness: float) -> None:
+        """Real clock, tick ``k`` (of an episode whose tick 0 was at ``t_start``, woken
+        ``lateness`` seconds late): replace a lost worker, hand over to a ready one, and
+        start the newest decision if its edge begins now, or apply the miss policy. With
+        several planning workers the decision is merged from their newest candidates for
+        this tick; a lost one is replaced while the others decide.
+
+        With telemetry, each decision taken and each miss is an event with where the time
+        went (see :meth:`_timing`)."""
+        ep = self.ep
+        candidates: list[Reply] = []
+        newest: Reply | None = None
+        for member, link in enumerate(self.links):
+            if not link.workers.alive():
+                link.workers.replace(wait=False)
+                link.joining = True
+            active = link.workers.active
+            if link.joining and active is not None and active.ready.is_set():
+                self._control(CMD_TAKEOVER, ep.seed, k, [link])
+                self.telemetry.event("takeover", worker=active.id, step=k, time=self.clock.now())
+                link.joining = False
+            r = self._newest_decision(link, ep.edge_id)
+            if r is None:
+                continue
+            self._heard(ep, r, k, member)
+            newest = r if newest is None or r.time > newest.time else newest
+            # A decision starts at the end of the edge in force, or earlier when the worker
+            # cut the edge for it (it names the tick it is meant to start at); never when
+            # it was meant for a tick at or before the one at which the edge in force
+            # started (a decision that came after the plant took an offer for that tick).
+            if r.start_step > ep.started_at and (k == ep.edge_end or r.start_step == k):
+                candidates.append(r)
+        cut = [r for r in candidates if r.start_step == k < ep.edge_end]  # a pre-emption
+        if cut or candidates:
+            r = self._merged(cut or candidates)
+            ep.preemptions += k < ep.edge_end
+            ep.start(r, k)
+            ep.corrections = r.corrections
+            if self.telemetry.stream is not None:
+                self._timing("decision", k, t_start, lateness, r, r.margin_ms)
+        elif k == ep.edge_end:
+            ep.misses += 1
+            ep.action = self._miss_action(ep.action)
+            ep.edge_end = k + 1
+            if self.telemetry.stream is not None:
+                self._timing("miss", k, t_start, lateness, newest, ep.margin_now)
+
+    def _heard(self, ep: _Episode, r: Reply, k: int, member: int) -> None:
+        """What reply ``r`` tells besides its decision: the worker's stall and margin, and
+        what its estimator learned."""
+        ep.stall = max(ep.stall, r.stall_ms)
+        ep.margin = max(ep.margin, r.margin_ms)
+        self._learned(ep, r, k, member)
+
+    def _timing(
+        self, kind: str, k: int, t_start: float, lateness: float, r: Reply | None,
+        margin_ms: float,
+    ) -> None:  # fmt: skip
+        """A decision taken at tick ``k``, or a miss there, as a telemetry event: how late
+        the plant woke for the tick (``woke_late_ms``) and, for the decision taken (or the
+        newest one not taken at a miss), the step it was meant to start at, how long after
+        that step's deadline it was published (``late_ms``, negative: before), whether it
+        was an offer (the best so far, taken because the decision came late: ``offer``) and
+        how long it waited in the channel until this read (``read_ms``), and the worker that
+        published it (``worker``: with several planning workers, the merge's winner). A miss
+        followed by a decision meant for the missed step with ``late_ms`` > 0 was the
+        worker's; a miss
+        with a large ``woke_late_ms`` the plant's; a decision with a large ``read_ms`` the
+        channel's."""
+        now = self.clock.now()
+        fields: dict[str, Any] = {
+            "episode": self.episode_id, "step": k, "woke_late_ms": 1e3 * lateness,
+            "margin_ms": margin_ms,
+        }  # fmt: skip
+        if r is not None:
+            deadline = t_start + r.start_step * self.period
+            fields.update(
+                worker=r.worker, meant_for=r.start_step, offer=r.kind == REPLY_OFFER,
+                late_ms=1e3 * (r.time - deadline),
+                read_ms=1e3 * (now - r.time),
+            )  # fmt: skip
+        self.telemetry.event(kind, **fields)
+
+    def lockstep(self, k: int) -> None:
+        """Simulated clock, after tick ``k``: wait for the workers' answers (a decision, a
+        miss, or nothing new while the edge runs); a lost worker is replaced from here, and
+        then every worker takes over from this state (so that they search from one root)."""
+        ep = self.ep
+        replies = self._wait_replies(k)
+        if any(r is None for r in replies):
+            self._replace_lost()
+            self._control(CMD_TAKEOVER, ep.seed, k)
+            replies = list(self._first_decision(k, ep.seed))
+        got = [r for r in replies if r is not None]
+        ep.corrections, ep.preemptions = got[0].corrections, got[0].preemptions
+        for member, r in enumerate(replies):
+            if r is not None:
+                self._learned(ep, r, k, member)
+        decisions = [r for r in got if r.kind == REPLY_DECISION]
+        if any(r.kind == REPLY_MISSED for r in got):  # one planner with nothing to decide
+            ep.misses += 1
+            ep.edge_end = k + 1
+        elif decisions:
+            ep.start(self._merged(decisions), k)
+
+    def _replace_lost(self) -> None:
+        for link in self.links:
+            if not link.workers.alive():
+                link.workers.replace()
+
+    def _first_decision(self, step: int, seed: int) -> list[Reply]:
+        """The plant waits for the decisions that start at ``step``, one from each worker;
+        when one is lost, it is replaced and every worker starts anew."""
+        while True:
+            replies = self._wait_replies(step)
+            if all(r is not None and r.kind == REPLY_DECISION for r in replies):
+                return [r for r in replies if r is not None]
+            if any(r is None for r in replies):
+                self._replace_lost()
+                self._control(CMD_TAKEOVER if step else CMD_RESET, seed, step)
+
+    # -- a loop the caller owns ------------------------------------------------------------
+
+    def reset(self, state: Any, seed: int = 0, time: float | None = None) -> Any:
+        """An episode starts at ``state`` (the caller's clock reads ``time``, if given):
+        returns the action for its first base step once the workers decided it (the real
+        clock gives them one period; the simulated clock ``sims_per_step`` simulations).
+        ``seed`` seeds the workers' searches."""
+        with self._lock:
+            self._check_open()
+            if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+                raise ConfigError(f"seed is {seed!r}; allowed: an integer >= 0")
+            state = self._checked(state)
+            now = self.clock.now()
+            if time is not None:
+                self._offset = now - self._time(time)
+            self.begin(seed, state, now + self.period)
+            self._k = 0
+            self._last_time = self._t_start = self.clock.now()
+            self.repeats = 0
+            return self.plant_action(self.ep.action)
+
+    def act(self, state: Any, time: float | None = None) -> Any:
+        """One base step later: ``state`` is the state just observed (the caller's clock
+        reads ``time``, if given). Returns the action to apply for this step: at once with
+        the real clock (the newest decision whose edge starts now, the edge in force, or
+        the miss policy), after the workers' lockstep reply with the simulated clock."""
+        with self._lock:
+            self._check_open()
+            if self._k < 0:
+                raise ConfigError("act needs an episode: call reset(state) first")
+            real = self.config.clock == "real"
+            now = self.clock.now() if time is None else self._time(time) + self._offset
+            if real and now - self._last_time < 0.5 * self.period:
+                self.repeats += 1  # the same step, called again
+                return self.plant_action(self.ep.action)
+            state = self._checked(state)
+            k = self._k + 1
+            self.publish(k, state, False, now)
+            if real:
+                # Lateness and the late_ms of telemetry against this step's own time.
+                self.pick_up(k, now - k * self.period, 0.0)
+            else:
+                self.lockstep(k)
+            self._k, self._last_time = k, now
+            return self.plant_action(self.ep.action)
+
+    def summary(self) -> dict[str, Any]:
+        """The episode in hand so far: base steps, decisions, misses, offers taken,
+        corrections, pre-emptions, repeated calls, the hold histogram, the workers' worst
+        stall and largest margin (ms; real clock), restarts, and what was learned."""
+        with self._lock:
+            ep = self.ep
+            return {
+                "steps": max(self._k, 0), "decisions": ep.decisions, "misses": ep.misses,
+                "offers": ep.offers, "corrections": ep.corrections,
+                "preemptions": ep.preemptions, "repeats": getattr(self, "repeats", 0),
+                "tau_hist": dict(ep.taus), "worst_stall_ms": ep.stall,
+                "margin_ms": ep.margin, "restarts": self.restarts, **self.learned_fields(ep),
+            }  # fmt: skip
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise ConfigError("the controller is closed; open a new one")
+
+    @staticmethod
+    def _time(time: float) -> float:
+        if isinstance(time, bool) or not number(time):
+            raise ConfigError(f"time is {time!r}; allowed: a finite number (seconds)")
+        return float(time)
+
+    def _checked(self, state: Any) -> Any:
+        """A caller's state as the workers take it, or one line that says what it must be."""
+        shape = self._state_shape
+        if shape is None:
+            return state
+        try:
+            s = np.array(state, dtype=np.float64)
+        except (TypeError, ValueError):
+            s = None
+        if s is None or s.shape != shape or not np.all(np.isfinite(s)):
+            text = repr(state) if np.size(state) <= 16 else f"an array of shape {np.shape(state)}"
+            raise ConfigError(
+                f"state is {text}; allowed: {int(np.prod(shape))} finite floats "
+                f"(shape {shape}) for {getattr(self.plant, 'env_id', 'this model')}"
+            )
+        return s
+
+    def close(self) -> None:
+        """Stop every worker and release the shared memory (idempotent)."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._stop()
+
+    def _stop(self) -> None:
+        for link in self.links:
+            link.workers.stop(
+                functools.partial(
+                    link.channel.send_control,
+                    Control(getattr(self, "episode_id", 0), 0, CMD_STOP, ALL_WORKERS, False, 1, 0),
+                )
+            )
+        try:
+            self.telemetry.flush()
+        finally:
+            for link in self.links:
+                link.channel.close()
+            if self._placement is not None:
+                self._placement.restore()
+
+    def __enter__(self) -> Controller:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
