@@ -194,3 +194,31 @@ def test_a_time_that_is_not_a_number_is_one_line():
 def test_an_ale_game_is_refused_by_env_controller_in_one_line():
     with pytest.raises(ConfigError, match=r"ALE/Pong-v5: act_env reads a gymnasium"):
         plants.EnvController("ALE/Pong-v5")
+
+
+EXAMPLES = pathlib.Path(__file__).resolve().parents[1] / "scripts" / "examples"
+
+
+def test_the_own_loop_examples_run_and_report_their_episodes():
+    import subprocess
+    import sys
+
+    argv = [sys.executable, str(EXAMPLES / "own_loop.py"), "--episodes", "2", "--steps", "30",
+            "--jitter", "0.2", "--json"]  # fmt: skip
+    proc = subprocess.run(argv, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    episodes = json.loads(proc.stdout)["episodes"]
+    assert [e["seed"] for e in episodes] == [0, 1]
+    assert all(e["steps"] == 29 and e["decisions"] >= 3 for e in episodes)  # 30 actions
+    argv = [sys.executable, str(EXAMPLES / "asyncio_loop.py"), "--episodes", "1", "--steps",
+            "30"]  # fmt: skip
+    proc = subprocess.run(argv, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith("episode 1/1 seed=0 return=")
+    bad = subprocess.run(
+        [sys.executable, str(EXAMPLES / "own_loop.py"), "--jitter", "1.5"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert bad.returncode == 2 and "--jitter is 1.5; allowed: a number from 0 to below 1" in (
+        bad.stderr
+    )

@@ -96,6 +96,12 @@ def test_a_priority_the_process_has_no_right_to_is_refused_in_one_line():
             except ConfigError as err:
                 print(err)
         print(os.getpriority(os.PRIO_PROCESS, 0) == nice, os.sched_getscheduler(0) == 0)
+        from anytime_mcts.runtime._sched import check_nice_right
+        try:
+            check_nice_right(nice - 5, nice, "worker_nice")
+            print("allowed")
+        except ConfigError as err:
+            print(err)
         """
     )
     out = subprocess.run(
@@ -107,3 +113,20 @@ def test_a_priority_the_process_has_no_right_to_is_refused_in_one_line():
     assert out[0].endswith("needs root or CAP_SYS_NICE; allowed here: 0 to 19")
     assert out[1].startswith("realtime was refused: SCHED_FIFO at priority 10 needs root")
     assert out[2] == "True True"
+    assert out[3].startswith("worker_nice -5 was refused: a niceness below the caller's 0 ")
+    assert out[3].endswith("allowed without them: 0 to 19")
+
+
+def test_the_workers_run_at_the_niceness_they_are_given_and_a_bad_one_is_one_line():
+    # A normal user may make the searches nicer than the plant loop (every core busy).
+    plant = plants.make("Pendulum-v1")
+    spec = planner_spec(SSPConfig(**plant.planning, max_tree_bytes=1 << 20))
+    nice = os.getpriority(os.PRIO_PROCESS, 0)
+    cfg = RuntimeConfig(clock="sim", sims_per_step=5, max_steps=3, planners=2, worker_nice=nice + 5)
+    with Runtime(plant, spec, cfg) as rt:
+        niceness = [psutil.Process(link.workers.active.process.pid).nice() for link in rt.links]
+        (ep,) = rt.run(1, 0)
+    assert niceness == [nice + 5, nice + 5] and ep.steps == 3
+    assert os.getpriority(os.PRIO_PROCESS, 0) == nice  # the plant's own is the caller's
+    with pytest.raises(ConfigError, match=r"^worker_nice is 20; allowed: an integer from -20"):
+        RuntimeConfig(worker_nice=20)

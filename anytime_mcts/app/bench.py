@@ -296,6 +296,60 @@ def bench_runtime(
     }
 
 
+def bench_controller(
+    plant: Plant,
+    config: SSPConfig,
+    *,
+    rates: tuple[float, ...] = (20.0, 60.0),
+    calls: int = 2000,
+    **placement: Any,
+) -> dict[str, Any]:
+    """How long :meth:`Controller.act` takes in a loop that owns the plant: at each rate in
+    ``rates`` (Hz), ``calls`` calls on the real clock, each one base step after the last
+    (the loop sleeps to its next step and steps the plant outside the timing). Returns per
+    rate the call's p50, p99, p99.9 and longest time (µs), and the decisions and misses of
+    the episodes the calls made (``placement``: RuntimeConfig's fields)."""
+    import time
+
+    from ..runtime import Controller, RuntimeConfig
+
+    out: dict[str, Any] = {"calls": calls}
+    for hz in rates:
+        rcfg = RuntimeConfig(clock="real", period=1.0 / hz, standby=False, **placement)
+        times: list[float] = []
+        decisions = misses = episodes = 0
+        with Controller(plant, planner_spec(config), rcfg) as ctl:
+            while len(times) < calls:
+                state = plant.reset(episodes)
+                action = ctl.reset(state, seed=episodes)
+                t0, k = time.monotonic(), 0
+                while len(times) < calls:
+                    result = plant.step(ctl.plant_action(action))
+                    if result.terminated or result.truncated:
+                        break
+                    k += 1
+                    time.sleep(max(0.0, t0 + k / hz - time.monotonic()))
+                    state = plant.state()
+                    started = time.perf_counter()
+                    action = ctl.act(state)
+                    times.append(time.perf_counter() - started)
+                summary = ctl.summary()
+                decisions += summary["decisions"]
+                misses += summary["misses"]
+                episodes += 1
+        times.sort()
+        out[f"{hz:g}hz"] = {
+            "act_p50_us": 1e6 * _q(times, 0.50),
+            "act_p99_us": 1e6 * _q(times, 0.99),
+            "act_p999_us": 1e6 * _q(times, 0.999),
+            "act_max_us": 1e6 * times[-1],
+            "episodes": episodes,
+            "decisions": decisions,
+            "misses": misses,
+        }
+    return out
+
+
 def decision_timing(lines: list[dict[str, Any]]) -> dict[str, Any]:
     """Where the real clock's decisions spent their time, from the telemetry's decision
     and miss events: how long before its deadline a decision was published (p50, and the

@@ -199,6 +199,21 @@ def cmd_bench_runtime(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_controller(args: argparse.Namespace) -> int:
+    from .bench import bench_controller, load
+
+    plant = make_plant(args.plant, args.plant_opt)
+    cfg = ssp_config(plant, args.planner, args)
+    with load(args.load):
+        result = bench_controller(
+            plant, cfg, rates=tuple(args.hz), calls=args.calls, **placement(args)
+        )
+    result.update(plant=args.plant, planner=args.planner, load=args.load)
+    plant.close()
+    print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
+    return 0
+
+
 def cmd_bench_quality(args: argparse.Namespace) -> int:
     from .bench import bench_quality
 
@@ -418,6 +433,13 @@ def placement_options(p: argparse.ArgumentParser) -> None:
         help="niceness of the plant's process, -20..19 (below 0 needs the right)",
     )
     p.add_argument(
+        "--worker-nice",
+        type=int,
+        metavar="N",
+        help="niceness of the planning workers, -20..19 (default: the caller's; above it "
+        "needs no right)",
+    )
+    p.add_argument(
         "--realtime",
         action="store_true",
         help="the plant loop under SCHED_FIFO (needs the right; workers keep theirs)",
@@ -444,6 +466,7 @@ def placement(args: argparse.Namespace) -> dict[str, Any]:
         "plant_cpus": args.plant_cpus,
         "worker_cpus": args.worker_cpus,
         "plant_nice": args.plant_nice,
+        "worker_nice": args.worker_nice,
         "realtime": args.realtime,
         "publish": args.publish,
         "planners": args.planners,
@@ -549,13 +572,22 @@ def build_parser() -> argparse.ArgumentParser:
     placement_options(br)
     br.set_defaults(func=cmd_bench_runtime)
 
+    bc = bench_sub.add_parser(
+        "controller", help="how long Controller.act takes in a loop that owns the plant"
+    )
+    planner_options(bc)
+    bc.add_argument("--hz", type=_RATE, nargs="+", default=[20.0, 60.0], help="control rates")
+    bc.add_argument("--calls", type=_COUNT, default=2000, help="act calls at each rate")
+    placement_options(bc)
+    bc.set_defaults(func=cmd_bench_controller)
+
     bs = bench_sub.add_parser(
         "soak", help="real-clock episodes back to back: memory, lateness, misses, leaks"
     )
     planner_options(bs)
     bs.add_argument("--minutes", type=_RATE, default=30.0, help="how long (wall minutes)")
     bs.add_argument("--hz", type=_RATE, help="control rate (default: the plant's own)")
-    for b in (run, br, bs):
+    for b in (run, br, bs, bc):
         b.add_argument(
             "--load", type=_SEED, default=0, metavar="N",
             help="N CPU-bound processes at nice 19 beside the run (a busy machine)",

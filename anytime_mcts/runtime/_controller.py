@@ -60,7 +60,7 @@ from ._channel import (
 from ._estimate import Adapt, adapted_names
 from ._parallel import is_deterministic, merge
 from ._protocol import PlannerSpec
-from ._sched import PlantPlacement, check_cpus
+from ._sched import PlantPlacement, check_cpus, check_nice_right
 from ._session import drift_of
 from ._telemetry import Telemetry
 from ._worker import ALL_WORKERS, WorkerConfig, estimate_len
@@ -112,6 +112,9 @@ class RuntimeConfig:
         plant_cpus: The CPUs the plant's process runs on (None: as it is); see
             :mod:`~anytime_mcts.runtime._sched`, restored at :meth:`Runtime.close`.
         worker_cpus: The CPUs every worker runs on (None: the caller's).
+        worker_nice: The workers' niceness (None: the caller's). At or above the caller's
+            needs no right: a normal user may let the plant loop go first when every core
+            searches (``planners`` as many as the cores).
         plant_nice: The plant process's niceness while the runtime is open (below 0 needs
             the right to it); the workers keep the caller's.
         realtime: Run the plant process under ``SCHED_FIFO`` while the runtime is open (the
@@ -141,6 +144,7 @@ class RuntimeConfig:
     plant_cpus: tuple[int, ...] | None = None
     worker_cpus: tuple[int, ...] | None = None
     plant_nice: int | None = None
+    worker_nice: int | None = None
     realtime: bool = False
     planners: int | Literal["auto"] = 1
 
@@ -193,6 +197,11 @@ class RuntimeConfig:
         need(
             self.plant_nice is None or (integer(self.plant_nice, -20) and self.plant_nice <= 19),
             "plant_nice",
+            "an integer from -20 to 19, or None",
+        )
+        need(
+            self.worker_nice is None or (integer(self.worker_nice, -20) and self.worker_nice <= 19),
+            "worker_nice",
             "an integer from -20 to 19, or None",
         )
         check_cpus(self.plant_cpus, "plant_cpus")
@@ -306,6 +315,8 @@ class Controller:
         self.margin_cap = 0.5 * self.period if config.margin is None else self.margin
         self.clock = RealClock(config.scale)
         self._nice = os.getpriority(os.PRIO_PROCESS, 0)  # the caller's, for the workers
+        if config.worker_nice is not None and config.worker_nice < self._nice:
+            check_nice_right(config.worker_nice, self._nice, "worker_nice")
         self._placement: PlantPlacement | None = None
         # Build the model and planner here once, so that a bad configuration is one error
         # in this process rather than a traceback from every worker.
@@ -398,13 +409,12 @@ class Controller:
             adapt_scale=self.plant.drift_scale,
             adapt_noise=float(getattr(self.plant, "actuator_noise", 0.0)),
             cpus=self.config.worker_cpus,
-            nice=self._nice,
+            nice=self._nice if self.config.worker_nice is None else self.config.worker_nice,
             offers=self.config.publish == "anytime",
             member=member,
             members=members,
         )
 
-    @property
     @property
     def adoptions(self) -> int:
         """Fits adopted in the run so far, as the workers' replies told."""

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import resource
 from dataclasses import dataclass
 
 from .._errors import ConfigError
@@ -106,6 +107,19 @@ def place_worker(cpus: tuple[int, ...] | None, nice: int) -> None:
     if os.getpriority(os.PRIO_PROCESS, 0) != nice:
         with contextlib.suppress(PermissionError):  # a higher priority without the right
             os.setpriority(os.PRIO_PROCESS, 0, nice)
+
+
+def check_nice_right(nice: int, now: int, what: str) -> None:
+    """A niceness below ``now`` is allowed to root (CAP_SYS_NICE) and down to
+    ``20 - RLIMIT_NICE``; else one line that says so."""
+    soft, _ = resource.getrlimit(resource.RLIMIT_NICE)
+    if os.geteuid() == 0 or nice >= 20 - soft:
+        return
+    raise ConfigError(
+        f"{what} {nice} was refused: a niceness below the caller's {now} needs root or "
+        "CAP_SYS_NICE (or a higher RLIMIT_NICE); allowed without them: "
+        f"{min(now, max(20 - soft, -20))} to 19"
+    )
 
 
 def _set_nice(nice: int, what: str) -> None:

@@ -320,19 +320,21 @@ class Worker:
         return planner
 
     def _learn(self, step: int, until: float) -> bool:
-        """Real clock, right after a publication: one slice of a fit (at most
+        """Real clock, between two slices of search: one slice of a fit (at most
         :attr:`FIT_SLICE` plant seconds, and the iteration in which they run out) if a fit
         is due or under way and the last slice took less than the time left before plant
         time ``until`` (the next deadline). True when the fit converged and was adopted
         (the worker's model is then the refit one).
 
-        The fit runs in the search's own thread, after a publication, where a pause costs
-        the next decision some simulations and never a deadline. Measured on Pendulum's
-        200 transitions (3-19 ms a fit): in a second thread, its GIL cut the search's
-        simulations by 27% while it fitted, with gaps of up to 10-17 ms between two budget
-        checks; in a process of its own at niceness 19, by 20% with gaps of up to 9-15 ms
-        (the machine's two vCPUs share a host that takes them away at times); here, by
-        the fit's own time, in slices so that the worker's stall stays that of a slice."""
+        The fit runs in the search's own thread, where a pause costs the next decision
+        some simulations and never a deadline. Measured on Pendulum's 200 transitions
+        (3-19 ms a fit): in a second thread, its GIL cut the search's simulations by 27%
+        while it fitted, with gaps of up to 10-17 ms between two budget checks; in a
+        process of its own at niceness 19, by 20% with gaps of up to 9-15 ms (the
+        machine's two vCPUs share a host that takes them away at times); here, by the
+        fit's own time, in slices of one iteration (about 2 ms) between the search's
+        slices, so that the worker's stall stays that of a slice and a fit is done within
+        a few periods of being due."""
         est = self.estimator
         if est is None or not est.due:
             return False
@@ -415,7 +417,6 @@ class Worker:
             planner.reset(predict(model, last.state, exec_action, target - last.step))
         budget = self.budget
         budget.restart()  # the waits before the first search are not stalls
-        published = False  # a decision was published in the last turn: a fit may run
 
         while True:
             if not self.alive():
@@ -487,7 +488,7 @@ class Worker:
                 sims, offer = 0, None
             # Observation times are tick times, so ticks ahead are counted from the newest.
             deadline = last.time + (target - last.step) * cfg.period - self.margin
-            if published and self._learn(last.step, deadline):
+            if est is not None and est.due and self._learn(last.step, deadline):
                 # The next decision on the refit model: a new tree.
                 model = watch.model = self.model
                 planner = self._planner(ctl)
@@ -500,7 +501,6 @@ class Worker:
                         root = predict(model, root, pending[1], pending[2])
                 planner.reset(root)
                 sims, offer = 0, None
-            published = False
             if clock.expired(deadline) and planner.can_decide:
                 d = planner.decide()
                 self._reply(ctl, target, REPLY_DECISION, d, start=target, sims=sims)
@@ -510,7 +510,6 @@ class Worker:
                 planner.advance(d)
                 target += int(d.tau)
                 sims, offer, offering = 0, None, cfg.offers
-                published = True
                 continue
             # Search in slices so that observations are read while the edge executes.
             # No simulation starts that would end after the deadline (an emulator's can take
