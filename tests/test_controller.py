@@ -222,3 +222,19 @@ def test_the_own_loop_examples_run_and_report_their_episodes():
     assert bad.returncode == 2 and "--jitter is 1.5; allowed: a number from 0 to below 1" in (
         bad.stderr
     )
+
+
+def test_a_caller_whose_steps_come_early_has_its_deadlines_moved_earlier_by_as_much():
+    # The worker counts deadlines from each observation's time: a step 10 ms early (a
+    # timer jittered by 20%) dates the observations 10 ms earlier from then on, so that
+    # the next decisions are published before their steps may come.
+    plant = plants.make("Pendulum-v1")
+    with Controller(plant, _spec(), RuntimeConfig(clock="real", standby=False)) as ctl:
+        period, state = ctl.period, plant.reset(0)
+        ctl.reset(state, seed=0, time=100.0)
+        stamps = [100.0 + period, 100.0 + 1.8 * period, 100.0 + 2.8 * period]
+        for t in stamps:
+            ctl.act(state, time=t)
+        seen = [ctl.channel.read_observation(ctl.episode_id, k).time for k in (1, 2, 3)]
+    gaps = [seen[1] - seen[0], seen[2] - seen[1]]
+    assert gaps == pytest.approx([0.8 * period - 0.2 * period, period], abs=1e-9)

@@ -28,7 +28,7 @@ import math
 import multiprocessing
 import os
 import threading
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import IO, Any, Literal
@@ -254,6 +254,10 @@ class _Link:
     channel: Channel
     workers: Workers
     joining: bool = False  # real clock: a new worker is starting; it takes over once ready
+    # Real clock: the reply slot's sequence word when last decoded, and what it held (a
+    # tick decodes the slot only when it changed: most ticks find the same reply).
+    seen: int = -1
+    reply: Reply | None = None
 
 
 def auto_planners() -> int:
@@ -287,13 +291,18 @@ class Controller:
     time, a ROS clock); its offset to the controller's monotonic clock is fixed at
     :meth:`reset`, so that both tick at the same rate. Without ``time`` the controller's
     clock is read. Each call is one base step, and the deadlines of the decisions ahead are
-    counted from the newest call's time: a step that comes late moves them later, one that
-    comes early finds the newest decision (or offer) the worker has, or the miss policy. A
+    counted from the newest call's time: a step that comes late moves them later. Steps
+    that come early (a jittered timer) move them earlier by the most that any of the last
+    :attr:`EARLY_WINDOW` steps came before its period was up, so that the decisions are
+    published before the earliest the steps they are for may come; a step that comes
+    earlier still takes the newest decision or offer the worker has, or the miss policy. A
     call less than half a period after the one before is taken for the same step called
     twice (a frame loop faster than the control period): it returns the same action and
     folds nothing in (counted in ``repeats``). The simulated clock has no time: every
     call is a step, and ``act`` waits for the workers' lockstep reply.
     """
+
+    EARLY_WINDOW = 100  # the caller's steps whose earliness moves the deadlines
 
     def __init__(
         self,
@@ -372,11 +381,13 @@ class Controller:
         self.handoffs: list[float] = []  # simulated clock: worker publish to plant read (s)
         self.ep = _Episode(0)  # the episode in hand
         # A caller's loop (reset and act): its step, the time of its last step (the
-        # controller's clock), the offset of the caller's clock, and the tick-0 time.
+        # controller's clock), and the offset of the caller's clock.
         self._k = -1
         self._last_time = -math.inf
         self._offset = 0.0
-        self._t_start = 0.0
+        # How much earlier than a period after the last the caller's recent steps came
+        # (seconds): every deadline ahead is moved that much earlier (see act).
+        self._early: deque[float] = deque([0.0], maxlen=self.EARLY_WINDOW)
         try:
             for link in self.links:  # every worker starts (compiles) at once
                 link.workers.start(wait=False)
@@ -532,8 +543,15 @@ class Controller:
             return got[0]
         return None
 
-    def _newest_decision(self, link: _Link, in_force: int) -> Reply | None:
-        _, r = link.channel.read_reply()
+    def _newest_decision(self, link: _Link, in_force: int) -> tuple[Reply | None, bool]:
+        """The worker's newest decision or offer of this episode, if it is not the one in
+        force, and whether it is new since the last call (its estimate then counts)."""
+        fresh = link.channel.reply.seq != link.seen
+        if fresh:
+            link.seen, link.reply = link.channel.read_reply()
+        r = link.reply
+        if r is None:
+            return None, False
         active = link.workers.active
         ok = (
             r.episode == self.episode_id
@@ -542,7 +560,7 @@ class Controller:
             and active is not None
             and r.worker == active.id
         )
-        return r if ok else None
+        return (r, fresh) if ok else (None, False)
 
     def _merged(self, replies: Sequence[Reply]) -> Reply:
         """The decision of several workers' candidates (:func:`~._parallel.merge`)."""
@@ -617,10 +635,11 @@ class Controller:
                 self._control(CMD_TAKEOVER, ep.seed, k, [link])
                 self.telemetry.event("takeover", worker=active.id, step=k, time=self.clock.now())
                 link.joining = False
-            r = self._newest_decision(link, ep.edge_id)
+            r, fresh = self._newest_decision(link, ep.edge_id)
             if r is None:
                 continue
-            self._heard(ep, r, k, member)
+            if fresh:
+                self._heard(ep, r, k, member)
             newest = r if newest is None or r.time > newest.time else newest
             # A decision starts at the end of the edge in force, or earlier when the worker
             # cut the edge for it (it names the tick it is meant to start at); never when
@@ -734,7 +753,9 @@ class Controller:
                 self._offset = now - self._time(time)
             self.begin(seed, state, now + self.period)
             self._k = 0
-            self._last_time = self._t_start = self.clock.now()
+            # The first act is never the same step again, nor early: the caller applies
+            # the first action when this returns, and steps on from there.
+            self._last_time = -math.inf
             self.repeats = 0
             return self.plant_action(self.ep.action)
 
@@ -754,7 +775,13 @@ class Controller:
                 return self.plant_action(self.ep.action)
             state = self._checked(state)
             k = self._k + 1
-            self.publish(k, state, False, now)
+            if real and math.isfinite(self._last_time):
+                self._early.append(max(0.0, self.period - (now - self._last_time)))
+            # The worker counts the deadlines ahead from this step's time, a period a step:
+            # a caller whose steps come early by up to e (a jittered timer) has its
+            # observations dated e earlier, so that a decision is published before the
+            # earliest the step it is for may come (e: the most of its last steps).
+            self.publish(k, state, False, now - max(self._early))
             if real:
                 # Lateness and the late_ms of telemetry against this step's own time.
                 self.pick_up(k, now - k * self.period, 0.0)
@@ -796,7 +823,7 @@ class Controller:
             s = np.array(state, dtype=np.float64)
         except (TypeError, ValueError):
             s = None
-        if s is None or s.shape != shape or not np.all(np.isfinite(s)):
+        if s is None or s.shape != shape or not np.isfinite(s).all():
             text = repr(state) if np.size(state) <= 16 else f"an array of shape {np.shape(state)}"
             raise ConfigError(
                 f"state is {text}; allowed: {int(np.prod(shape))} finite floats "
