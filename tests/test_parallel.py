@@ -203,16 +203,19 @@ def test_a_planning_worker_that_dies_costs_no_decision_and_is_replaced_in_the_ba
         replacement = rt.links[1].workers.active
     events = [json.loads(line) for line in tel.getvalue().splitlines()]
     events = [e for e in events if "event" in e]
-    decisions = [e for e in events if e["event"] == "decision"]
-    lost = next(e for e in events if e["event"] == "worker_lost")
+    at = {e["event"]: i for i, e in reversed(list(enumerate(events)))}  # first of each
+    lost, takeover = events[at["worker_lost"]], events[at["takeover"]]
     assert lost["worker"] == victim.id and ep.restarts == 1
     assert ep.steps == 200 and ep.misses == 0
-    # Both workers' candidates won merges before the death; the other went on alone, and
-    # the replacement took over in the background and won again.
-    before = {d["worker"] for d in decisions if d["step"] < 30}
-    assert before == {rt.links[0].workers.active.id, victim.id}
-    assert any(e["event"] == "takeover" and e["worker"] == replacement.id for e in events)
-    assert any(d["worker"] == replacement.id for d in decisions)
+    # The other worker went on deciding alone (which candidate wins a merge is the
+    # searches' business: on a busy machine one may win them all), and the replacement
+    # took over in the background.
+    survivor = rt.links[0].workers.active.id
+    between = [e for e in events[at["worker_lost"] : at["takeover"]] if e["event"] == "decision"]
+    assert between and {d["worker"] for d in between} == {survivor}
+    assert takeover["worker"] == replacement.id != victim.id
+    winners = {e["worker"] for e in events if e["event"] == "decision"}
+    assert winners <= {survivor, victim.id, replacement.id}
 
 
 @pytest.mark.parametrize("bad", [0, -1, 1.5, True, "2", 65])

@@ -130,7 +130,10 @@ class _Slot:
 
     def __init__(self, buf: memoryview, offset: int, fields: struct.Struct, blob_cap: int):
         self._buf = buf
-        self._seq = np.ndarray((2,), np.uint64, buffer=buf, offset=offset)
+        # The sequence word and the blob's length as Python ints in place: an item of a
+        # memoryview is read and stored in one 8-byte access, at a tenth of a NumPy
+        # scalar's cost (a write takes four of them).
+        self._seq = buf[offset : offset + 16].cast("Q")
         self._fields = fields
         self._f_off = offset + 16
         self._b_off = self._f_off + fields.size
@@ -144,32 +147,37 @@ class _Slot:
     def seq(self) -> int:
         return int(self._seq[0])
 
+    def release(self) -> None:
+        """Let go of the view into the segment (before it is closed)."""
+        self._seq.release()
+
     def write(self, values: tuple[Any, ...], blob: bytes = b"") -> None:
         if len(blob) > self._cap:
             raise ModelError(f"a state of {len(blob)} bytes exceeds the channel's {self._cap}")
-        s = int(self._seq[0])
+        s = self._seq[0]
         # Odd while writing. A writer that died mid-write left the word odd: the next one
         # goes on from the following odd value, so that readers never take its half-written
         # message for a finished one.
         writing = s + 1 if s % 2 == 0 else s + 2
-        self._seq[0] = np.uint64(writing)
+        self._seq[0] = writing
         self._fields.pack_into(self._buf, self._f_off, *values)
         self._buf[self._b_off : self._b_off + len(blob)] = blob
         self._seq[1] = len(blob)
-        self._seq[0] = np.uint64(writing + 1)
+        self._seq[0] = writing + 1
 
     def read(self) -> tuple[int, tuple[Any, ...], bytes]:
         """(sequence, fields, blob), never torn. A message that stays half-written for
         ``SPIN`` tries (its writer died mid-write) reads as no message: sequence 0 and zero
         fields, which match no episode."""
+        seq = self._seq
         for _ in range(self.SPIN):
-            s1 = int(self._seq[0])
+            s1 = seq[0]
             if s1 & 1:
                 continue
-            n = int(self._seq[1])
+            n = seq[1]
             values = self._fields.unpack_from(self._buf, self._f_off)
             blob = bytes(self._buf[self._b_off : self._b_off + min(n, self._cap)])
-            if int(self._seq[0]) == s1:
+            if seq[0] == s1:
                 return s1, values, blob
         return 0, self._fields.unpack(bytes(self._fields.size)), b""
 
@@ -344,6 +352,8 @@ class Channel:
 
     def close(self) -> None:
         # Views into the buffer must go before the mapping can close.
+        for slot in (self.control, self.reply, *self.ring):
+            slot.release()
         self.control = self.reply = None  # type: ignore[assignment]
         self.ring = []
         self.shm.close()

@@ -820,10 +820,15 @@ class Controller:
         if shape is None:
             return state
         try:
-            s = np.array(state, dtype=np.float64)
+            s = np.asarray(state, dtype=np.float64)  # published as a copy: no copy here
         except (TypeError, ValueError):
             s = None
-        if s is None or s.shape != shape or not np.isfinite(s).all():
+        # A finite sum is the quick check; a sum that overflows looks at each component.
+        if (
+            s is None
+            or s.shape != shape
+            or (not math.isfinite(s.sum()) and not np.isfinite(s).all())
+        ):
             text = repr(state) if np.size(state) <= 16 else f"an array of shape {np.shape(state)}"
             raise ConfigError(
                 f"state is {text}; allowed: {int(np.prod(shape))} finite floats "
