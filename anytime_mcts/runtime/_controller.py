@@ -681,9 +681,8 @@ class Controller:
         how long it waited in the channel until this read (``read_ms``), and the worker that
         published it (``worker``: with several planning workers, the merge's winner). A miss
         followed by a decision meant for the missed step with ``late_ms`` > 0 was the
-        worker's; a miss
-        with a large ``woke_late_ms`` the plant's; a decision with a large ``read_ms`` the
-        channel's."""
+        worker's; a miss with a large ``woke_late_ms`` the plant's; a decision with a large
+        ``read_ms`` the channel's."""
         now = self.clock.now()
         fields: dict[str, Any] = {
             "episode": self.episode_id, "step": k, "woke_late_ms": 1e3 * lateness,
