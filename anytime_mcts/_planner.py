@@ -310,6 +310,29 @@ class SSPPlanner:
         tree = self._require_tree()
         return _copy(tree.states[self._find_child(tree, decision)])
 
+    def incumbent_plan(self) -> np.ndarray:
+        """The incumbent plan: the actions of the best simulation from the root, one row a
+        base step (shape (steps, action dim); no rows before its first simulation). A copy."""
+        tree = self._require_tree()
+        dim = self._action_dim
+        return tree.plan[: int(tree.meta_i[T.M_PLAN_LEN]) * dim].reshape(-1, dim).copy()
+
+    def seed_plan(self, plan: Any, skip: int = 0) -> None:
+        """Make ``plan[skip:]`` (rows of actions a base step, as :meth:`incumbent_plan`
+        gives them; a planner of the same model) the incumbent plan from the root: the
+        rollouts follow it and a box node's first edge holds its action, until a
+        simulation beats its return (measured anew). Several planners searching as one
+        hand each other the winner's plan this way (``runtime.RootParallel``)."""
+        tree = self._require_tree()
+        dim = self._action_dim
+        rows = np.asarray(plan, np.float64).reshape(-1, dim)[max(int(skip), 0) :]
+        rows = rows[: tree.plan.shape[0] // dim]
+        if not np.all(np.isfinite(rows)):
+            raise ModelError(f"a seed plan has non-finite actions: {rows.tolist()}")
+        tree.plan[: rows.size] = rows.ravel()
+        tree.meta_i[T.M_PLAN_LEN] = len(rows)
+        tree.meta_f[T.MF_PLAN_VALUE] = -np.inf
+
     @property
     def model_steps(self) -> int:
         """Model steps taken by all simulations since the planner was made."""

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import difflib
+import math
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 
@@ -165,9 +166,7 @@ def make(env_id: str, **options: Any) -> Plant:
             return AtariPlant(env_id, **options)
         if is_mujoco(env_id):
             require_mujoco(env_id)
-            reg = _REGISTRY.get(env_id) or Registration(
-                ModelSpec("plants.mujoco:mujoco_model", {"env_id": env_id}), state=mujoco_state
-            )
+            reg = _REGISTRY.get(env_id) or _mujoco_generic(env_id)
             plant_class: type[GymPlant] = MujocoPlant
         else:
             reg = _REGISTRY.get(env_id) or _generic(env_id)
@@ -201,6 +200,40 @@ def buildable(env_id: str) -> bool:
     except Exception:  # a missing dependency raises whatever it raises
         return False
     return True
+
+
+# An unregistered MuJoCo id plans over seconds of plant time, whatever its control period
+# (its dt: 8 ms for Walker2d-v5 and Hopper-v5, 50 ms for Ant-v5): MuJoCo MPC's default
+# agent horizon, holds of at most a tenth of a second, and of at least the shortest period
+# of the registered MuJoCo plants (Reacher-v5's 20 ms), so that every decision leaves
+# the worker that long to search for the next.
+MUJOCO_HORIZON_S = 0.5
+MUJOCO_LONGEST_HOLD_S = 0.1
+MUJOCO_SHORTEST_HOLD_S = 0.02
+
+
+def mujoco_defaults(dt: float) -> tuple[tuple[int, int], dict[str, Any]]:
+    """The tau range and planning fields of an unregistered MuJoCo id whose control period
+    is ``dt`` seconds (see :data:`MUJOCO_HORIZON_S` and the holds)."""
+    depth = max(1, round(MUJOCO_HORIZON_S / dt))
+    tau_max = min(depth, max(1, round(MUJOCO_LONGEST_HOLD_S / dt)))
+    tau_min = min(tau_max, max(1, math.ceil(MUJOCO_SHORTEST_HOLD_S / dt - 1e-9)))
+    return (tau_min, tau_max), {"depth": depth, "gamma": 0.99}
+
+
+def _mujoco_generic(env_id: str) -> Registration:
+    probe = gym.make(env_id).unwrapped
+    try:
+        dt = float(cast(Any, probe).dt)  # a MuJoCo environment has one
+    finally:
+        probe.close()
+    tau_range, planning = mujoco_defaults(dt)
+    return Registration(
+        ModelSpec("plants.mujoco:mujoco_model", {"env_id": env_id}),
+        state=mujoco_state,
+        tau_range=tau_range,
+        planning=planning,
+    )
 
 
 def _generic(env_id: str) -> Registration:

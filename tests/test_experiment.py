@@ -14,6 +14,7 @@ import time
 
 import pytest
 
+from anytime_mcts import ConfigError
 from anytime_mcts.app.cli import main
 from anytime_mcts.app.experiment import ResultsFile, comparable, sweep, sweep_preset
 
@@ -46,6 +47,41 @@ def test_an_interrupted_sweep_resumes_without_recomputing(tmp_path):
     assert again[:6] == lines[:6]  # the finished cells were neither lost nor recomputed
     assert len(again) == 13 and len(rows) == 12
     assert comparable(rows) == comparable(full)  # the rest came out the same
+
+
+def test_a_sweep_with_two_planners_keeps_its_count_and_a_folder_holds_one_count(tmp_path):
+    one = sweep("continuous", "smoke", tmp_path / "one", workers=2, show_progress=False)
+    two = sweep("continuous", "smoke", tmp_path / "two", workers=2, show_progress=False, planners=2)
+    assert {r["planners"] for r in one} == {1} and {r["planners"] for r in two} == {2}
+
+    def key(r: dict) -> tuple:
+        return r["env"], r["planner"], r["budget"], r["seed"]
+
+    returns = {key(r): r["return"] for r in one}
+    assert any(r["return"] != returns[key(r)] for r in two)  # the second search decided
+    summary = (tmp_path / "two/continuous_summary.md").read_text()
+    assert "2 planners merged at each decision" in summary
+    with pytest.raises(ConfigError, match=r"holds episodes of 2 planner\(s\); planners 1 needs"):
+        sweep("continuous", "smoke", tmp_path / "two", workers=2, show_progress=False)
+    # A CSV written before the column was added reads as one planner's, and gains it.
+    path = tmp_path / "one/continuous.csv"
+    with open(path) as f:
+        old = [{k: v for k, v in r.items() if k != "planners"} for r in csv.DictReader(f)]
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(old[0]), lineterminator="\n")
+        w.writeheader()
+        w.writerows(old)
+    again = sweep("continuous", "smoke", tmp_path / "one", workers=2, show_progress=False)
+    assert comparable(again) == comparable(one)
+    assert path.read_text().splitlines()[0].endswith(",planners")
+
+
+def test_experiment_takes_planners_and_refuses_a_bad_count_in_one_line(capsys, tmp_path):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["experiment", "continuous", "--out", str(tmp_path), "--planners", "0"])
+    assert exit_info.value.code == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert "argument --planners: '0'; allowed: auto, or an integer from 1" in line
 
 
 def test_atari_smoke_compares_with_the_paper(tmp_path):

@@ -15,6 +15,7 @@ import plants.mujoco as pm
 from anytime_mcts import ConfigError, ModelError, normals, preset
 from anytime_mcts import _tree as T
 from anytime_mcts._rng import new_rng
+from anytime_mcts.app.compose import planner_config
 from anytime_mcts.runtime import drift_of, planner_spec, run_episode_inline
 
 
@@ -440,3 +441,20 @@ def test_ssp_reaches_with_vector_actions_in_both_clocks(clock, options, tmp_path
     # the very same vector); no torque once at the target.
     pushed = actions[np.any(actions != 0.0, axis=1)]
     assert len(np.unique(pushed, axis=0)) >= 2, actions
+
+
+def test_an_unregistered_mujoco_id_plans_over_seconds_of_its_own_control_period():
+    # Walker2d-v5 steps 8 ms a base step: half a second of horizon, holds of 24 to 96 ms.
+    walker = plants.make("Walker2d-v5")
+    assert walker.control_period == pytest.approx(0.008)
+    assert walker.tau_range == (3, 12) and walker.planning["depth"] == 62
+    assert walker.max_steps == 1000 and walker.action_space.dim == 6
+    cfg = planner_config(walker, "ssp")
+    assert (cfg.tau_min, cfg.tau_max, cfg.depth) == (3, 12, 62)
+    walker.close()
+    # The rule at other periods: Ant-v5's 50 ms, and a period longer than the horizon.
+    assert plants.mujoco_defaults(0.05) == ((1, 2), {"depth": 10, "gamma": 0.99})
+    assert plants.mujoco_defaults(0.015) == ((2, 7), {"depth": 33, "gamma": 0.99})
+    assert plants.mujoco_defaults(1.0) == ((1, 1), {"depth": 1, "gamma": 0.99})
+    # Registered ids keep their own settings.
+    assert plants.make("Reacher-v5").tau_range == (1, 4)

@@ -15,9 +15,10 @@ import numpy as np
 import pytest
 
 import plants
-from anytime_mcts import Box, ConfigError
+from anytime_mcts import Box, ConfigError, ModelError
 from anytime_mcts.app.compose import planner_config
 from anytime_mcts.runtime import (
+    Member,
     RootParallel,
     Runtime,
     RuntimeConfig,
@@ -27,6 +28,9 @@ from anytime_mcts.runtime import (
     planner_spec,
     run_episode_inline,
 )
+from anytime_mcts.runtime._parallel import plan_after
+from anytime_mcts.runtime._protocol import edge_key
+from anytime_mcts.runtime._session import predict
 
 
 @dataclass
@@ -143,6 +147,99 @@ def test_one_planner_is_todays_planner_and_two_search_apart_and_repeat():
             episode(bad)
 
 
+def _pendulum_group(seed: int) -> tuple[RootParallel, Any]:
+    plant = plants.make("Pendulum-v1")
+    cfg = dataclasses.replace(planner_config(plant, "ssp"), depth=20)
+    model = plant.model_spec.build()
+    make = planner_spec(cfg).build
+    group = RootParallel([make(model, planner_seed(seed, i)) for i in range(2)], model)
+    group.reset(plant.reset(seed))
+    return group, model
+
+
+def test_the_winners_plan_reaches_a_planner_that_lacked_its_edge_and_its_search_starts_from_it():
+    for seed in range(20):  # a root where the two trees propose different edges
+        group, _ = _pendulum_group(seed)
+        group.improve(40)
+        d = group.decide()
+        loser = 1 - group.winner
+        if edge_key(group._candidates[loser]) != edge_key(d):
+            break
+    else:
+        pytest.fail("no seed of 20 where the two planners' candidates differ")
+    winner = group.planners[group.winner]
+    plan = winner.incumbent_plan()
+    assert np.all(plan[: d.tau] == d.action)  # the winner's plan begins with its edge
+    expected = plan_after(winner, d)
+    np.testing.assert_array_equal(expected, plan[d.tau :])
+    group.advance(d)
+    other = group.planners[loser]
+    np.testing.assert_array_equal(other.incumbent_plan(), expected)  # handed over
+    # Its next search starts from it: the first edge holds the plan's first action as
+    # long as the plan holds it, and that simulation's return becomes the plan's.
+    other.improve(1)
+    (edge,) = other.root_edges()
+    run = int(np.argmax(expected[:, 0] != expected[0, 0])) or len(expected)
+    assert edge.action == expected[0, 0]
+    assert edge.tau == min(run, other.tau_limit)
+    # and the winner keeps its own subtree and plan, shifted past the edge
+    np.testing.assert_array_equal(winner.incumbent_plan(), expected)
+
+
+def test_a_plan_that_does_not_begin_with_the_decision_is_not_handed_over():
+    group, _ = _pendulum_group(0)
+    group.improve(40)
+    d = group.decide()
+    p = group.planners[group.winner]
+    other = D(-float(np.asarray(d.action)) if float(np.asarray(d.action)) else 1.0, d.tau)
+    assert plan_after(p, other) is None  # its plan starts with another action
+    assert plan_after(Fake(d), d) is None  # a planner that shares no plan
+
+
+def test_a_member_that_lost_starts_from_the_plan_handed_over_with_the_decision():
+    group, model = _pendulum_group(1)
+    member = Member(group.planners[0], model)
+    state = np.asarray(group.planners[0].root_state)
+    member.reset(state)
+    member.improve(40)
+    own = member.decide()
+    member.advance(own)
+    foreign = D(-float(own.action) if float(own.action) else 1.0, own.tau)
+    plan = np.linspace(-1.0, 1.0, 12).reshape(-1, 1)
+    assert member.follow(foreign, plan) is False
+    np.testing.assert_array_equal(member.planner.incumbent_plan(), plan)
+    np.testing.assert_allclose(
+        member.planner.root_state, predict(model, state, foreign.action, foreign.tau)
+    )
+
+
+def test_the_channel_carries_a_plan_beside_the_estimate_and_hands_it_for_one_decision():
+    from anytime_mcts.runtime._channel import Channel, Reply
+
+    ch = Channel.create(64, action_dim=2, estimate_len=4, plan_len=2 * 5)
+    try:
+        plan = np.arange(10.0).reshape(5, 2)
+        estimate = (1.0, 7.0, 1.3, 0.01)
+        ch.send_reply(
+            Reply(1, 1, 5, 1, 9, 5, 3, np.array([0.5, -0.5]), 10, 0.0, 0, 0, 0.0,
+                  estimate=estimate, plan=plan.tobytes())
+        )  # fmt: skip
+        _, r = ch.read_reply()
+        assert r.estimate == estimate
+        np.testing.assert_array_equal(np.frombuffer(r.plan).reshape(5, 2), plan)
+        assert ch.read_plan(9) is None  # nothing handed over yet
+        ch.send_plan(9, r.plan)
+        np.testing.assert_array_equal(ch.read_plan(9), plan)
+        assert ch.read_plan(10) is None  # a plan is for its own decision only
+        with pytest.raises(ModelError, match="2 estimate values; the channel carries 4"):
+            ch.send_reply(Reply(1, 1, 5, 1, 9, 5, 3, 0.0, 10, 0.0, 0, 0, 0.0,
+                                estimate=(1.0, 2.0), plan=plan.tobytes()))  # fmt: skip
+        ch.clear_reply()
+        assert ch.read_reply()[1].episode == 0
+    finally:
+        ch.close()
+
+
 # -- several planning workers in the runtime --------------------------------------------
 
 
@@ -173,6 +270,8 @@ def test_two_planning_workers_in_the_simulated_clock_are_the_inline_run_with_two
     with Runtime(plant, planner_spec(cfg), rcfg) as rt:
         assert rt.planners == 2 and rt.spare is None  # the other worker stands in
         got = rt.run(2, seed=4)
+        # The worker whose candidate lost re-rooted from the winner's plan, as in RootParallel.
+        assert sum(link.channel.read_reply()[1].seeded for link in rt.links) > 0
     one = run_episode_inline(
         plant, model, planner_spec(cfg).build, sims_per_step=30, seed=4, max_steps=80
     )
@@ -201,6 +300,9 @@ def test_a_planning_worker_that_dies_costs_no_decision_and_is_replaced_in_the_ba
         finally:
             timer.cancel()
         replacement = rt.links[1].workers.active
+        # Every merge has a loser (continuous actions: the candidates differ), which
+        # re-roots from the winner's plan.
+        assert sum(link.reply.seeded for link in rt.links if link.reply is not None) > 0
     events = [json.loads(line) for line in tel.getvalue().splitlines()]
     events = [e for e in events if "event" in e]
     at = {e["event"]: i for i, e in reversed(list(enumerate(events)))}  # first of each

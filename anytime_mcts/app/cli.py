@@ -289,6 +289,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         ray_runtime_env=args.ray_runtime_env,
         show_progress=not args.quiet,
         clocks=("sim", "real") if args.clock == "both" else (args.clock,),
+        planners=auto_planners() if args.planners == "auto" else args.planners,
     )
     print(
         f"{len(rows)} cells in {args.out}/{args.experiment}.csv; summary in "
@@ -444,6 +445,17 @@ def placement_options(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="the plant loop under SCHED_FIFO (needs the right; workers keep theirs)",
     )
+    planners_option(p)
+    p.add_argument(
+        "--publish",
+        default="anytime",
+        choices=["anytime", "final"],
+        help="real clock: anytime: the worker also offers its best decision so far before "
+        "each deadline, taken when the decision comes late; final: the decision only",
+    )
+
+
+def planners_option(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--planners",
         type=_planners,
@@ -451,13 +463,6 @@ def placement_options(p: argparse.ArgumentParser) -> None:
         metavar="N|auto",
         help="planning workers searching from the same root, their candidates merged at "
         "each decision (auto: one per CPU less one; default 1)",
-    )
-    p.add_argument(
-        "--publish",
-        default="anytime",
-        choices=["anytime", "final"],
-        help="real clock: anytime: the worker also offers its best decision so far before "
-        "each deadline, taken when the decision comes late; final: the decision only",
     )
 
 
@@ -637,6 +642,7 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["sim", "real", "both"],
         help="robustness: run only this clock's rows now (a later run adds the others)",
     )
+    planners_option(exp)
     exp.set_defaults(func=cmd_experiment)
 
     comp = sub.add_parser(

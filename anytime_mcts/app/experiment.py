@@ -43,6 +43,7 @@ COLUMNS = [
     "tau_hist",
     "seconds",
     "seconds_per_step",
+    "planners",
 ]
 TIMING = {"seconds", "seconds_per_step"}  # the only columns that differ between machines
 
@@ -68,6 +69,7 @@ class SweepCell:
     label: str = ""
     preset: str = ""
     clock: str = "sim"
+    planners: int = 1  # planning workers (searches merged at each decision)
 
     @property
     def key(self) -> tuple[str, str, int, int, str]:
@@ -315,7 +317,7 @@ def run_cell(cell: SweepCell, progress: Any = None) -> dict[str, Any]:
 
         rcfg = RuntimeConfig(
             clock="real", max_steps=cell.max_steps, preempt=plant.preempt, standby=False,
-            adapt=adapt,
+            adapt=adapt, planners=cell.planners,
         )  # fmt: skip
         with Runtime(plant, planner_spec(cfg), rcfg) as runtime:
             (ep,) = runtime.run(1, cell.seed)
@@ -331,6 +333,7 @@ def run_cell(cell: SweepCell, progress: Any = None) -> dict[str, Any]:
             on_step=on_step,
             drift=drift_of(plant, plant.preempt),
             estimator=estimator_for(plant, model, adapt),
+            planners=cell.planners,
         )
     seconds = clock.now() - t0
     plant.close()
@@ -351,6 +354,7 @@ def run_cell(cell: SweepCell, progress: Any = None) -> dict[str, Any]:
         "tau_hist": json.dumps({str(k): v for k, v in sorted(ep.tau_hist.items())}),
         "seconds": round(seconds, 3),
         "seconds_per_step": round(seconds / max(ep.steps, 1), 5),
+        "planners": cell.planners,
     }
     if cell.experiment == "robustness":
         row.update(clock=cell.clock, preemptions=ep.preemptions)
@@ -361,6 +365,7 @@ def run_cell(cell: SweepCell, progress: Any = None) -> dict[str, Any]:
 
 
 ROBUST_COLUMNS = [*COLUMNS, "clock", "preemptions"]
+PLANNERS_BEFORE = 1  # what a sweep's CSV written before the "planners" column ran with
 
 
 class ResultsFile:
@@ -377,8 +382,16 @@ class ResultsFile:
         if text and not text.endswith("\n"):  # an interrupted write: drop the partial line
             text = text[: text.rfind("\n") + 1]
             self.path.write_text(text)
-        rows = list(csv.DictReader(text.splitlines()))
-        return [_typed(r) for r in rows]
+        reader = csv.DictReader(text.splitlines())
+        rows = [_typed(r) for r in reader]
+        if reader.fieldnames and "planners" not in reader.fieldnames:
+            # Written before the column: rewritten with it, so that new rows line up.
+            for r in rows:
+                r["planners"] = PLANNERS_BEFORE
+            self.path.write_text("")
+            for r in rows:
+                self.append(r)
+        return rows
 
     def append(self, row: dict[str, Any]) -> None:
         new = not self.path.exists() or self.path.stat().st_size == 0
@@ -395,6 +408,8 @@ def _typed(row: dict[str, str]) -> dict[str, Any]:
     out: dict[str, Any] = dict(row)
     for k in ("budget", "seed", "steps", "decisions", "terminated", "corrections", "misses"):
         out[k] = int(row[k])
+    if row.get("planners"):
+        out["planners"] = int(row["planners"])
     if "preemptions" in row:
         out["preemptions"] = int(row["preemptions"])
     for k in ("return", "seconds", "seconds_per_step"):
@@ -644,18 +659,31 @@ def sweep(
     ray_runtime_env: str | None = None,
     show_progress: bool = True,
     clocks: tuple[str, ...] = ("sim", "real"),
+    planners: int = 1,
 ) -> list[dict[str, Any]]:
     """Run (or finish) a sweep and write its CSV, plots and summary under ``out``;
-    ``clocks`` limits the robustness panel to some clocks this time (resume for the rest)."""
+    ``clocks`` limits the robustness panel to some clocks this time (resume for the rest).
+    ``planners``: planning workers (searches merged at each decision) in every episode,
+    each with the cell's budget; a folder holds the episodes of one count."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
     spec = sweep_preset(experiment, preset_name)
     robust = experiment == "robustness"
     out.mkdir(parents=True, exist_ok=True)
     results = ResultsFile(out / f"{experiment}.csv", ROBUST_COLUMNS if robust else None)
+    if isinstance(planners, bool) or not isinstance(planners, int) or planners < 1:
+        raise ConfigError(f"planners is {planners!r}; allowed: an integer >= 1")
     rows = results.done()
+    held = sorted({r["planners"] for r in rows} - {planners})
+    if held:
+        raise ConfigError(
+            f"{results.path} holds episodes of {held[0]} planner(s); planners {planners} "
+            "needs a folder of its own: pass another --out"
+        )
     done_keys = {row_key(r) for r in rows}
     cells = robustness_cells(preset_name) if robust else spec.cells(experiment)
+    if planners != 1:
+        cells = [dataclasses.replace(c, planners=planners) for c in cells]
     todo = [c for c in cells if c.key not in done_keys and c.clock in clocks]
     # Real-clock episodes want the machine to themselves: one at a time, in this process.
     real = [c for c in todo if c.clock == "real"]
@@ -740,7 +768,9 @@ def report(
     import matplotlib.pyplot as plt
 
     groups = _groups(rows)
-    lines = [f"# {experiment} ({preset_name}: {spec.description})", ""]
+    n = max((r.get("planners", 1) for r in rows), default=1)
+    workers = f", {n} planners merged at each decision" if n > 1 else ""
+    lines = [f"# {experiment} ({preset_name}: {spec.description}{workers})", ""]
     if experiment == "robustness":
         lines += robustness_report(spec, rows, out, plt)
     elif experiment == "continuous":

@@ -46,6 +46,8 @@ STATE_BYTES = 2  # opaque bytes (an emulator state)
 
 # episode, seed, command, worker id, clock (0 sim, 1 real), sims_per_step, step
 CONTROL = struct.Struct("<qqqqqqq")
+# The decision whose winner's plan the blob holds (see Reply.plan).
+PLAN = struct.Struct("<q")
 
 
 def _observation_fields(action_dim: int) -> struct.Struct:
@@ -58,8 +60,9 @@ def _reply_fields(action_dim: int) -> struct.Struct:
     # episode, worker id, for step, kind, decision id, start step, tau, action (action_dim
     # floats), sims, publish time (plant s), corrections and pre-emptions so far in the
     # episode, the worker's worst stall so far in the episode (ms), the margin it
-    # published this decision with (ms), the decision's value, best value and visits
-    return struct.Struct(f"<qqqqqqq{action_dim}dqdqqddddq")
+    # published this decision with (ms), the decision's value, best value and visits, the
+    # other workers' plans it started from so far in the episode
+    return struct.Struct(f"<qqqqqqq{action_dim}dqdqqddddqq")
 
 
 @dataclass(frozen=True, slots=True)
@@ -96,10 +99,16 @@ class Reply:
     value: float = math.nan
     best: float = math.nan
     visits: int = 0
+    seeded: int = 0  # several workers: re-roots that started from the winner's plan
     # What the worker's estimator learned (empty without one): fits adopted so far in the
     # run, the observed step of the newest adoption, the values in use, the newest fit's
     # standard deviations; carried as the reply's blob.
     estimate: tuple[float, ...] = ()
+    # With several planning workers: the worker's incumbent plan from the end of the
+    # decision's edge (float64 rows of actions, one a base step, as raw bytes; empty: none),
+    # which the plant hands the others if this candidate wins (``Channel.send_plan``);
+    # carried in the blob after the estimate.
+    plan: bytes = b""
 
 
 @dataclass(frozen=True, slots=True)
@@ -212,6 +221,7 @@ class Channel:
         owner: bool,
         action_dim: int = 1,
         estimate_len: int = 0,
+        plan_len: int = 0,
     ) -> None:
         self.shm = shm
         self.state_cap = state_cap
@@ -223,19 +233,22 @@ class Channel:
         off = 0
         self.control = _Slot(buf, off, CONTROL, 0)
         off += _Slot.footprint(CONTROL, 0)
-        self.estimate_len = estimate_len
-        self.reply = _Slot(buf, off, reply, 8 * estimate_len)
-        off += _Slot.footprint(reply, 8 * estimate_len)
+        self.estimate_len, self.plan_len = estimate_len, plan_len
+        self.reply = _Slot(buf, off, reply, 8 * (estimate_len + plan_len))
+        off += _Slot.footprint(reply, 8 * (estimate_len + plan_len))
+        self.plan = _Slot(buf, off, PLAN, 8 * plan_len)
+        off += _Slot.footprint(PLAN, 8 * plan_len)
         self.ring = []
         for _ in range(self.RING):
             self.ring.append(_Slot(buf, off, observation, state_cap))
             off += _Slot.footprint(observation, state_cap)
 
     @staticmethod
-    def size(state_cap: int, action_dim: int = 1, estimate_len: int = 0) -> int:
+    def size(state_cap: int, action_dim: int = 1, estimate_len: int = 0, plan_len: int = 0) -> int:
         return (
             _Slot.footprint(CONTROL, 0)
-            + _Slot.footprint(_reply_fields(action_dim), 8 * estimate_len)
+            + _Slot.footprint(_reply_fields(action_dim), 8 * (estimate_len + plan_len))
+            + _Slot.footprint(PLAN, 8 * plan_len)
             + Channel.RING * _Slot.footprint(_observation_fields(action_dim), state_cap)
         )
 
@@ -252,7 +265,11 @@ class Channel:
         return tuple(v.tolist())
 
     @classmethod
-    def create(cls, state_cap: int, action_dim: int = 1, estimate_len: int = 0) -> Channel:
+    def create(
+        cls, state_cap: int, action_dim: int = 1, estimate_len: int = 0, plan_len: int = 0
+    ) -> Channel:
+        """A new segment. ``plan_len``: floats of a plan the channel carries (a planning
+        worker of several: plan steps times the action's components; 0 for one worker)."""
         machine = platform.machine()
         if machine.lower() not in SUPPORTED_MACHINES:
             raise ConfigError(
@@ -262,20 +279,21 @@ class Channel:
             )
         if state_cap < 8:
             raise ConfigError(f"state capacity is {state_cap} bytes; allowed: >= 8")
-        size = cls.size(state_cap, action_dim, estimate_len)
+        size = cls.size(state_cap, action_dim, estimate_len, plan_len)
         shm = shared_memory.SharedMemory(create=True, size=size)
         assert shm.buf is not None
         shm.buf[:] = bytes(len(shm.buf))
-        return cls(shm, state_cap, owner=True, action_dim=action_dim, estimate_len=estimate_len)
+        return cls(shm, state_cap, True, action_dim, estimate_len, plan_len)
 
     @classmethod
     def attach(
-        cls, name: str, state_cap: int, action_dim: int = 1, estimate_len: int = 0
-    ) -> Channel:
+        cls, name: str, state_cap: int, action_dim: int = 1, estimate_len: int = 0,
+        plan_len: int = 0,
+    ) -> Channel:  # fmt: skip
         # Workers are spawned children and share the owner's resource tracker: attaching
         # registers the same name again (a no-op there), and only the owner unlinks.
         shm = shared_memory.SharedMemory(name=name)
-        return cls(shm, state_cap, False, action_dim, estimate_len)
+        return cls(shm, state_cap, False, action_dim, estimate_len, plan_len)
 
     @property
     def name(self) -> str:
@@ -330,31 +348,55 @@ class Channel:
         return self._observation(v, blob)
 
     def send_reply(self, r: Reply) -> None:
-        v = _REPLY_VALUES(r)[:-1]  # the estimate goes in the blob
+        v = _REPLY_VALUES(r)[:-2]  # the estimate and the plan go in the blob
         if self.action_dim > 1:  # the action's components in its place
             v = v[:7] + self._action_values(v[7]) + v[8:]
-        self.reply.write(v, np.asarray(r.estimate, np.float64).tobytes() if r.estimate else b"")
+        blob = np.asarray(r.estimate, np.float64).tobytes() if r.estimate else b""
+        if r.plan:
+            if len(r.estimate) != self.estimate_len:
+                raise ModelError(
+                    f"a reply with a plan has {len(r.estimate)} estimate values; the channel "
+                    f"carries {self.estimate_len}"
+                )
+            blob += r.plan[: 8 * self.plan_len]
+        self.reply.write(v, blob)
 
     def clear_reply(self) -> None:
         """Overwrite the reply slot with a blank message (episode 0 matches none), half-written
         ones included. The plant's process does it once the worker that wrote there is dead,
         so that its reads neither spin on an odd sequence word nor see its last message."""
-        self.reply.write((0,) * (len(dataclasses.fields(Reply)) + self.action_dim - 2))
+        self.reply.write((0,) * (len(dataclasses.fields(Reply)) + self.action_dim - 3))
 
     def read_reply(self) -> tuple[int, Reply]:
         seq, v, blob = self.reply.read()
-        estimate = tuple(np.frombuffer(blob, np.float64).tolist()) if blob else ()
+        e = 8 * self.estimate_len if len(blob) >= 8 * self.estimate_len else 0
+        estimate = tuple(np.frombuffer(blob[:e], np.float64).tolist()) if e else ()
         d = self.action_dim
         fields: tuple[Any, ...] = (
-            (*v, estimate) if d == 1 else (*v[:7], self._action(v, 7), *v[7 + d :], estimate)
+            (*v, estimate, blob[e:])
+            if d == 1
+            else (*v[:7], self._action(v, 7), *v[7 + d :], estimate, blob[e:])
         )
         return seq, Reply(*fields)
 
+    def send_plan(self, decision_id: int, plan: bytes) -> None:
+        """The plant hands this channel's worker the winner's plan of decision
+        ``decision_id`` (:attr:`Reply.plan`), before the observation that shows it began."""
+        self.plan.write((decision_id,), plan[: 8 * self.plan_len])
+
+    def read_plan(self, decision_id: int) -> np.ndarray | None:
+        """The plan the plant handed over for decision ``decision_id`` (rows of actions, one
+        a base step), or None if it handed none for it."""
+        _, (for_id,), blob = self.plan.read()
+        if for_id != decision_id or decision_id == 0 or not blob:
+            return None
+        return np.frombuffer(blob, np.float64).reshape(-1, self.action_dim).copy()
+
     def close(self) -> None:
         # Views into the buffer must go before the mapping can close.
-        for slot in (self.control, self.reply, *self.ring):
+        for slot in (self.control, self.reply, self.plan, *self.ring):
             slot.release()
-        self.control = self.reply = None  # type: ignore[assignment]
+        self.control = self.reply = self.plan = None  # type: ignore[assignment]
         self.ring = []
         self.shm.close()
         if self.owner:

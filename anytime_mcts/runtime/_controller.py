@@ -357,6 +357,8 @@ class Controller:
         self._state_shape = np.shape(start_state) if kind == STATE_VECTOR else None
         self.deterministic = is_deterministic(model)  # how candidates are merged
         n = auto_planners() if config.planners == "auto" else int(config.planners)
+        # With several workers a winner's plan reaches the others (see _merged).
+        self._plan_len = planner.plan_steps() * self._action_dim if n > 1 else 0
         ctx = multiprocessing.get_context("spawn")
         ids = itertools.count(1)
         try:
@@ -364,8 +366,9 @@ class Controller:
                 self.to_plant = ctx.Semaphore(0)
                 for member in range(n):
                     channel = Channel.create(
-                        self._state_cap, self._action_dim, estimate_len(self.adapt)
-                    )
+                        self._state_cap, self._action_dim, estimate_len(self.adapt),
+                        self._plan_len,
+                    )  # fmt: skip
                     workers = Workers(
                         ctx, functools.partial(self._worker_config, member=member, members=n),
                         self.to_plant, start_state, config.standby and n == 1,
@@ -424,6 +427,7 @@ class Controller:
             offers=self.config.publish == "anytime",
             member=member,
             members=members,
+            plan_len=self._plan_len,
         )
 
     @property
@@ -563,10 +567,19 @@ class Controller:
         return (r, fresh) if ok else (None, False)
 
     def _merged(self, replies: Sequence[Reply]) -> Reply:
-        """The decision of several workers' candidates (:func:`~._parallel.merge`)."""
-        if len(replies) == 1:
+        """The decision of several workers' candidates (:func:`~._parallel.merge`). The
+        winner's plan (from the end of its edge) goes to every other worker before the
+        observation that shows the edge began, so that a worker which re-roots there
+        starts from it (``_parallel.seed``)."""
+        if len(self.links) == 1:
             return replies[0]
-        return replies[merge(replies, self.deterministic)]
+        r = replies[0] if len(replies) == 1 else replies[merge(replies, self.deterministic)]
+        if r.plan:
+            for link in self.links:
+                active = link.workers.active
+                if active is not None and active.id != r.worker:
+                    link.channel.send_plan(r.decision_id, r.plan)
+        return r
 
     def _miss_action(self, previous: Any) -> Any:
         policy = self.config.miss_policy

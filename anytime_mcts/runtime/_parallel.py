@@ -14,7 +14,8 @@ candidates by a rule that depends on the model:
 
 Every planner then follows the decision: one whose own candidate is that edge advances on
 it, as a single planner does; the others are reset at the root the model predicts at the
-end of that edge.
+end of that edge, and start from the winner's incumbent plan from there on
+(:func:`plan_after`, :func:`seed`), so that every tree begins with the best plan found.
 
 :class:`RootParallel` is such a group behind the planner calls
 (:class:`~.AnytimePlanner`), so the simulated clock's :class:`~.PlannerSession` drives N
@@ -32,9 +33,11 @@ import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import numpy as np
+
 from .._errors import ConfigError
 from .._model import Model, action_noise, draws_noise
-from ._protocol import AnytimePlanner, DecisionLike, HoldLimited, edge_key
+from ._protocol import AnytimePlanner, DecisionLike, HoldLimited, PlanSharing, edge_key
 from ._session import predict
 
 SEED_STRIDE = 1_000_003  # planner i of an episode seeded s searches with s + i * stride
@@ -129,6 +132,11 @@ class RootParallel:
             self._candidates = [p.decide() for p in self.planners]
         chosen = edge_key(decision)
         root = predict(self.model, self._root, decision.action, int(decision.tau))
+        winner = self._candidates[self.winner]
+        # The winner's plan from the end of the edge, for the planners that re-root there.
+        plan = None
+        if edge_key(winner) == chosen:
+            plan = plan_after(self.planners[self.winner], winner)
         kept = False
         for i, (p, own) in enumerate(zip(self.planners, self._candidates, strict=True)):
             if edge_key(own) == chosen:
@@ -136,6 +144,7 @@ class RootParallel:
                 kept = kept or (i == self.winner and k)
             else:
                 p.reset(root if observed_state is None else observed_state)
+                seed(p, plan)
         self._root = root if observed_state is None else observed_state
         self._candidates = []
         return kept
@@ -157,6 +166,7 @@ class Member:
         self.model = model
         self._root: Any = None
         self._decided: tuple[Any, tuple[Any, int]] | None = None  # (root, own edge)
+        self.shared: Any = None  # the plan after the newest decision (see plan_after)
 
     def reset(self, state: Any) -> None:
         self._root = state
@@ -174,7 +184,9 @@ class Member:
         return self.planner.can_decide
 
     def decide(self) -> DecisionLike:
-        return self.planner.decide()
+        d = self.planner.decide()
+        self.shared = plan_after(self.planner, d)
+        return d
 
     def advance(self, decision: Any, observed_state: Any = None) -> bool:
         self._decided = self._root, edge_key(decision)
@@ -184,10 +196,11 @@ class Member:
         self._root = observed_state
         return kept
 
-    def follow(self, decision: DecisionLike) -> bool:
+    def follow(self, decision: DecisionLike, plan: Any = None) -> bool:
         """The plant started ``decision`` where this planner had advanced on its own
         candidate: True when that was the same edge (nothing changes), else the planner is
-        reset at the root the model predicts at the end of ``decision``."""
+        reset at the root the model predicts at the end of ``decision``, and starts from
+        ``plan`` (the winner's incumbent plan from the decision's start, if known)."""
         if self._decided is None:
             raise ConfigError("follow comes after a decision and its advance")
         root, own = self._decided
@@ -195,11 +208,34 @@ class Member:
         if edge_key(decision) == own:
             return True
         self.reset(predict(self.model, root, decision.action, int(decision.tau)))
+        seed(self.planner, plan)
         return False
 
     def limit_tau(self, cap: int | None) -> None:
         if isinstance(self.planner, HoldLimited):
             self.planner.limit_tau(cap)
+
+
+def plan_after(planner: AnytimePlanner, decision: DecisionLike) -> Any:
+    """What a planner that just took ``decision`` (and has not advanced yet) hands the
+    others of its group: its incumbent plan from the end of the decision's edge on, when
+    that plan begins with the edge (rows of actions, one a base step); None when it does
+    not, or the planner shares no plan."""
+    if not isinstance(planner, PlanSharing):
+        return None
+    plan, tau = planner.incumbent_plan(), int(decision.tau)
+    if len(plan) <= tau or not np.array_equal(
+        plan[:tau], np.broadcast_to(np.asarray(decision.action, np.float64), plan[:tau].shape)
+    ):
+        return None
+    return plan[tau:]
+
+
+def seed(planner: AnytimePlanner, plan: Any) -> None:
+    """``planner``, reset at the end of another's decision, starts from ``plan``: the
+    winner's plan from there on (:func:`plan_after`)."""
+    if plan is not None and len(plan) and isinstance(planner, PlanSharing):
+        planner.seed_plan(plan)
 
 
 def grouped(

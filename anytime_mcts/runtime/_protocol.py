@@ -66,6 +66,17 @@ class HoldLimited(Protocol):
     def limit_tau(self, cap: int | None) -> None: ...
 
 
+@runtime_checkable
+class PlanSharing(Protocol):
+    """A planner that hands its incumbent plan to the others of a group of planners
+    searching as one (``RuntimeConfig.planners``), and starts from theirs: rows of actions,
+    one a base step from its root."""
+
+    def incumbent_plan(self) -> np.ndarray: ...
+
+    def seed_plan(self, plan: Any, skip: int = 0) -> None: ...
+
+
 @dataclass(frozen=True, slots=True)
 class PlannerSpec:
     """How to build a planner in a worker from plain data: ``module:function`` called as
@@ -81,6 +92,19 @@ class PlannerSpec:
         func = getattr(importlib.import_module(module_name), func_name)
         planner: AnytimePlanner = func(model, seed, **self.kwargs)
         return planner
+
+    def plan_steps(self) -> int:
+        """Base steps of the incumbent plan a planner of this spec shares with the others
+        of a group (see :class:`PlanSharing`): SSP-MCTS's depth; 0 for other planners,
+        which share none."""
+        if self.factory != SSP_FACTORY:
+            return 0
+        from .._config import SSPConfig
+
+        return int(SSPConfig(**self.kwargs).depth)
+
+
+SSP_FACTORY = "anytime_mcts.runtime._protocol:ssp_planner"
 
 
 def ssp_planner(model: Model, seed: int, **config: Any) -> AnytimePlanner:
@@ -99,7 +123,7 @@ def planner_spec(config: Any) -> PlannerSpec:
 
     fields = dataclasses.asdict(config)
     if isinstance(config, SSPConfig):
-        return PlannerSpec("anytime_mcts.runtime._protocol:ssp_planner", fields)
+        return PlannerSpec(SSP_FACTORY, fields)
     if isinstance(config, PSConfig):
         return PlannerSpec("anytime_mcts._ps:ps_planner", fields)
     raise ConfigError(f"no planner for a {type(config).__name__}; allowed: SSPConfig, PSConfig")

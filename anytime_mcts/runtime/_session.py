@@ -251,19 +251,22 @@ class PlannerSession:
         self.simulations = 0
         return decision
 
-    def follow(self, decision: DecisionLike) -> None:
+    def follow(self, decision: DecisionLike, plan: Any = None) -> bool:
         """The plant started ``decision`` in place of the one this session just took (or
         held the action one more step, ``tau`` 1, for a miss): with several planning
         workers, another's candidate won the merge. The planner (a
-        :class:`~._parallel.Member`) follows it, and the edge in force is that one."""
+        :class:`~._parallel.Member`) follows it, starting from ``plan`` (the winner's,
+        when it handed one over), and the edge in force is that one. True when it was
+        this session's own edge (nothing changed)."""
         follow = getattr(self.planner, "follow", None)
         if follow is None:
             raise ConfigError("follow needs a planner of a group (a Member)")
-        if follow(decision):
-            return
+        if follow(decision, plan):
+            return True
         self.action = decision.action
         self._left = self._tau = int(decision.tau)
         self._watch.start(self._decided_at, decision.action)
+        return False
 
     def _adopt(self, model: Model, root: Any) -> None:
         assert self._rebuild is not None

@@ -45,7 +45,7 @@ from ._channel import (
     spin_then_wait,
 )
 from ._estimate import Estimator
-from ._parallel import Member, planner_seed
+from ._parallel import Member, plan_after, planner_seed, seed
 from ._progress import show_compiles
 from ._protocol import AnytimePlanner, PlannerSpec, edge_key
 from ._sched import place_worker
@@ -88,6 +88,8 @@ class WorkerConfig:
             searches with the random stream :func:`~._parallel.planner_seed` of the
             episode's seed and its place, and follows the decision the plant merged from
             theirs (see :mod:`~._parallel`).
+        plan_len: Floats of an incumbent plan the channel carries (several planning
+            workers: a winner's plan reaches the others; 0: none).
     """
 
     channel: str
@@ -111,6 +113,7 @@ class WorkerConfig:
     offers: bool = True  # publish the best decision so far before each deadline
     member: int = 0  # this worker's place among the planning workers (its random stream)
     members: int = 1  # planning workers (RuntimeConfig.planners)
+    plan_len: int = 0  # floats of a plan in the channel (0: no plans are handed over)
 
     @property
     def estimate_len(self) -> int:
@@ -206,7 +209,9 @@ class Worker:
 
     def __init__(self, cfg: WorkerConfig, to_worker: Any, to_plant: Any) -> None:
         self.cfg = cfg
-        self.channel = Channel.attach(cfg.channel, cfg.state_cap, cfg.action_dim, cfg.estimate_len)
+        self.channel = Channel.attach(
+            cfg.channel, cfg.state_cap, cfg.action_dim, cfg.estimate_len, cfg.plan_len
+        )
         self.to_worker, self.to_plant = to_worker, to_plant
         self.model: Model = cfg.model.build()  # refit by the estimator as it learns
         self.estimator = (
@@ -221,6 +226,7 @@ class Worker:
         self.decision_id = cfg.worker_id << 32  # ids never repeat across workers
         self.corrections = 0  # in the episode in hand
         self.preemptions = 0  # in the episode in hand
+        self.seeded = 0  # in the episode in hand: re-roots from another worker's plan
         self.rate = 0.0  # simulations per plant second, measured while searching
         self.budget = _Deadline(self.clock)  # the real clock's, with the stalls
         self.margin = cfg.margin  # learned from the stalls, after every publication
@@ -275,8 +281,11 @@ class Worker:
         return got[0] if got else None
 
     def _reply(
-        self, ctl: Control, for_step: int, kind: int, decision: Any = None, **kw: Any
-    ) -> None:
+        self, ctl: Control, for_step: int, kind: int, decision: Any = None,
+        plan: np.ndarray | None = None, **kw: Any,
+    ) -> None:  # fmt: skip
+        """``plan``: with several planning workers, the one to hand the others if this
+        decision wins (:func:`~._parallel.plan_after`)."""
         if decision is not None:
             self.decision_id += 1
         self.channel.send_reply(
@@ -298,7 +307,9 @@ class Worker:
                 value=float(getattr(decision, "value", math.nan)),
                 best=float(getattr(decision, "best", math.nan)),
                 visits=int(getattr(decision, "visits", 0)),
+                seeded=self.seeded,
                 estimate=self._estimate(),
+                plan=b"" if plan is None else plan.tobytes(),
             )
         )
         self.to_plant.release()
@@ -311,6 +322,17 @@ class Worker:
         return (
             est.adoptions, self.adopted_step, *est.values.values(), *(std[n] for n in est.names),
         )  # fmt: skip
+
+    def _shared(self, planner: Any, decision: Any = None) -> np.ndarray | None:
+        """The plan this worker's decision hands the others if it wins: the simulated
+        clock's :class:`~._parallel.Member` keeps it from its decision; a real-clock
+        planner that has not advanced yet gives it for ``decision``. None with one
+        worker."""
+        if self.cfg.plan_len == 0:
+            return None
+        if decision is None:
+            return getattr(planner, "shared", None)
+        return plan_after(planner, decision)
 
     def _planner(self, ctl: Control, model: Model | None = None) -> AnytimePlanner:
         model = self.model if model is None else model
@@ -362,8 +384,12 @@ class Worker:
             self.cfg.drift, est, None if est is None else functools.partial(self._planner, ctl),
         )  # fmt: skip
         adoptions = 0 if est is None else est.adoptions
+        self.seeded = 0
         d = session.start(first.state)
-        self._reply(ctl, step, REPLY_DECISION, d, sims=session.decision_sims)
+        self._reply(
+            ctl, step, REPLY_DECISION, d, self._shared(session.planner),
+            sims=session.decision_sims,
+        )  # fmt: skip
         decided = step  # the step of this worker's newest decision, until it is followed
         while True:
             step += 1
@@ -374,8 +400,10 @@ class Worker:
             if decided >= 0:
                 if self.cfg.members > 1 and obs.edge_id != self.decision_id:
                     # Another worker's candidate won (or the plant missed): follow it.
-                    session.follow(_Edge(_as_action(self.model, obs.applied_action),
-                                         obs.edge_end - decided))  # fmt: skip
+                    handed = self.channel.read_plan(obs.edge_id)
+                    edge = _Edge(_as_action(self.model, obs.applied_action), obs.edge_end - decided)
+                    if not session.follow(edge, handed) and handed is not None:
+                        self.seeded += 1
                 decided = -1
             outcome = session.observe(obs.state)
             if est is not None and est.adoptions != adoptions:
@@ -386,7 +414,10 @@ class Worker:
             elif isinstance(outcome, Missed):
                 self._reply(ctl, step, REPLY_MISSED)
             else:
-                self._reply(ctl, step, REPLY_DECISION, outcome, sims=session.decision_sims)
+                self._reply(
+                    ctl, step, REPLY_DECISION, outcome, self._shared(session.planner),
+                    sims=session.decision_sims,
+                )  # fmt: skip
                 decided = step
 
     # -- real clock: deadlines -------------------------------------------------------------
@@ -396,7 +427,7 @@ class Worker:
         last = self._observation(ctl, ctl.step, wait=True)
         assert last is not None
         planner = self._planner(ctl)
-        self.corrections = self.preemptions = 0
+        self.corrections = self.preemptions = self.seeded = 0
         est = self.estimator
         watch, watched = EdgeWatch(model, cfg.tolerance, cfg.drift, at=last.state), last.edge_id
         cap, edge_start, cut = HoldCap(planner), last.step, False
@@ -422,6 +453,7 @@ class Worker:
             if not self.alive():
                 raise SystemExit(0)  # the plant's process is gone
             reroot = preempt = False
+            handed = None  # another worker's plan, handed over with its decision
             while True:  # every new observation, in order
                 obs = self._observation(ctl, last.step + 1, wait=False)
                 if obs is None:
@@ -465,6 +497,8 @@ class Worker:
                         and obs.edge_end == target
                     )  # the same edge as this worker's, in time: its tree is on it already
                     reroot = reroot or not own
+                    # The winner's plan from the end of its edge, where this tree re-roots.
+                    handed = None if own else self.channel.read_plan(obs.edge_id)
                     pending, offer = None, None
                     offered.clear()
                 exec_action, exec_end = obs.applied_action, obs.edge_end
@@ -485,6 +519,9 @@ class Worker:
                     root = predict(model, root, pending[1], pending[2])
                     target = exec_end + pending[2]
                 planner.correct(root)
+                if handed is not None and pending is None:
+                    seed(planner, handed)
+                    self.seeded += 1
                 sims, offer = 0, None
             # Observation times are tick times, so ticks ahead are counted from the newest.
             deadline = last.time + (target - last.step) * cfg.period - self.margin
@@ -503,7 +540,10 @@ class Worker:
                 sims, offer = 0, None
             if clock.expired(deadline) and planner.can_decide:
                 d = planner.decide()
-                self._reply(ctl, target, REPLY_DECISION, d, start=target, sims=sims)
+                self._reply(
+                    ctl, target, REPLY_DECISION, d, self._shared(planner, d), start=target,
+                    sims=sims,
+                )  # fmt: skip
                 self.margin = learned_margin(budget.gaps, cfg.margin, cfg.margin_cap)
                 budget.published()
                 pending = (self.decision_id, d.action, int(d.tau))
@@ -529,7 +569,10 @@ class Worker:
                 d = planner.decide()
                 key = edge_key(d)
                 if key != offer:  # the best so far changed: offer it in place of the last
-                    self._reply(ctl, target, REPLY_OFFER, d, start=target, sims=sims)
+                    self._reply(
+                        ctl, target, REPLY_OFFER, d, self._shared(planner, d), start=target,
+                        sims=sims,
+                    )  # fmt: skip
                     offered.add(self.decision_id)
                     offer = key
 
