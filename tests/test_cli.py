@@ -101,6 +101,17 @@ def test_bench_planner_smoke(capsys):
     assert out["config"]["depth"] == 50 and out["config"]["tau_max"] == 10
 
 
+def test_bench_planner_with_two_planners_runs_two_searches_at_once_after_one_alone(capsys):
+    out = _run_json(
+        capsys, "bench", "planner", "--plant", "Pendulum-v1", "--depth", "20", "--seconds",
+        "0.3", "--sims-per-decision", "200", "--planners", "2", "--json",
+    )  # fmt: skip
+    assert out["planners"] == 2 and len(out["per_planner"]) == 2
+    assert all(r > 0 for r in out["per_planner"]) and out["alone_sims_per_s"] > 0
+    assert out["sims_per_s"] == pytest.approx(sum(out["per_planner"]))
+    assert out["scaling"] == pytest.approx(out["sims_per_s"] / out["alone_sims_per_s"])
+
+
 def test_bench_planner_measures_an_emulated_plants_frames_against_the_bare_emulator(capsys):
     """A model with raw_frames (MuJoCo's, ALE's) is measured against its bare rate, and the
     plant's frame skip sets the decision budget (20 simulations, not 2,000)."""

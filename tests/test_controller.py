@@ -83,7 +83,8 @@ def test_a_users_loop_in_the_simulated_clock_is_runtime_run_bit_for_bit(params):
 
 def test_a_users_loop_on_its_own_thread_in_real_time_late_steps_and_repeated_calls():
     # Opened here, driven from another thread (a ROS executor's, a game's): one step two
-    # periods late, one step asked twice. Every call gets an action in the box at once.
+    # periods late, one step asked twice, and one step right after the one before (a loop
+    # that catches up: a new state, so a new step). Every call gets an action at once.
     plant = plants.make("Pendulum-v1")
     rcfg = RuntimeConfig(clock="real")
     with Controller(plant, _spec(), rcfg) as ctl:
@@ -100,7 +101,8 @@ def test_a_users_loop_on_its_own_thread_in_real_time_late_steps_and_repeated_cal
                 state = plant.state()
                 if k == 20:
                     late = 2 * period  # this step comes two periods late
-                time.sleep(max(0.0, t0 + k * period + late - time.monotonic()))
+                if k != 41:  # step 41 comes at once after step 40
+                    time.sleep(max(0.0, t0 + k * period + late - time.monotonic()))
                 started = time.perf_counter()
                 action = ctl.act(state)
                 calls.append(time.perf_counter() - started)

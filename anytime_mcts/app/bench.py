@@ -94,6 +94,47 @@ def bench_planner(
     return out
 
 
+def bench_planners(
+    env_id: str,
+    options: list[str] | None,
+    config: SSPConfig,
+    planners: int,
+    **kwargs: Any,
+) -> dict[str, Any]:
+    """:func:`bench_planner` in ``planners`` processes at once (each its own seed, as the
+    runtime's planning workers), after one alone: what N searches on this machine's cores
+    do together. ``sims_per_s`` is their sum, ``scaling`` its ratio to the one alone's,
+    and ``per_planner`` each one's rate; the other figures are the one alone's."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Pool(planners) as pool:
+        (alone,) = pool.map(_bench_one, [(env_id, options, config, 0, kwargs)])
+        together = pool.map(
+            _bench_one, [(env_id, options, config, i, kwargs) for i in range(planners)]
+        )
+    total = sum(r["sims_per_s"] for r in together)
+    return {
+        **alone,
+        "planners": planners,
+        "sims_per_s": total,
+        "alone_sims_per_s": alone["sims_per_s"],
+        "scaling": total / alone["sims_per_s"],
+        "per_planner": [r["sims_per_s"] for r in together],
+    }
+
+
+def _bench_one(job: tuple[str, list[str] | None, SSPConfig, int, dict[str, Any]]) -> dict[str, Any]:
+    from .compose import make_plant
+
+    env_id, options, config, seed, kwargs = job
+    plant = make_plant(env_id, options)
+    try:
+        return bench_planner(plant, config, seed=seed, **kwargs)
+    finally:
+        plant.close()
+
+
 def bench_quality(
     plant_ids: list[str],
     planners: list[str],

@@ -162,17 +162,20 @@ def _config_json(cfg: SSPConfig | PSConfig) -> dict[str, Any]:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from .bench import bench_planner
+    from .bench import bench_planner, bench_planners
 
     plant = make_plant(args.plant, args.plant_opt)
     cfg = ssp_config(plant, args.planner, args)
-    result = bench_planner(
-        plant,
-        cfg,
-        seconds=args.seconds,
-        sims_per_decision=args.sims_per_decision,
-        driver=args.driver,
-    )
+    n = auto_planners() if args.planners == "auto" else args.planners
+    measure = {
+        "seconds": args.seconds,
+        "sims_per_decision": args.sims_per_decision,
+        "driver": args.driver,
+    }
+    if n == 1:
+        result = bench_planner(plant, cfg, **measure)
+    else:
+        result = bench_planners(args.plant, args.plant_opt, cfg, n, **measure)
     result.update(plant=args.plant, planner=args.planner, config=_config_json(cfg))
     plant.close()
     if args.json:
@@ -563,6 +566,7 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["compiled", "python"],
         help="python: call the model's Python step, as for a plain-Python user model",
     )
+    planners_option(bp)
     bp.set_defaults(func=cmd_bench)
 
     br = bench_sub.add_parser("runtime", help="tick lateness, handoff and throughput")

@@ -296,10 +296,12 @@ class Controller:
     :attr:`EARLY_WINDOW` steps came before its period was up, so that the decisions are
     published before the earliest the steps they are for may come; a step that comes
     earlier still takes the newest decision or offer the worker has, or the miss policy. A
-    call less than half a period after the one before is taken for the same step called
-    twice (a frame loop faster than the control period): it returns the same action and
-    folds nothing in (counted in ``repeats``). The simulated clock has no time: every
-    call is a step, and ``act`` waits for the workers' lockstep reply.
+    call with the state of the one before, less than half a period after it, is taken for
+    the same step called twice (a frame loop faster than the control period): it returns
+    the same action and folds nothing in (counted in ``repeats``); a new state is a new
+    step however soon it comes (a caller that catches up after a late step). The
+    simulated clock has no time: every call is a step, and ``act`` waits for the workers'
+    lockstep reply.
     """
 
     EARLY_WINDOW = 100  # the caller's steps whose earliness moves the deadlines
@@ -387,6 +389,7 @@ class Controller:
         # controller's clock), and the offset of the caller's clock.
         self._k = -1
         self._last_time = -math.inf
+        self._last_state: Any = None  # the state of the newest step (a repeat has it too)
         self._offset = 0.0
         # How much earlier than a period after the last the caller's recent steps came
         # (seconds): every deadline ahead is moved that much earlier (see act).
@@ -782,10 +785,14 @@ class Controller:
                 raise ConfigError("act needs an episode: call reset(state) first")
             real = self.config.clock == "real"
             now = self.clock.now() if time is None else self._time(time) + self._offset
-            if real and now - self._last_time < 0.5 * self.period:
+            state = self._checked(state)
+            if (
+                real
+                and now - self._last_time < 0.5 * self.period
+                and np.array_equal(state, self._last_state)
+            ):
                 self.repeats += 1  # the same step, called again
                 return self.plant_action(self.ep.action)
-            state = self._checked(state)
             k = self._k + 1
             if real and math.isfinite(self._last_time):
                 self._early.append(max(0.0, self.period - (now - self._last_time)))
@@ -800,6 +807,7 @@ class Controller:
             else:
                 self.lockstep(k)
             self._k, self._last_time = k, now
+            self._last_state = state.copy() if isinstance(state, np.ndarray) else state
             return self.plant_action(self.ep.action)
 
     def summary(self) -> dict[str, Any]:
