@@ -635,7 +635,12 @@ def test_real_clock_on_an_emulator_starts_no_simulation_it_cannot_finish():
     rcfg = RuntimeConfig(clock="real", max_steps=40, standby=False)
     with Runtime(plant, planner_spec(cfg), rcfg) as rt:
         (ep,) = rt.run(1, seed=0)
-    assert ep.steps == 40 and ep.misses == 0 and ep.corrections == 0
+    assert ep.steps == 40 and ep.corrections == 0
+    # A simulation started too late shows as a miss after a stall of at most one
+    # simulation (well under a period). A stall longer than a whole period is the host
+    # taking the vCPU away (measured as steal by bench runtime), which no rule of the
+    # worker's can cover: seen once beside a nice-19 burner, 152 ms and 1 miss.
+    assert ep.misses == 0 or ep.worst_stall_ms > 1e3 * rt.period, ep
 
 
 def test_a_writer_that_died_mid_write_leaves_no_torn_message_and_no_hang():

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import io
 import json
 import math
 import os
@@ -385,12 +386,20 @@ class ResultsFile:
         reader = csv.DictReader(text.splitlines())
         rows = [_typed(r) for r in reader]
         if reader.fieldnames and "planners" not in reader.fieldnames:
-            # Written before the column: rewritten with it, so that new rows line up.
+            # Written before the column: rewritten with it (whole, then renamed over the
+            # old file, so that a kill midway loses nothing), so that new rows line up.
             for r in rows:
                 r["planners"] = PLANNERS_BEFORE
-            self.path.write_text("")
-            for r in rows:
-                self.append(r)
+            out = io.StringIO()
+            writer = csv.DictWriter(out, fieldnames=self.columns, lineterminator="\n")
+            writer.writeheader()
+            writer.writerows(rows)
+            tmp = self.path.with_name(self.path.name + ".tmp")
+            with open(tmp, "w", newline="") as f:
+                f.write(out.getvalue())
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, self.path)
         return rows
 
     def append(self, row: dict[str, Any]) -> None:

@@ -200,7 +200,7 @@ class Member:
         """The plant started ``decision`` where this planner had advanced on its own
         candidate: True when that was the same edge (nothing changes), else the planner is
         reset at the root the model predicts at the end of ``decision``, and starts from
-        ``plan`` (the winner's incumbent plan from the decision's start, if known)."""
+        ``plan`` (the winner's incumbent plan from there on, if it handed one over)."""
         if self._decided is None:
             raise ConfigError("follow comes after a decision and its advance")
         root, own = self._decided
