@@ -52,6 +52,12 @@ class RealClock:
         """The ``time.monotonic()`` value at which ``now()`` reaches ``plant_time``."""
         return self.origin + plant_time / self.scale
 
+    def block_until(self, deadline: float) -> None:
+        """Block the calling thread until :meth:`now` reaches ``deadline`` (plant time)."""
+        delay = self.wall_time(deadline) - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+
     async def sleep_until(self, deadline: float) -> float:
         target = self.wall_time(deadline)
         early = target - time.monotonic() - self.spin

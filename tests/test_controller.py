@@ -240,3 +240,23 @@ def test_a_caller_whose_steps_come_early_has_its_deadlines_moved_earlier_by_as_m
         seen = [ctl.channel.read_observation(ctl.episode_id, k).time for k in (1, 2, 3)]
     gaps = [seen[1] - seen[0], seen[2] - seen[1]]
     assert gaps == pytest.approx([0.8 * period - 0.2 * period, period], abs=1e-9)
+
+
+def test_a_reset_returns_no_sooner_than_the_time_the_deadlines_are_counted_from():
+    # Step 0 starts when reset returns, and the workers count the deadlines of the steps
+    # after it from observation 0's time. With steps that came 20% early, that time lies
+    # 20% of a period before the return: a reset that returned as soon as the first
+    # decision was published (a margin before it) had a jittered loop's step 1 come
+    # before its decision.
+    plant = plants.make("Pendulum-v1")
+    with Controller(plant, _spec(), RuntimeConfig(clock="real", standby=False)) as ctl:
+        period, state = ctl.period, plant.reset(0)
+        ctl.reset(state, seed=0, time=100.0)
+        for t in (100.0 + period, 100.0 + 1.8 * period):
+            ctl.act(state, time=t)
+        t0 = ctl.clock.now()
+        ctl.reset(plant.reset(1), seed=1)
+        t1 = ctl.clock.now()
+        start = ctl.channel.read_observation(ctl.episode_id, 0).time
+    assert start >= t0 + period  # the first decision had a period
+    assert start + 0.2 * period <= t1 + 1e-9

@@ -8,7 +8,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 import pytest
-from contracts import ModelContract, PlantContract, _random_actions
+from contracts import ModelContract, PlantContract, _random_actions, deadlines_met
 
 import plants
 import plants.mujoco as pm
@@ -426,11 +426,7 @@ def test_ssp_reaches_with_vector_actions_in_both_clocks(clock, options, tmp_path
     random = _random_torque_returns(plant, range(2))
     plant.close()
     assert all(e.steps == 50 for e in episodes), episodes
-    # Every deadline met, unless the host took the vCPU for longer than a period (a worst
-    # stall of 104 ms against Reacher's 20 ms, once beside a nice-19 burner), which no
-    # rule of the worker's can cover; a search of its own never stalls that long.
-    period_ms = 1e3 * plant.control_period
-    assert all(e.misses == 0 or (e.worst_stall_ms or 0.0) > period_ms for e in episodes), episodes
+    assert all(deadlines_met(e, plant.control_period) for e in episodes), episodes
     got = [e.total_return for e in episodes]
     if clock == "sim":
         assert np.mean(got) > np.mean(baseline) + 2.0, (got, baseline)

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from contracts import deadlines_met
 
 import plants
 from anytime_mcts import Box, ConfigError, ModelError
@@ -308,7 +309,7 @@ def test_a_planning_worker_that_dies_costs_no_decision_and_is_replaced_in_the_ba
     at = {e["event"]: i for i, e in reversed(list(enumerate(events)))}  # first of each
     lost, takeover = events[at["worker_lost"]], events[at["takeover"]]
     assert lost["worker"] == victim.id and ep.restarts == 1
-    assert ep.steps == 200 and ep.misses == 0
+    assert ep.steps == 200 and deadlines_met(ep, rt.period), ep
     # The other worker went on deciding alone (which candidate wins a merge is the
     # searches' business: on a busy machine one may win them all), and the replacement
     # took over in the background.

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import pytest
 from conftest import DeadZoneModel, DeadZoneModelPython
-from contracts import PlannerContract
+from contracts import PlannerContract, deadlines_met
 
 import plants
 from anytime_mcts import ActionNoise, ConfigError, PSConfig, PSPlanner, SSPPlanner, preset
@@ -149,7 +149,7 @@ def test_a_push_mid_edge_cuts_it_at_the_next_step_in_the_runtime(clock):
     )  # fmt: skip
     with Runtime(plant, planner_spec(CFG), rcfg, on_step=lambda row, s: rows.append(row)) as rt:
         (ep,) = rt.run(1, seed=1)
-    assert ep.preemptions == 1 and ep.misses == 0
+    assert ep.preemptions == 1 and deadlines_met(ep, rt.period), ep
     assert _edge_starts([r.action for r in rows]) == [10, 14, 24]
 
 

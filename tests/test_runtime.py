@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from contracts import deadlines_met
 
 import plants
 from anytime_mcts.app.compose import planner_config
@@ -80,7 +81,7 @@ def test_real_clock_meets_its_deadlines_and_writes_telemetry(tmp_path):
         rcfg = RuntimeConfig(clock="real", max_steps=40, standby=False)
         with Runtime(plant, planner_spec(cfg), rcfg, stream) as rt:
             (ep,) = rt.run(1, seed=0)
-    assert ep.steps == 40 and ep.misses == 0
+    assert ep.steps == 40 and deadlines_met(ep, rt.period), ep
     rows = [json.loads(line) for line in path.read_text().splitlines()]
     steps = [r for r in rows if "lateness_ms" in r]  # rows, not events
     assert [r["step"] for r in steps] == list(range(1, 41))
@@ -615,7 +616,7 @@ def test_the_demo_runs_without_a_terminal(tmp_path):
     lines = (tmp_path / "telemetry.jsonl").read_text().splitlines()
     assert sum('"lateness_ms"' in line for line in lines) == 200  # rows
     summary = json.loads(lines[-1])["summary"]
-    assert summary["misses"] == 0
+    assert deadlines_met(summary, plants.make("Pendulum-v1").control_period), summary
     # The documented push lands after step 120. The runtime cuts the edge in force at once,
     # or, when that edge ends with the push anyway, decides from the pushed state.
     assert "step 121  push at step 121: +4 rad/s" in proc.stdout
@@ -637,10 +638,8 @@ def test_real_clock_on_an_emulator_starts_no_simulation_it_cannot_finish():
         (ep,) = rt.run(1, seed=0)
     assert ep.steps == 40 and ep.corrections == 0
     # A simulation started too late shows as a miss after a stall of at most one
-    # simulation (well under a period). A stall longer than a whole period is the host
-    # taking the vCPU away (measured as steal by bench runtime), which no rule of the
-    # worker's can cover: seen once beside a nice-19 burner, 152 ms and 1 miss.
-    assert ep.misses == 0 or ep.worst_stall_ms > 1e3 * rt.period, ep
+    # simulation, well under a period.
+    assert deadlines_met(ep, rt.period), ep
 
 
 def test_a_writer_that_died_mid_write_leaves_no_torn_message_and_no_hang():
@@ -696,7 +695,7 @@ def test_the_mujoco_demo_plans_in_real_time_and_renders_a_gif(tmp_path):
     with Image.open(tmp_path / "InvertedPendulum-v5.gif") as gif:  # Mesa's EGL renders here
         assert gif.n_frames == 60 and gif.size == (240, 180)
     summary = json.loads((tmp_path / "telemetry.jsonl").read_text().splitlines()[-1])["summary"]
-    assert summary["misses"] == 0
+    assert deadlines_met(summary, plants.make("InvertedPendulum-v5").control_period), summary
     bad = subprocess.run(
         [sys.executable, "-m", "anytime_mcts.app.cli", "demo", "--plant", "CartPole-v1"],
         capture_output=True, text=True, timeout=60,

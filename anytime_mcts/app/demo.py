@@ -104,7 +104,7 @@ def _run_episode(
             runtime.telemetry.summary(
                 mean_return=result.total_return, misses=result.misses,
                 corrections=result.corrections, preemptions=result.preemptions,
-                restarts=result.restarts,
+                restarts=result.restarts, worst_stall_ms=result.worst_stall_ms,
             )  # fmt: skip
     plant.close()
     return result

@@ -229,28 +229,32 @@ class Channel:
         self.action_dim = action_dim
         buf = shm.buf
         assert buf is not None
-        reply, observation = _reply_fields(action_dim), _observation_fields(action_dim)
-        off = 0
-        self.control = _Slot(buf, off, CONTROL, 0)
-        off += _Slot.footprint(CONTROL, 0)
         self.estimate_len, self.plan_len = estimate_len, plan_len
-        self.reply = _Slot(buf, off, reply, 8 * (estimate_len + plan_len))
-        off += _Slot.footprint(reply, 8 * (estimate_len + plan_len))
-        self.plan = _Slot(buf, off, PLAN, 8 * plan_len)
-        off += _Slot.footprint(PLAN, 8 * plan_len)
-        self.ring = []
-        for _ in range(self.RING):
-            self.ring.append(_Slot(buf, off, observation, state_cap))
-            off += _Slot.footprint(observation, state_cap)
+        slots, off = [], 0
+        for fields, blob_cap in self._layout(state_cap, action_dim, estimate_len, plan_len):
+            slots.append(_Slot(buf, off, fields, blob_cap))
+            off += _Slot.footprint(fields, blob_cap)
+        self.control, self.reply, self.plan, *self.ring = slots
 
-    @staticmethod
-    def size(state_cap: int, action_dim: int = 1, estimate_len: int = 0, plan_len: int = 0) -> int:
-        return (
-            _Slot.footprint(CONTROL, 0)
-            + _Slot.footprint(_reply_fields(action_dim), 8 * (estimate_len + plan_len))
-            + _Slot.footprint(PLAN, 8 * plan_len)
-            + Channel.RING * _Slot.footprint(_observation_fields(action_dim), state_cap)
-        )
+    @classmethod
+    def _layout(
+        cls, state_cap: int, action_dim: int, estimate_len: int, plan_len: int
+    ) -> list[tuple[struct.Struct, int]]:
+        """The segment's slots in order, as (fields, blob capacity): control, reply (its
+        blob: the estimate and the plan), plan, and the ring of observations."""
+        return [
+            (CONTROL, 0),
+            (_reply_fields(action_dim), 8 * (estimate_len + plan_len)),
+            (PLAN, 8 * plan_len),
+            *[(_observation_fields(action_dim), state_cap)] * cls.RING,
+        ]
+
+    @classmethod
+    def size(
+        cls, state_cap: int, action_dim: int = 1, estimate_len: int = 0, plan_len: int = 0
+    ) -> int:
+        layout = cls._layout(state_cap, action_dim, estimate_len, plan_len)
+        return sum(_Slot.footprint(fields, blob_cap) for fields, blob_cap in layout)
 
     def _action(self, values: tuple[Any, ...], at: int) -> Any:
         """The action in ``values[at:]``: a float, or a float64 array of action_dim."""

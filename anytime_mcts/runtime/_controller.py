@@ -756,8 +756,9 @@ class Controller:
     def reset(self, state: Any, seed: int = 0, time: float | None = None) -> Any:
         """An episode starts at ``state`` (the caller's clock reads ``time``, if given):
         returns the action for its first base step once the workers decided it (the real
-        clock gives them one period; the simulated clock ``sims_per_step`` simulations).
-        ``seed`` seeds the workers' searches."""
+        clock gives them one period, and returns no sooner than that period plus how early
+        the caller's steps have come; the simulated clock gives ``sims_per_step``
+        simulations). ``seed`` seeds the workers' searches."""
         with self._lock:
             self._check_open()
             if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
@@ -766,10 +767,21 @@ class Controller:
             now = self.clock.now()
             if time is not None:
                 self._offset = now - self._time(time)
-            self.begin(seed, state, now + self.period)
+            real = self.config.clock == "real"
+            # The workers have one period for the first decision. With the real clock the
+            # caller's step 0 then starts when this returns, never before the time the
+            # workers count their deadlines from plus how early the caller's steps come
+            # (as act dates them): a reset that returned as soon as the first decision was
+            # published, a margin early, had step 1 of a jittered loop come before its
+            # decision.
+            early = max(self._early) if real else 0.0
+            start = now + self.period + early
+            self.begin(seed, state, start - early)
+            if real:
+                self.clock.block_until(start)
             self._k = 0
-            # The first act is never the same step again, nor early: the caller applies
-            # the first action when this returns, and steps on from there.
+            # The first act is never the same step again, nor early: a timer loop's next
+            # tick may come right after this returned.
             self._last_time = -math.inf
             self.repeats = 0
             return self.plant_action(self.ep.action)
