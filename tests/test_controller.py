@@ -260,3 +260,34 @@ def test_a_reset_returns_no_sooner_than_the_time_the_deadlines_are_counted_from(
         start = ctl.channel.read_observation(ctl.episode_id, 0).time
     assert start >= t0 + period  # the first decision had a period
     assert start + 0.2 * period <= t1 + 1e-9
+
+
+@pytest.mark.parametrize("planners", [1, 2])
+def test_a_plant_that_reads_the_first_decision_late_still_finds_it(planners):
+    # The plant waits for every worker's first decision of an episode; a worker publishes
+    # nothing after it until the plant's first observation comes. Before, a plant kept
+    # from its core for longer than the first edge (the host taking its vCPU; here a sleep
+    # of 8 periods before its first read) found a later decision or an offer in the reply
+    # slot and waited for ever: seen with 2 workers, where the plant reads the second
+    # worker's slot only once the first worker has answered.
+    from anytime_mcts.runtime._channel import REPLY_DECISION
+
+    class LateReader(Controller):
+        def _first_decision(self, step: int, seed: int) -> Any:
+            time.sleep(8 * self.period)
+            for link in self.links:
+                r = link.channel.read_reply()[1]
+                if (r.episode, r.for_step, r.kind) != (self.episode_id, step, REPLY_DECISION):
+                    raise AssertionError(f"the reply slot holds {r}")
+            return super()._first_decision(step, seed)
+
+    plant = plants.make("Pendulum-v1")
+    rcfg = RuntimeConfig(clock="real", planners=planners, standby=False)
+    with LateReader(plant, _spec(), rcfg) as ctl:
+        action = ctl.reset(plant.reset(0), seed=0)
+        for _ in range(3):
+            plant.step(ctl.plant_action(action))
+            time.sleep(ctl.period)
+            action = ctl.act(plant.state())
+        ctl.reset(plant.reset(1), seed=1)  # and the next episode's
+        assert ctl.summary()["decisions"] == 1

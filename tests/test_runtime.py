@@ -229,6 +229,16 @@ def test_the_learned_margin_makes_at_most_the_share_of_decisions_late_that_it_is
     assert learned_margin(busy, 0.002, 0.01) == pytest.approx(1.25 * two_in_1000)
     assert learned_margin(busy, 0.002, 0.004) == 0.004  # the most
     assert learned_margin(busy, 0.002, 0.002) == 0.002  # fixed
+    # A stall longer than twice the most a margin may be (the host's 100 ms) is left out:
+    # the margin stays where the other stalls put it, not at the most.
+    host = busy.copy()
+    host[50] = 0.1
+    assert learned_margin(host, 0.002, 0.01) == pytest.approx(
+        1.25 * (0.005 - 0.002 * host.sum() / 20)
+    )
+    assert learned_margin(quiet + (np.arange(2000) == 7) * 0.1, 0.002, 0.01) == 0.002
+    assert learned_margin(np.full(3, 0.1), 0.002, 0.01) == 0.002  # only such stalls
+    assert learned_margin(host, 0.002, 0.06) > 0.05  # a most that covers most of it
     assert learned_margin(np.zeros(0), 0.002, 0.01) == 0.002  # nothing measured yet
     assert learned_margin(np.zeros(5), 0.002, 0.01) == 0.002  # no time measured
 

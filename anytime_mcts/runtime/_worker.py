@@ -188,11 +188,19 @@ def learned_margin(gaps: np.ndarray, least: float, most: float, share: float = 0
     late; 30 real-clock Reacher episodes at a fixed 10% had none.) Two in a thousand
     is the default ``share``. A busy machine's stalls
     are a scheduler slice, milliseconds; a quiet one's a chunk of simulations.
+
+    A stall longer than twice ``most`` (a whole period, by default) is left out: the most
+    margin allowed would cover less than half of it, and counting it held the margin at
+    ``most`` for thousands of checks after each one. Such stalls are the host taking the
+    vCPU (about 100 ms, every few seconds beside a nice-19 process); they cost
+    InvertedDoublePendulum half of each period's search and its episodes.
     """
     if most <= least or gaps.size == 0:
         return least
-    g = np.sort(gaps)[::-1]
-    allowed = share * g.sum()
+    allowed = share * gaps.sum()  # deadlines fall in the long stalls' time too
+    g = np.sort(gaps[gaps <= 2.0 * most])[::-1]
+    if g.size == 0:
+        return least
     k = np.arange(1, g.size + 1)
     m = (np.cumsum(g) - allowed) / k  # solves sum(g[:k] - m) == allowed
     below = np.append(g[1:], 0.0)
@@ -538,7 +546,12 @@ class Worker:
                         root = predict(model, root, pending[1], pending[2])
                 planner.reset(root)
                 sims, offer = 0, None
-            if clock.expired(deadline) and planner.can_decide:
+            # The plant waits for every worker's first decision of an episode and sends no
+            # observation until it has them all: until one comes, nothing more is published,
+            # or a later decision (an offer) would stand in the reply slot when the plant
+            # reads it for the first, and it would wait for ever (seen with 2 workers).
+            held = ctl.command == CMD_RESET and pending is not None and last.step == ctl.step
+            if clock.expired(deadline) and planner.can_decide and not held:
                 d = planner.decide()
                 self._reply(
                     ctl, target, REPLY_DECISION, d, self._shared(planner, d), start=target,
@@ -556,7 +569,9 @@ class Worker:
             # a good part of a period).
             t0 = clock.now()
             lead = 1.0 / self.rate if self.rate > 0.0 else 0.0  # one simulation's time
-            slice_end = min(deadline - lead, t0 + 0.002 * cfg.scale)
+            slice_end = t0 + 0.002 * cfg.scale
+            if not held:
+                slice_end = min(deadline - lead, slice_end)
             budget.deadline = slice_end
             n = planner.improve(budget=budget)
             sims += n
