@@ -15,6 +15,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
+from contracts import deadlines_met
 
 import plants
 from anytime_mcts import ConfigError
@@ -282,12 +283,18 @@ def test_a_plant_that_reads_the_first_decision_late_still_finds_it(planners):
             return super()._first_decision(step, seed)
 
     plant = plants.make("Pendulum-v1")
+    # Holds of one step: the decision for step 1 is due one period after the first.
+    spec = planner_spec(planner_config(plant, "ssp").replace(depth=30, tau_max=1))
     rcfg = RuntimeConfig(clock="real", planners=planners, standby=False)
-    with LateReader(plant, _spec(), rcfg) as ctl:
+    with LateReader(plant, spec, rcfg) as ctl:
         action = ctl.reset(plant.reset(0), seed=0)
         for _ in range(3):
             plant.step(ctl.plant_action(action))
             time.sleep(ctl.period)
             action = ctl.act(plant.state())
+        # Once the plant has the first decisions, the next ones come before their steps
+        # (a worker that held them until the plant's first observation missed step 1).
+        summary = ctl.summary()
+        assert summary["decisions"] + summary["misses"] == 4, summary
+        assert deadlines_met(summary, ctl.period), summary
         ctl.reset(plant.reset(1), seed=1)  # and the next episode's
-        assert ctl.summary()["decisions"] == 1

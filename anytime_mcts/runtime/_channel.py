@@ -48,6 +48,9 @@ STATE_BYTES = 2  # opaque bytes (an emulator state)
 CONTROL = struct.Struct("<qqqqqqq")
 # The decision whose winner's plan the blob holds (see Reply.plan).
 PLAN = struct.Struct("<q")
+# The episode whose first decisions the plant has from every worker, and the plant time
+# its step 0 is dated from (its observation's time, if the plant started late).
+BEGUN = struct.Struct("<qd")
 
 
 def _observation_fields(action_dim: int) -> struct.Struct:
@@ -234,18 +237,20 @@ class Channel:
         for fields, blob_cap in self._layout(state_cap, action_dim, estimate_len, plan_len):
             slots.append(_Slot(buf, off, fields, blob_cap))
             off += _Slot.footprint(fields, blob_cap)
-        self.control, self.reply, self.plan, *self.ring = slots
+        self._slots = slots
+        self.control, self.reply, self.plan, self.begun, *self.ring = slots
 
     @classmethod
     def _layout(
         cls, state_cap: int, action_dim: int, estimate_len: int, plan_len: int
     ) -> list[tuple[struct.Struct, int]]:
         """The segment's slots in order, as (fields, blob capacity): control, reply (its
-        blob: the estimate and the plan), plan, and the ring of observations."""
+        blob: the estimate and the plan), plan, begun, and the ring of observations."""
         return [
             (CONTROL, 0),
             (_reply_fields(action_dim), 8 * (estimate_len + plan_len)),
             (PLAN, 8 * plan_len),
+            (BEGUN, 0),
             *[(_observation_fields(action_dim), state_cap)] * cls.RING,
         ]
 
@@ -396,12 +401,22 @@ class Channel:
             return None
         return np.frombuffer(blob, np.float64).reshape(-1, self.action_dim).copy()
 
+    def send_begun(self, episode: int, time: float) -> None:
+        """The plant has every worker's first decision of ``episode`` and dates its step 0
+        at plant time ``time``: from here on it reads the reply slot at every tick."""
+        self.begun.write((episode, time))
+
+    def begun_at(self, episode: int) -> float | None:
+        """The time step 0 of ``episode`` is dated from, once the plant has begun it."""
+        _, (for_episode, time), _ = self.begun.read()
+        return time if for_episode == episode else None
+
     def close(self) -> None:
         # Views into the buffer must go before the mapping can close.
-        for slot in (self.control, self.reply, self.plan, *self.ring):
+        for slot in self._slots:
             slot.release()
-        self.control = self.reply = self.plan = None  # type: ignore[assignment]
-        self.ring = []
+        self._slots, self.ring = [], []
+        self.control = self.reply = self.plan = self.begun = None  # type: ignore[assignment]
         self.shm.close()
         if self.owner:
             with contextlib.suppress(FileNotFoundError):  # someone removed it under us

@@ -607,19 +607,26 @@ class Controller:
 
     # -- one episode -----------------------------------------------------------------------
 
-    def begin(self, seed: int, state: Any, time: float) -> None:
+    def begin(self, seed: int, state: Any, time: float, early: float = 0.0) -> float:
         """An episode starts at ``state``: the workers are told (the first decision is
-        due at plant time ``time``), and the controller waits for the first decision."""
+        due at plant time ``time``; the observation is dated ``early`` before it), and the
+        controller waits for the first decision. Returns the plant time step 0 starts at:
+        ``time``, or later with the real clock when the first decisions came late; the
+        workers count their deadlines from it."""
         self.episode_id += 1
         for link in self.links:
             link.workers.episode_restarts = 0
         self.ep = _Episode(seed)
-        self.publish(0, state, False, time)
+        self.publish(0, state, False, time - early)
         self._control(CMD_RESET, seed, 0)
         firsts = self._first_decision(0, seed)
+        start = max(time, self.clock.now()) if self.config.clock == "real" else time
+        for link in self.links:  # the workers may publish on (see Worker._episode_real)
+            link.channel.send_begun(self.episode_id, start - early)
         self.ep.start(self._merged(firsts), 0)
         for member, r in enumerate(firsts):
             self._heard(self.ep, r, 0, member)
+        return start
 
     def learned_fields(self, ep: _Episode) -> dict[str, Any]:
         if not self.adapt:
@@ -775,8 +782,7 @@ class Controller:
             # published, a margin early, had step 1 of a jittered loop come before its
             # decision.
             early = max(self._early) if real else 0.0
-            start = now + self.period + early
-            self.begin(seed, state, start - early)
+            start = self.begin(seed, state, now + self.period + early, early)
             if real:
                 self.clock.block_until(start)
             self._k = 0

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import dataclasses
 import functools
 import gc
 import math
@@ -447,6 +448,7 @@ class Worker:
         offered: set[int] = set()
         offer: tuple[Any, int] | None = None
         offering = cfg.offers and ctl.command != CMD_RESET
+        begun = ctl.command != CMD_RESET  # the plant has every first decision
         sims = 0
         if ctl.command == CMD_RESET:
             target = ctl.step  # the plant waits for the first decision
@@ -546,11 +548,18 @@ class Worker:
                         root = predict(model, root, pending[1], pending[2])
                 planner.reset(root)
                 sims, offer = 0, None
-            # The plant waits for every worker's first decision of an episode and sends no
-            # observation until it has them all: until one comes, nothing more is published,
-            # or a later decision (an offer) would stand in the reply slot when the plant
-            # reads it for the first, and it would wait for ever (seen with 2 workers).
-            held = ctl.command == CMD_RESET and pending is not None and last.step == ctl.step
+            # The plant waits for every worker's first decision of an episode: until it
+            # says it has them all, nothing more is published, or a later decision (an
+            # offer) would stand in the reply slot when the plant reads it for the first,
+            # and it would wait for ever (seen with 2 workers: the plant reads the second
+            # one's slot once the first has answered). It says when its step 0 began: a
+            # plant that began late has the deadlines counted from then.
+            if not begun and (t := self.channel.begun_at(ctl.episode)) is not None:
+                begun = True
+                if last.step == ctl.step and t != last.time:
+                    last = dataclasses.replace(last, time=t)
+                    deadline = last.time + (target - last.step) * cfg.period - self.margin
+            held = not begun and pending is not None
             if clock.expired(deadline) and planner.can_decide and not held:
                 d = planner.decide()
                 self._reply(
