@@ -68,11 +68,15 @@ class _Stalling(_Crashing):
     """SSP-MCTS that stops for ``stall`` seconds in every ``every``-th improve call, as a
     worker does that another process keeps from its core; with ``near``, instead in every
     slice that ends less than ``near`` plant seconds from its start (the last before a
-    deadline: after what a worker offers for it, before its decision)."""
+    deadline: after what a worker offers for it, before its decision). With ``pace``, an
+    expensive model's: every slice takes ``pace`` seconds more and runs one simulation."""
 
-    def __init__(self, inner: Any, every: int, stall: float, near: float | None) -> None:
+    def __init__(
+        self, inner: Any, every: int, stall: float, near: float | None, pace: float
+    ) -> None:
         super().__init__(inner, 0, "")
         self.every, self.stall, self.near, self.calls = every, stall, near, 0
+        self.pace = pace
 
     def improve(self, simulations: Any = None, budget: Any = None) -> int:
         self.calls += 1
@@ -82,10 +86,15 @@ class _Stalling(_Crashing):
             stop = budget is not None and budget.deadline - budget.clock.now() < self.near
         if stop:
             time.sleep(self.stall)
-        return int(self.inner.improve(simulations, budget))
+        if not self.pace or budget is None:
+            return int(self.inner.improve(simulations, budget))
+        done = int(self.inner.improve(1, budget))
+        time.sleep(self.pace)
+        return done
 
 
 def stalling(
-    model: Any, seed: int, every: int, stall: float, near: float | None = None, **config: Any
-) -> _Stalling:
-    return _Stalling(ssp_planner(model, seed, **config), every, stall, near)
+    model: Any, seed: int, every: int, stall: float, near: float | None = None,
+    pace: float = 0.0, **config: Any,
+) -> _Stalling:  # fmt: skip
+    return _Stalling(ssp_planner(model, seed, **config), every, stall, near, pace)

@@ -252,7 +252,7 @@ def test_bad_options_are_one_config_error_line_before_any_work(capsys, argv, mes
 def test_bench_controller_smoke(capsys):
     out = _run_json(
         capsys, "bench", "controller", "--plant", "Pendulum-v1", "--depth", "10", "--hz", "20",
-        "40", "--calls", "30", "--json",
+        "40", "--calls", "30", "--json", "--timing",
     )  # fmt: skip
     assert out["calls"] == 30 and out["load"] == 0
     for rate in ("20hz", "40hz"):
@@ -260,6 +260,10 @@ def test_bench_controller_smoke(capsys):
         assert 0 < r["act_p50_us"] <= r["act_p99_us"] <= r["act_p999_us"] <= r["act_max_us"]
         assert r["act_max_us"] < 1e6  # act never waits on the real clock
         assert r["episodes"] == 1 and r["decisions"] >= 3 and r["misses"] >= 0
+        assert r["worst_stall_ms"] > 0 and r["host_steal_ms"] >= 0
+        # --timing: where the time went, every miss with a cause.
+        assert sum(r["miss_causes"].values()) == r["misses"]
+        assert r["published_before_deadline_p50_ms"] > 0 and 0 <= r["offers_taken"]
 
 
 def test_bench_runtime_smoke(capsys):

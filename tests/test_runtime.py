@@ -30,6 +30,7 @@ from anytime_mcts.runtime import (
     run_episode_inline,
 )
 from anytime_mcts.runtime._channel import Channel, _Slot
+from anytime_mcts.runtime._worker import OFFER_AFTER
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts" / "examples"))  # random_shooting, for the workers too
@@ -104,12 +105,13 @@ def test_real_clock_meets_its_deadlines_and_writes_telemetry(tmp_path):
 
 def _stalling_run(
     tmp_path, every: int, stall: float, episodes: int, margin=None, publish="anytime",
-    **planner,
+    params=None, **planner,
 ):  # fmt: skip
     """Real-clock Pendulum episodes (60 steps) of a planner that stops for ``stall``
     seconds in every ``every``-th slice (``planner``: more of ``faulty.stalling``'s
-    arguments, or SSPConfig fields): the episodes and the telemetry's lines."""
-    plant = plants.make("Pendulum-v1")
+    arguments, or SSPConfig fields), on a plant with ``params`` (the model's, unfitted,
+    when given): the episodes and the telemetry's lines."""
+    plant = plants.make("Pendulum-v1", **({} if params is None else {"params": params}))
     cfg = planner_config(plant, "ssp")
     fields = {k: getattr(cfg, k) for k in cfg.__dataclass_fields__}
     kwargs = {**fields, "every": every, "stall": stall, **planner}
@@ -117,8 +119,9 @@ def _stalling_run(
     path = tmp_path / "telemetry.jsonl"
     with open(path, "w") as stream:
         rcfg = RuntimeConfig(
-            clock="real", max_steps=60, standby=False, margin=margin, publish=publish
-        )
+            clock="real", max_steps=60, standby=False, margin=margin, publish=publish,
+            adapt="auto" if params is None else "off", tolerance=0.0,
+        )  # fmt: skip
         with Runtime(plant, spec, rcfg, stream) as rt:
             result = rt.run(episodes, seed=0)
     return result, path.read_text().splitlines()
@@ -136,7 +139,9 @@ def test_the_margin_is_learned_from_the_workers_stalls_and_no_decision_is_missed
     assert first.steps == ep.steps == 60 and first.misses + ep.misses <= 1, (first, ep)
     assert ep.margin_ms is not None and 1.25 * 8.0 <= ep.margin_ms <= 25.0, ep
     rows = [json.loads(line) for line in lines if '"lateness_ms"' in line]
-    assert max(r["margin_ms"] for r in rows) == max(first.margin_ms, ep.margin_ms)
+    # Rows show the margin of the decision in force; an episode the largest it heard (its
+    # last decision, meant for after its end, is in force at no row).
+    assert 1.25 * 8.0 <= max(r["margin_ms"] for r in rows) <= max(first.margin_ms, ep.margin_ms)
     assert rows[0]["margin_ms"] == pytest.approx(5.0)  # the first decision: 10% of a period
     assert rows[-1]["episode"] == 2
 
@@ -182,6 +187,26 @@ def test_an_offer_stands_in_for_a_decision_that_comes_late(tmp_path):
     assert len(taken) == anytime.offers
     # An offer is published before its deadline (the decision it stands in for, after).
     assert all(e["meant_for"] == e["step"] and e["late_ms"] < 0 for e in taken), taken
+
+
+@pytest.mark.slow
+def test_offers_come_on_a_plant_that_corrects_every_step_of_an_expensive_model(tmp_path):
+    """A plant 30% heavier than the model, so that every observation corrects (re-roots)
+    the tree, and a model so expensive that a worker runs one simulation in 8 ms: fewer
+    than the offers' minimum between two corrections, more over a three-step hold. The
+    search a correction re-roots keeps its plan and still counts toward an offer: the
+    worker offers in every hold, and a stall of 30 ms before each deadline (the decision
+    late) costs no miss. (Counted from each correction, no offer came, as on Reacher with
+    a heavier arm, and each such stall was a miss.)"""
+    (ep,), lines = _stalling_run(
+        tmp_path, 1, 0.03, episodes=1, margin=0.001, params={"m": 1.3}, near=0.0015,
+        pace=0.008, tau_min=3, tau_max=3,
+    )  # fmt: skip
+    # Counted from each correction: 1 decision, 57 misses, no offer (one run).
+    assert ep.offers >= 10 and ep.misses <= 1, ep  # one let pass, for a busy machine
+    assert ep.steps == 60 and ep.corrections >= 50, ep  # a correction at (nearly) every step
+    rows = [json.loads(x) for x in lines if '"lateness_ms"' in x]
+    assert np.median([r["sims"] for r in rows]) < OFFER_AFTER, [r["sims"] for r in rows]
 
 
 def test_the_learned_margin_grows_with_the_stalls_and_shrinks_back_when_they_stop():

@@ -260,11 +260,7 @@ def bench_runtime(
             (ep,) = rt.run(1, seed)
             done, misses, seed = done + ep.steps, misses + ep.misses, seed + 1
             stall = max(stall, ep.worst_stall_ms or 0.0)
-    # CPU time the host took from this machine (a VM's steal) during the real-clock run:
-    # a vCPU taken for 100 ms is a stall that no margin covers.
-    steal_ms = 1e3 * max(
-        getattr(psutil.cpu_times(), "steal", 0.0) - getattr(steal, "steal", 0.0), 0
-    )
+    steal_ms = _steal_ms(steal)  # during the real-clock run
     rows = [json.loads(line) for line in stream.getvalue().splitlines()]
     lateness = sorted(r["lateness_ms"] for r in rows if "lateness_ms" in r)
     timing = decision_timing(rows)
@@ -343,14 +339,22 @@ def bench_controller(
     *,
     rates: tuple[float, ...] = (20.0, 60.0),
     calls: int = 2000,
+    timing: bool = False,
     **placement: Any,
 ) -> dict[str, Any]:
     """How long :meth:`Controller.act` takes in a loop that owns the plant: at each rate in
     ``rates`` (Hz), ``calls`` calls on the real clock, each one base step after the last
     (the loop sleeps to its next step and steps the plant outside the timing). Returns per
-    rate the call's p50, p99, p99.9 and longest time (µs), and the decisions and misses of
-    the episodes the calls made (``placement``: RuntimeConfig's fields)."""
+    rate the call's p50, p99, p99.9 and longest time (µs), the decisions and misses of the
+    episodes the calls made, the workers' worst stall and the CPU time the host took from
+    the machine meanwhile (a VM's steal); with ``timing``, also where each decision's and
+    miss's time went (:func:`decision_timing`, from telemetry events that ``act`` writes,
+    at a cost to its time) (``placement``: RuntimeConfig's fields)."""
+    import io
+    import json
     import time
+
+    import psutil
 
     from ..runtime import Controller, RuntimeConfig
 
@@ -359,7 +363,10 @@ def bench_controller(
         rcfg = RuntimeConfig(clock="real", period=1.0 / hz, standby=False, **placement)
         times: list[float] = []
         decisions = misses = episodes = 0
-        with Controller(plant, planner_spec(config), rcfg) as ctl:
+        stall = 0.0
+        stream = io.StringIO() if timing else None
+        steal = psutil.cpu_times()
+        with Controller(plant, planner_spec(config), rcfg, stream) as ctl:
             while len(times) < calls:
                 state = plant.reset(episodes)
                 action = ctl.reset(state, seed=episodes)
@@ -377,9 +384,10 @@ def bench_controller(
                 summary = ctl.summary()
                 decisions += summary["decisions"]
                 misses += summary["misses"]
+                stall = max(stall, summary["worst_stall_ms"] or 0.0)
                 episodes += 1
         times.sort()
-        out[f"{hz:g}hz"] = {
+        out[f"{hz:g}hz"] = row = {
             "act_p50_us": 1e6 * _q(times, 0.50),
             "act_p99_us": 1e6 * _q(times, 0.99),
             "act_p999_us": 1e6 * _q(times, 0.999),
@@ -387,8 +395,21 @@ def bench_controller(
             "episodes": episodes,
             "decisions": decisions,
             "misses": misses,
+            "worst_stall_ms": stall,
+            "host_steal_ms": _steal_ms(steal),
         }
+        if stream is not None:
+            row.update(decision_timing([json.loads(x) for x in stream.getvalue().splitlines()]))
     return out
+
+
+def _steal_ms(since: Any) -> float:
+    """CPU time (ms) the host took from this machine (a VM's steal) since ``since``
+    (``psutil.cpu_times()``): a vCPU taken for 100 ms is a stall no margin covers."""
+    import psutil
+
+    now = getattr(psutil.cpu_times(), "steal", 0.0)
+    return 1e3 * max(now - getattr(since, "steal", 0.0), 0.0)
 
 
 def decision_timing(lines: list[dict[str, Any]]) -> dict[str, Any]:

@@ -209,8 +209,9 @@ def cmd_bench_controller(args: argparse.Namespace) -> int:
     cfg = ssp_config(plant, args.planner, args)
     with load(args.load):
         result = bench_controller(
-            plant, cfg, rates=tuple(args.hz), calls=args.calls, **placement(args)
-        )
+            plant, cfg, rates=tuple(args.hz), calls=args.calls, timing=args.timing,
+            **placement(args),
+        )  # fmt: skip
     result.update(plant=args.plant, planner=args.planner, load=args.load)
     plant.close()
     print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
@@ -587,6 +588,12 @@ def build_parser() -> argparse.ArgumentParser:
     planner_options(bc)
     bc.add_argument("--hz", type=_RATE, nargs="+", default=[20.0, 60.0], help="control rates")
     bc.add_argument("--calls", type=_COUNT, default=2000, help="act calls at each rate")
+    bc.add_argument(
+        "--timing",
+        action="store_true",
+        help="also where each decision's and miss's time went (telemetry events, which "
+        "act writes at a cost to its time)",
+    )
     placement_options(bc)
     bc.set_defaults(func=cmd_bench_controller)
 

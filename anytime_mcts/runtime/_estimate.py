@@ -43,7 +43,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from .. import _kernels
 from .._errors import ConfigError
@@ -144,6 +143,11 @@ class Estimator:
     ) -> None:
         if not names or not isinstance(model, Refittable):
             raise ConfigError(f"{model_name(model)}: an estimator needs parameters to fit")
+        # Imported here, when a run adapts, not at the runtime's import: scipy.optimize
+        # takes 0.9 s to import, a fifth of a CLI call that fits nothing.
+        from scipy.optimize import least_squares
+
+        self._least_squares = least_squares
         self.model: Model = model  # the model in use: refit at every adoption
         self.names = names
         self._nominal = np.array([model.parameter_values[n] for n in names])
@@ -256,7 +260,7 @@ class Estimator:
         x0 = np.clip(self._x, *self._bounds)
         # Differences of 1e-4 (relative) for the Jacobian: a model that rounds a term to
         # float32, as gymnasium's Pendulum does, is flat below 1e-7.
-        result = least_squares(
+        result = self._least_squares(
             residuals, x0, bounds=self._bounds, method="trf", diff_step=1e-4, xtol=1e-10,
             ftol=1e-10, gtol=1e-10, max_nfev=self.MAX_NFEV - self._spent,
             callback=None if stop is None else sliced,

@@ -53,7 +53,7 @@ from ._sched import place_worker
 from ._session import Drift, EdgeWatch, HoldCap, Missed, PlannerSession, predict
 
 ALL_WORKERS = -1
-OFFER_AFTER = 8  # simulations for a target before its first offer
+OFFER_AFTER = 8  # simulations for a target (corrections re-root, not reset) before an offer
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,7 +82,8 @@ class WorkerConfig:
         cpus: The CPUs the worker runs on (None: the plant process's).
         nice: The niceness the worker runs at (the caller's, whatever the plant's is).
         offers: Real clock, anytime publication: before each deadline the worker offers
-            the best decision it has (after :data:`OFFER_AFTER` simulations) and offers it
+            the best decision it has (after :data:`OFFER_AFTER` simulations for that
+            deadline, a correction's re-rooted search among them) and offers it
             anew whenever the search changes its mind; the plant takes the newest offer
             when the decision itself is not there at the deadline. False: only decisions.
         member, members: This worker's place among ``members`` planning workers: it
@@ -449,7 +450,11 @@ class Worker:
         offer: tuple[Any, int] | None = None
         offering = cfg.offers and ctl.command != CMD_RESET
         begun = ctl.command != CMD_RESET  # the plant has every first decision
-        sims = 0
+        # Simulations since the last re-root (the reply's figure), and since the target was
+        # set: a correction re-roots at the same moment with the incumbent plan kept, so
+        # the search it began still informs the offers (a plant that differs from the model
+        # corrects at every step, and offers counted from each correction never came).
+        sims = informed = 0
         if ctl.command == CMD_RESET:
             target = ctl.step  # the plant waits for the first decision
             planner.reset(last.state)
@@ -463,6 +468,7 @@ class Worker:
             if not self.alive():
                 raise SystemExit(0)  # the plant's process is gone
             reroot = preempt = False
+            moved = False  # the root moves to another moment or edge, not only corrected
             handed = None  # another worker's plan, handed over with its decision
             while True:  # every new observation, in order
                 obs = self._observation(ctl, last.step + 1, wait=False)
@@ -472,7 +478,7 @@ class Worker:
                 if obs.step != last.step + 1:  # this worker fell behind the ring: catch up
                     watch = EdgeWatch(model, cfg.tolerance, cfg.drift, at=obs.state)
                     watched, edge_start = obs.edge_id, obs.step
-                    reroot = True
+                    reroot = moved = True
                     self.corrections += 1
                 else:
                     if est is not None:
@@ -493,11 +499,11 @@ class Worker:
                         preempt = drifted and obs.step < obs.edge_end
                 if pending is not None and obs.edge_id == pending[0]:
                     if obs.edge_end != target:  # the plant started it late
-                        reroot = True
+                        reroot = moved = True
                     pending = None
                     offered.clear()
                 elif obs.edge_id in offered:  # the plant took an offer: the decision was late
-                    reroot = True
+                    reroot = moved = True
                     pending, offer = None, None
                     offered.clear()
                 elif began and cfg.members > 1:  # another worker's candidate won the merge
@@ -507,6 +513,7 @@ class Worker:
                         and obs.edge_end == target
                     )  # the same edge as this worker's, in time: its tree is on it already
                     reroot = reroot or not own
+                    moved = moved or not own
                     # The winner's plan from the end of its edge, where this tree re-roots.
                     handed = None if own else self.channel.read_plan(obs.edge_id)
                     pending, offer = None, None
@@ -521,18 +528,19 @@ class Worker:
                 cut = True
                 pending, target, offer = None, last.step, None
                 planner.correct(last.state)
-                sims = 0
+                sims = informed = 0
             elif reroot:
                 root = predict(model, last.state, exec_action, exec_end - last.step)
-                target = exec_end
+                moment = exec_end if pending is None else exec_end + pending[2]
                 if pending is not None:
                     root = predict(model, root, pending[1], pending[2])
-                    target = exec_end + pending[2]
                 planner.correct(root)
                 if handed is not None and pending is None:
                     seed(planner, handed)
                     self.seeded += 1
-                sims, offer = 0, None
+                if moved:
+                    informed = 0
+                target, sims, offer = moment, 0, None
             # Observation times are tick times, so ticks ahead are counted from the newest.
             deadline = last.time + (target - last.step) * cfg.period - self.margin
             if est is not None and est.due and self._learn(last.step, deadline):
@@ -547,7 +555,8 @@ class Worker:
                     if pending is not None:
                         root = predict(model, root, pending[1], pending[2])
                 planner.reset(root)
-                sims, offer = 0, None
+                sims = informed = 0
+                offer = None
             # The plant waits for every worker's first decision of an episode: until it
             # says it has them all, nothing more is published, or a later decision (an
             # offer) would stand in the reply slot when the plant reads it for the first,
@@ -571,7 +580,8 @@ class Worker:
                 pending = (self.decision_id, d.action, int(d.tau))
                 planner.advance(d)
                 target += int(d.tau)
-                sims, offer, offering = 0, None, cfg.offers
+                sims = informed = 0
+                offer, offering = None, cfg.offers
                 continue
             # Search in slices so that observations are read while the edge executes.
             # No simulation starts that would end after the deadline (an emulator's can take
@@ -584,12 +594,15 @@ class Worker:
             budget.deadline = slice_end
             n = planner.improve(budget=budget)
             sims += n
+            informed += n
             if n:  # a moving average: one fast slice (a terminal root) must not dominate
                 rate = n / max(clock.now() - t0, 1e-6)
                 self.rate = rate if self.rate == 0.0 else 0.9 * self.rate + 0.1 * rate
             if not planner.can_decide:
-                sims += planner.improve(1)
-            elif offering and pending is None and sims >= OFFER_AFTER:
+                n = planner.improve(1)
+                sims += n
+                informed += n
+            elif offering and pending is None and informed >= OFFER_AFTER:
                 d = planner.decide()
                 key = edge_key(d)
                 if key != offer:  # the best so far changed: offer it in place of the last
