@@ -263,7 +263,8 @@ def test_bench_controller_smoke(capsys):
         assert r["worst_stall_ms"] > 0 and r["host_steal_ms"] >= 0
         # --timing: where the time went, every miss with a cause.
         assert sum(r["miss_causes"].values()) == r["misses"]
-        assert r["published_before_deadline_p50_ms"] > 0 and 0 <= r["offers_taken"]
+        assert r["published_before_deadline_p50_ms"] > 0
+        assert r["offers_taken"] <= r["decisions"]
 
 
 def test_bench_runtime_smoke(capsys):
