@@ -120,7 +120,7 @@ def _stalling_run(
     with open(path, "w") as stream:
         rcfg = RuntimeConfig(
             clock="real", max_steps=60, standby=False, margin=margin, publish=publish,
-            adapt="auto" if params is None else "off", tolerance=0.0,
+            adapt="auto" if params is None else "off",
         )  # fmt: skip
         with Runtime(plant, spec, rcfg, stream) as rt:
             result = rt.run(episodes, seed=0)

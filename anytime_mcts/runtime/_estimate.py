@@ -144,7 +144,7 @@ class Estimator:
         if not names or not isinstance(model, Refittable):
             raise ConfigError(f"{model_name(model)}: an estimator needs parameters to fit")
         # Imported here, when a run adapts, not at the runtime's import: scipy.optimize
-        # takes 0.9 s to import, a fifth of a CLI call that fits nothing.
+        # takes 1.2-1.4 s to import here, a third of a CLI call that fits nothing.
         from scipy.optimize import least_squares
 
         self._least_squares = least_squares

@@ -450,11 +450,12 @@ class Worker:
         offer: tuple[Any, int] | None = None
         offering = cfg.offers and ctl.command != CMD_RESET
         begun = ctl.command != CMD_RESET  # the plant has every first decision
-        # Simulations since the last re-root (the reply's figure), and since the target was
-        # set: a correction re-roots at the same moment with the incumbent plan kept, so
-        # the search it began still informs the offers (a plant that differs from the model
-        # corrects at every step, and offers counted from each correction never came).
-        sims = informed = 0
+        # Simulations since the last re-root (the reply's figure), and those for the same
+        # target before it: a correction re-roots at the same moment with the incumbent
+        # plan kept, so the search before it still informs the offers (a plant that differs
+        # from the model corrects at every step, and offers counted from each correction
+        # never came).
+        sims = carried = 0
         if ctl.command == CMD_RESET:
             target = ctl.step  # the plant waits for the first decision
             planner.reset(last.state)
@@ -528,7 +529,7 @@ class Worker:
                 cut = True
                 pending, target, offer = None, last.step, None
                 planner.correct(last.state)
-                sims = informed = 0
+                sims = carried = 0
             elif reroot:
                 root = predict(model, last.state, exec_action, exec_end - last.step)
                 moment = exec_end if pending is None else exec_end + pending[2]
@@ -538,8 +539,7 @@ class Worker:
                 if handed is not None and pending is None:
                     seed(planner, handed)
                     self.seeded += 1
-                if moved:
-                    informed = 0
+                carried = 0 if moved else carried + sims
                 target, sims, offer = moment, 0, None
             # Observation times are tick times, so ticks ahead are counted from the newest.
             deadline = last.time + (target - last.step) * cfg.period - self.margin
@@ -555,7 +555,7 @@ class Worker:
                     if pending is not None:
                         root = predict(model, root, pending[1], pending[2])
                 planner.reset(root)
-                sims = informed = 0
+                sims = carried = 0
                 offer = None
             # The plant waits for every worker's first decision of an episode: until it
             # says it has them all, nothing more is published, or a later decision (an
@@ -580,7 +580,7 @@ class Worker:
                 pending = (self.decision_id, d.action, int(d.tau))
                 planner.advance(d)
                 target += int(d.tau)
-                sims = informed = 0
+                sims = carried = 0
                 offer, offering = None, cfg.offers
                 continue
             # Search in slices so that observations are read while the edge executes.
@@ -594,15 +594,12 @@ class Worker:
             budget.deadline = slice_end
             n = planner.improve(budget=budget)
             sims += n
-            informed += n
             if n:  # a moving average: one fast slice (a terminal root) must not dominate
                 rate = n / max(clock.now() - t0, 1e-6)
                 self.rate = rate if self.rate == 0.0 else 0.9 * self.rate + 0.1 * rate
             if not planner.can_decide:
-                n = planner.improve(1)
-                sims += n
-                informed += n
-            elif offering and pending is None and informed >= OFFER_AFTER:
+                sims += planner.improve(1)
+            elif offering and pending is None and carried + sims >= OFFER_AFTER:
                 d = planner.decide()
                 key = edge_key(d)
                 if key != offer:  # the best so far changed: offer it in place of the last
