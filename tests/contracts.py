@@ -7,6 +7,7 @@ the real environment and the real model.
 from __future__ import annotations
 
 import multiprocessing
+import pathlib
 import pickle
 from typing import Any, ClassVar
 
@@ -26,6 +27,13 @@ def _same(a: Any, b: Any) -> bool:
 def _build_and_describe(spec_bytes: bytes) -> str:
     spec = pickle.loads(spec_bytes)
     return repr(spec.build().action_space)
+
+
+def shm_names() -> set[str]:
+    """The shared-memory segments and semaphores of Python's multiprocessing in /dev/shm."""
+    return {
+        p.name for p in pathlib.Path("/dev/shm").iterdir() if p.name.startswith(("psm_", "sem.mp-"))
+    }
 
 
 def deadlines_met(episode: Any, period_s: float) -> bool:

@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 import pytest
+from contracts import shm_names
 
 import plants
 from anytime_mcts import ConfigError, ModelError
@@ -110,18 +111,23 @@ def test_bench_planner_with_two_planners_runs_two_searches_at_once_after_one_alo
     assert all(r > 0 for r in out["per_planner"]) and out["alone_sims_per_s"] > 0
     assert out["sims_per_s"] == pytest.approx(sum(out["per_planner"]))
     assert out["scaling"] == pytest.approx(out["sims_per_s"] / out["alone_sims_per_s"])
+    assert "raw_scaling" not in out  # a compiled model has no bare frames to compare
 
 
 def test_bench_planner_measures_an_emulated_plants_frames_against_the_bare_emulator(capsys):
     """A model with raw_frames (MuJoCo's, ALE's) is measured against its bare rate, and the
-    plant's frame skip sets the decision budget (20 simulations, not 2,000)."""
+    plant's frame skip sets the decision budget (20 simulations, not 2,000). With two
+    planners, the bare rates of both processes say what the cores give this work."""
     out = _run_json(
         capsys, "bench", "planner", "--plant", "InvertedPendulum-v5", "--seconds", "0.3",
-        "--json",
+        "--planners", "2", "--json",
     )  # fmt: skip
     assert out["frames_per_s"] > 0 and out["raw_frames_per_s"] > 0
     assert 0.0 < out["frames_ratio"] < 2.0
     assert out["sims_per_decision"] == 20
+    raw = out["per_planner_raw_frames_per_s"]
+    assert len(raw) == 2 and all(r > 0 for r in raw)
+    assert out["raw_scaling"] == pytest.approx(sum(raw) / out["raw_frames_per_s"])
 
 
 def test_bench_planner_python_driver(capsys):
@@ -259,6 +265,8 @@ def test_bench_controller_smoke(capsys):
         r = out[rate]
         assert 0 < r["act_p50_us"] <= r["act_p99_us"] <= r["act_p999_us"] <= r["act_max_us"]
         assert r["act_max_us"] < 1e6  # act never waits on the real clock
+        # The floor beside it: one read of the reply slot, timed at each step.
+        assert 0 < r["floor_p50_us"] <= r["floor_p99_us"] <= r["floor_p999_us"] < 1e6
         assert r["episodes"] == 1 and r["decisions"] >= 3 and r["misses"] >= 0
         assert r["worst_stall_ms"] > 0 and r["host_steal_ms"] >= 0
         # --timing: where the time went, every miss with a cause.
@@ -283,6 +291,8 @@ def test_bench_runtime_smoke(capsys):
     for key in ("handoff_p50_us", "handoff_p99_us", "handoff_p999_us", "handoff_max_us"):
         assert 0 < out[key] < 1e6
     assert out["handoff_p50_us"] <= out["handoff_p99_us"] <= out["handoff_max_us"]
+    # The floor beside it: bare replies through the same channel, no search.
+    assert 0 < out["handoff_floor_p50_us"] <= out["handoff_floor_p99_us"] < 1e6
     assert out["throughput_ratio"] > 0
     # The worker's worst stall covers at least one chunk of simulations (a real gap between
     # two budget checks), and it is reported against the period.
@@ -316,6 +326,26 @@ def test_bench_load_runs_low_priority_burners_and_leaves_none_behind():
         assert all(p.nice() == 19 for p in burners if p.is_running())
     _, alive = psutil.wait_procs(burners, timeout=5.0)
     assert not alive and set(me.children()) <= before
+
+
+def test_the_handoff_floor_times_bare_replies_and_leaves_nothing_behind():
+    """bench runtime's floor: replies through a real channel from a real process, each
+    timed from its write to its read, and neither process nor segment left."""
+    import psutil
+
+    from anytime_mcts.app.bench import handoff_floor
+
+    me = psutil.Process()
+    before, segments = set(me.children()), shm_names()
+    times = handoff_floor(200, gap=1e-4)
+    assert len(times) == 200 and times == sorted(times)
+    assert times[0] > 0 and times[-1] < 5.0
+    left = [
+        p
+        for p in me.children()
+        if p not in before and "resource_tracker" not in " ".join(p.cmdline())
+    ]
+    assert not left and shm_names() <= segments
 
 
 def test_bench_loads_burners_end_with_a_killed_benchmark():

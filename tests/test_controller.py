@@ -15,18 +15,12 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
-from contracts import deadlines_met
+from contracts import deadlines_met, shm_names
 
 import plants
 from anytime_mcts import ConfigError
 from anytime_mcts.app.compose import planner_config
 from anytime_mcts.runtime import Controller, Runtime, RuntimeConfig, planner_spec
-
-
-def _shm_names() -> set[str]:
-    return {
-        p.name for p in pathlib.Path("/dev/shm").iterdir() if p.name.startswith(("psm_", "sem.mp-"))
-    }
 
 
 def _spec() -> Any:
@@ -65,7 +59,7 @@ def test_a_users_loop_in_the_simulated_clock_is_runtime_run_bit_for_bit(params):
     rcfg = RuntimeConfig(clock="sim", sims_per_step=30, max_steps=80, standby=False)
     with Runtime(plants.make("Pendulum-v1", params=params), spec, rcfg) as rt:
         expected = rt.run(2, seed=4)
-    before = _shm_names()
+    before = shm_names()
     with plants.EnvController("Pendulum-v1", spec, rcfg) as ctl:
         got = []
         for seed in (4, 5):
@@ -73,7 +67,7 @@ def test_a_users_loop_in_the_simulated_clock_is_runtime_run_bit_for_bit(params):
             got.append((total, ctl.summary()))
     del ctl  # its semaphores go with it
     gc.collect()
-    assert _shm_names() <= before
+    assert shm_names() <= before
     for (total, summary), ep in zip(got, expected, strict=True):
         assert total == ep.total_return
         assert summary["decisions"] == ep.decisions and summary["tau_hist"] == ep.tau_hist
@@ -155,7 +149,7 @@ def test_the_worker_killed_under_a_users_loop_is_replaced_and_actions_keep_comin
     ],
 )
 def test_bad_calls_are_one_line_and_leave_nothing_behind(bad, message):
-    before = _shm_names()
+    before = shm_names()
     plant = plants.make("Pendulum-v1")
     ctl = Controller(plant, _spec(), RuntimeConfig(clock="sim", sims_per_step=10, standby=False))
     state = plant.reset(0)
@@ -178,7 +172,7 @@ def test_bad_calls_are_one_line_and_leave_nothing_behind(bad, message):
         ctl.act(state)
     del ctl
     gc.collect()
-    assert _shm_names() <= before
+    assert shm_names() <= before
 
 
 def test_a_time_that_is_not_a_number_is_one_line():

@@ -13,6 +13,7 @@ import sys
 import time
 
 import pytest
+from contracts import shm_names
 
 from anytime_mcts import ConfigError
 from anytime_mcts.app.cli import main
@@ -154,7 +155,7 @@ def test_robustness_smoke_covers_both_clocks_every_planner_and_resumes(tmp_path)
 def test_a_signal_stops_a_sweep_keeps_its_rows_and_leaves_nothing_running(tmp_path, sig):
     import psutil
 
-    before = _shm_names()
+    before = shm_names()
     out = tmp_path / "out"
     proc = subprocess.Popen(
         [sys.executable, "-m", "anytime_mcts.app.cli", "experiment", "robustness", "--preset",
@@ -179,18 +180,12 @@ def test_a_signal_stops_a_sweep_keeps_its_rows_and_leaves_nothing_running(tmp_pa
     assert kept >= 2 and f"{kept} finished cells kept in {csv_path}" in lines[0]
     _, alive = psutil.wait_procs(children, timeout=5.0)
     assert not [p for p in alive if p.status() != psutil.STATUS_ZOMBIE]
-    assert _shm_names() <= before
+    assert shm_names() <= before
     if sig != signal.SIGTERM:  # the same rows as after SIGTERM: resumed once, below
         return
     # Resuming finishes the sweep without recomputing what was kept.
     rows = sweep("robustness", "smoke", out, workers=2, show_progress=False, clocks=("sim",))
     assert len(ResultsFile(csv_path).done()) == len(rows) > kept
-
-
-def _shm_names() -> set[str]:
-    return {
-        p.name for p in pathlib.Path("/dev/shm").iterdir() if p.name.startswith(("psm_", "sem.mp-"))
-    }
 
 
 # -- a real Ray cluster whose nodes do not have the project ----------------------------------

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from contracts import deadlines_met
+from contracts import deadlines_met, shm_names
 
 import plants
 from anytime_mcts.app.compose import planner_config
@@ -36,12 +36,6 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts" / "examples"))  # random_shooting, for the workers too
 
 
-def _shm_names() -> set[str]:
-    return {
-        p.name for p in pathlib.Path("/dev/shm").iterdir() if p.name.startswith(("psm_", "sem.mp-"))
-    }
-
-
 @pytest.mark.parametrize("loop", ["uvloop", "asyncio"])
 @pytest.mark.parametrize("options", [{}, {"actuator_noise": 0.2}], ids=["exact", "noisy"])
 def test_simulated_clock_run_is_the_inline_run_bit_for_bit(loop, options):
@@ -57,9 +51,9 @@ def test_simulated_clock_run_is_the_inline_run_bit_for_bit(loop, options):
     rcfg = RuntimeConfig(clock="sim", sims_per_step=30, loop=loop, max_steps=80, standby=False)
     with Runtime(plant, planner_spec(cfg), rcfg) as rt:
         name = rt.channel.name.lstrip("/")
-        assert name in _shm_names()
+        assert name in shm_names()
         runs = [rt.run(2, seed=4), rt.run(2, seed=4)]
-    assert name not in _shm_names()
+    assert name not in shm_names()
     for run in runs:
         for a, b in zip(run, inline, strict=True):
             assert (a.total_return, a.steps, a.decisions, a.tau_hist) == (
@@ -310,7 +304,7 @@ def test_a_crash_looping_model_fails_the_run_with_its_error(clock, cap):
     fields = {k: getattr(cfg, k) for k in cfg.__dataclass_fields__}
     spec = PlannerSpec("faulty:always_crashing", {"after": 5, **fields})
     rcfg = RuntimeConfig(clock=clock, sims_per_step=10, max_restarts=cap)
-    before = _shm_names()
+    before = shm_names()
     with (
         pytest.warns(RuntimeWarning, match="the model diverged on purpose"),
         pytest.raises(WorkerLost, match=rf"failed {cap + 1} times in one episode \(max_restarts "
@@ -323,7 +317,7 @@ def test_a_crash_looping_model_fails_the_run_with_its_error(clock, cap):
     assert not any(p.is_alive() for p in procs)
     del rt, err  # the semaphores go with the runtime's objects
     gc.collect()
-    assert _shm_names() <= before
+    assert shm_names() <= before
 
 
 def test_a_plant_exception_stops_the_run_cleanly():
@@ -339,7 +333,7 @@ def test_a_plant_exception_stops_the_run_cleanly():
         name = rt.channel.name.lstrip("/")
         worker = rt.active.process
         rt.run(1, seed=0)
-    assert name not in _shm_names()
+    assert name not in shm_names()
     assert not worker.is_alive()
 
 
@@ -380,7 +374,7 @@ def _wait_for_lines(path: pathlib.Path, n: int, timeout: float = 120.0) -> None:
 @pytest.mark.slow
 def test_sigkill_of_the_worker_is_survived_within_a_second(tmp_path):
     tel = tmp_path / "t.jsonl"
-    before = _shm_names()
+    before = shm_names()
     proc = _cli("run", "--plant", "Pendulum-v1", "--clock", "real", "--max-steps", "120",
                 "--telemetry", str(tel), "--json")  # fmt: skip
     _wait_for_lines(tel, 20)
@@ -402,7 +396,7 @@ def test_sigkill_of_the_worker_is_survived_within_a_second(tmp_path):
     lost = next(r for r in rows if r.get("event") == "worker_lost")
     started = next(r for r in rows if r.get("event") == "worker_started")
     assert started["time"] - lost["time"] < 1.0
-    assert _shm_names() <= before
+    assert shm_names() <= before
 
 
 def _status(p: Any) -> str | None:
@@ -420,7 +414,7 @@ def test_sigkill_of_the_parent_leaves_no_worker_and_no_shared_memory(tmp_path, c
     import psutil
 
     tel = tmp_path / "t.jsonl"
-    before = _shm_names()
+    before = shm_names()
     proc = _cli("run", "--plant", "Pendulum-v1", "--clock", clock, "--episodes", "50",
                 "--sims-per-step", "3000", "--telemetry", str(tel))  # fmt: skip
     _wait_for_lines(tel, 10)
@@ -439,9 +433,9 @@ def test_sigkill_of_the_parent_leaves_no_worker_and_no_shared_memory(tmp_path, c
     # workers are gone.
     psutil.wait_procs(children, timeout=5.0)
     end = time.monotonic() + 5.0
-    while not _shm_names() <= before and time.monotonic() < end:
+    while not shm_names() <= before and time.monotonic() < end:
         time.sleep(0.05)
-    assert _shm_names() <= before
+    assert shm_names() <= before
 
 
 @pytest.mark.slow
@@ -456,7 +450,7 @@ def test_sigkill_of_the_parent_leaves_no_worker_and_no_shared_memory(tmp_path, c
 )
 def test_a_signal_stops_the_run_within_a_second_and_releases_everything(tmp_path, sig, clock):
     tel = tmp_path / "t.jsonl"
-    before = _shm_names()
+    before = shm_names()
     proc = _cli("run", "--plant", "Pendulum-v1", "--clock", clock, "--episodes", "50",
                 "--sims-per-step", "3000", "--telemetry", str(tel))  # fmt: skip
     _wait_for_lines(tel, 10)
@@ -466,7 +460,7 @@ def test_a_signal_stops_the_run_within_a_second_and_releases_everything(tmp_path
     elapsed = time.monotonic() - t0
     assert elapsed < 1.0, elapsed
     assert proc.returncode == 128 + sig
-    assert _shm_names() <= before
+    assert shm_names() <= before
     lines = tel.read_text().splitlines()
     assert json.loads(lines[-2]) == {"event": "stopped", "signal": signal.Signals(sig).name}
     summary = json.loads(lines[-1])["summary"]  # written when stopped too
@@ -479,7 +473,7 @@ def test_a_signal_stops_the_run_within_a_second_and_releases_everything(tmp_path
 def test_a_signal_while_starting_is_one_line_and_leaves_nothing(tmp_path, sig):
     import psutil
 
-    before = _shm_names()
+    before = shm_names()
     tel = tmp_path / "telemetry.jsonl"
     proc = _cli(
         "run", "--plant", "Pendulum-v1", "--clock", "real", "--max-steps", "5",
@@ -496,7 +490,7 @@ def test_a_signal_while_starting_is_one_line_and_leaves_nothing(tmp_path, sig):
     assert err.strip().splitlines() == [f"anytime-mcts: stopped by {signal.Signals(sig).name}"]
     _, alive = psutil.wait_procs(children, timeout=5.0)
     assert not [p for p in alive if _status(p) not in (psutil.STATUS_ZOMBIE, None)]
-    assert _shm_names() <= before
+    assert shm_names() <= before
     # The telemetry ends with the summary: no episode, and where the run stopped.
     summary = json.loads(tel.read_text().splitlines()[-1])["summary"]
     assert summary["episodes"] == 0
@@ -510,7 +504,7 @@ def test_a_full_disk_under_the_telemetry_is_one_line_at_the_first_step_and_leave
     """/dev/full refuses every write with ENOSPC, as a full disk does."""
     import psutil
 
-    before = _shm_names()
+    before = shm_names()
     proc = _cli(
         "run", "--plant", "Pendulum-v1", "--clock", "sim", "--sims-per-step", "10",
         "--max-steps", "150", "--episodes", "50", "--telemetry", "/dev/full",
@@ -527,7 +521,7 @@ def test_a_full_disk_under_the_telemetry_is_one_line_at_the_first_step_and_leave
     assert "episode 1/50" not in out  # found at the first step, not after an episode
     _, alive = psutil.wait_procs(children, timeout=5.0)
     assert not [p for p in alive if _status(p) not in (psutil.STATUS_ZOMBIE, None)]
-    assert _shm_names() <= before
+    assert shm_names() <= before
 
 
 @pytest.mark.slow

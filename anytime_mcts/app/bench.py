@@ -6,6 +6,7 @@ import contextlib
 import statistics
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from typing import Any, Literal, cast
 
@@ -104,7 +105,10 @@ def bench_planners(
     """:func:`bench_planner` in ``planners`` processes at once (each its own seed, as the
     runtime's planning workers), after one alone: what N searches on this machine's cores
     do together. ``sims_per_s`` is their sum, ``scaling`` its ratio to the one alone's,
-    and ``per_planner`` each one's rate; the other figures are the one alone's."""
+    and ``per_planner`` each one's rate; the other figures are the one alone's. For a
+    model with bare frames (MuJoCo, ALE), ``raw_scaling`` is the same ratio of the bare
+    physics or emulator, which each process runs between its segments: the most these cores
+    give N processes of this work, whatever the planner does."""
     import multiprocessing
 
     ctx = multiprocessing.get_context("spawn")
@@ -114,7 +118,7 @@ def bench_planners(
             _bench_one, [(env_id, options, config, i, kwargs) for i in range(planners)]
         )
     total = sum(r["sims_per_s"] for r in together)
-    return {
+    out = {
         **alone,
         "planners": planners,
         "sims_per_s": total,
@@ -122,6 +126,10 @@ def bench_planners(
         "scaling": total / alone["sims_per_s"],
         "per_planner": [r["sims_per_s"] for r in together],
     }
+    if "raw_frames_per_s" in alone:
+        out["per_planner_raw_frames_per_s"] = raw = [r["raw_frames_per_s"] for r in together]
+        out["raw_scaling"] = sum(raw) / alone["raw_frames_per_s"]
+    return out
 
 
 def _bench_one(job: tuple[str, list[str] | None, SSPConfig, int, dict[str, Any]]) -> dict[str, Any]:
@@ -235,9 +243,10 @@ def bench_runtime(
     Real clock at ``hz`` for ``seconds``: tick lateness against the absolute deadlines and
     deadline misses, with the worker searching flat out. Simulated clock for at least
     ``sim_steps`` base steps at ``sims_per_step`` (episodes back to back): the handoff of
-    every step's reply (worker publish to plant read), and the runtime's throughput against
-    the bare planner making the same calls in this process (the inline runs' time less their
-    plant steps).
+    every step's reply (worker publish to plant read), beside the same number of bare
+    replies through the same channel (:func:`handoff_floor`: what this machine charges any
+    handoff), and the runtime's throughput against the bare planner making the same calls in
+    this process (the inline runs' time less their plant steps).
     """
     import io
     import json
@@ -283,6 +292,7 @@ def bench_runtime(
             episodes += rt.run(1, 1 + len(episodes))
         runtime_s = clock.now() - t0
         handoffs = sorted(rt.handoffs)
+    floor = handoff_floor(len(handoffs))  # the same number of bare replies, no search
     model = plant.model_spec.build()
     timed = _TimedPlant(plant, clock)
     run_episode_inline(
@@ -319,11 +329,10 @@ def bench_runtime(
         "worker_stall_max_ms": stall,
         "worker_stall_period_fraction": stall / (1e3 / hz),
         "cpu_steal_ms": steal_ms,
-        "handoff_p50_us": 1e6 * _q(handoffs, 0.50),
-        "handoff_p99_us": 1e6 * _q(handoffs, 0.99),
-        "handoff_p999_us": 1e6 * _q(handoffs, 0.999),
+        **{f"handoff_{k}_us": 1e6 * _q(handoffs, q) for k, q in _QUANTILES},
         "handoff_max_us": 1e6 * handoffs[-1] if handoffs else float("nan"),
         "handoffs": len(handoffs),
+        **{f"handoff_floor_{k}_us": 1e6 * _q(floor, q) for k, q in _QUANTILES},
         "runtime_sims_per_s": sims / runtime_s,
         "bare_sims_per_s": sims / bare_s,
         "throughput_ratio": bare_s / runtime_s,
@@ -345,14 +354,16 @@ def bench_controller(
     """How long :meth:`Controller.act` takes in a loop that owns the plant: at each rate in
     ``rates`` (Hz), ``calls`` calls on the real clock, each one base step after the last
     (the loop sleeps to its next step and steps the plant outside the timing). Returns per
-    rate the call's p50, p99, p99.9 and longest time (µs), the decisions and misses of the
+    rate the call's p50, p99, p99.9 and longest time (µs); the same quantiles of the least
+    any call must do, timed at each step right after the loop's sleep (``floor_*``: one
+    read of the reply slot's sequence word, before the plant's state is read); the
+    decisions and misses of the
     episodes the calls made, the workers' worst stall and the CPU time the host took from
     the machine meanwhile (a VM's steal); with ``timing``, also where each decision's and
     miss's time went (:func:`decision_timing`, from telemetry events that ``act`` writes,
     at a cost to its time) (``placement``: RuntimeConfig's fields)."""
     import io
     import json
-    import time
 
     import psutil
 
@@ -362,11 +373,13 @@ def bench_controller(
     for hz in rates:
         rcfg = RuntimeConfig(clock="real", period=1.0 / hz, standby=False, **placement)
         times: list[float] = []
+        floor: list[float] = []
         decisions = misses = episodes = 0
         stall = 0.0
         stream = io.StringIO() if timing else None
         steal = psutil.cpu_times()
         with Controller(plant, planner_spec(config), rcfg, stream) as ctl:
+            slot = ctl.links[0].channel.reply
             while len(times) < calls:
                 state = plant.reset(episodes)
                 action = ctl.reset(state, seed=episodes)
@@ -377,6 +390,9 @@ def bench_controller(
                         break
                     k += 1
                     time.sleep(max(0.0, t0 + k / hz - time.monotonic()))
+                    started = time.perf_counter()
+                    _ = slot.seq  # the floor: is there a new reply?
+                    floor.append(time.perf_counter() - started)
                     state = plant.state()
                     started = time.perf_counter()
                     action = ctl.act(state)
@@ -387,11 +403,11 @@ def bench_controller(
                 stall = max(stall, summary["worst_stall_ms"] or 0.0)
                 episodes += 1
         times.sort()
+        floor.sort()
         out[f"{hz:g}hz"] = row = {
-            "act_p50_us": 1e6 * _q(times, 0.50),
-            "act_p99_us": 1e6 * _q(times, 0.99),
-            "act_p999_us": 1e6 * _q(times, 0.999),
+            **{f"act_{k}_us": 1e6 * _q(times, q) for k, q in _QUANTILES},
             "act_max_us": 1e6 * times[-1],
+            **{f"floor_{k}_us": 1e6 * _q(floor, q) for k, q in _QUANTILES},
             "episodes": episodes,
             "decisions": decisions,
             "misses": misses,
@@ -401,6 +417,61 @@ def bench_controller(
         if stream is not None:
             row.update(decision_timing([json.loads(x) for x in stream.getvalue().splitlines()]))
     return out
+
+
+def handoff_floor(messages: int, gap: float = 5e-4) -> list[float]:
+    """The least a handoff costs on this machine: one-way times (s, sorted) of ``messages``
+    replies through the runtime's own channel (a :class:`Reply` written by a spawned process
+    after ``gap`` seconds of spinning, read by :func:`spin_then_wait` as the plant reads a
+    worker's reply), with no search on either side. Nothing is left behind."""
+    import multiprocessing
+
+    from ..runtime._channel import Channel, Control, spin_then_wait
+
+    ctx = multiprocessing.get_context("spawn")
+    channel = Channel.create(8)
+    to_parent = ctx.Semaphore(0)
+    child = ctx.Process(
+        target=_floor_echo, args=(channel.name, messages, gap, to_parent), daemon=True
+    )
+    times: list[float] = []
+    try:
+        child.start()
+        seen = [channel.reply.seq]
+
+        def changed() -> bool:
+            return channel.reply.seq != seen[0]
+
+        for i in range(1, messages + 1):
+            channel.send_control(Control(0, 0, 0, 0, True, 0, i))  # go: reply number i
+            if not spin_then_wait(changed, to_parent, child.is_alive):
+                raise RuntimeError("the handoff benchmark's echo process died")
+            seen[0], r = channel.read_reply()
+            times.append(time.monotonic() - r.time)
+    finally:
+        child.kill()
+        child.join()
+        channel.close()
+    return sorted(times)
+
+
+def _floor_echo(name: str, messages: int, gap: float, to_parent: Any) -> None:
+    """:func:`handoff_floor`'s other side: at each go from the plant side, spin ``gap``
+    seconds and reply, stamped at the write."""
+    from ..runtime._channel import Channel, Reply
+
+    channel = Channel.attach(name, 8)
+    seen = 0
+    for _ in range(messages):
+        while (s := channel.control.seq) == seen or s & 1:  # odd: the go is being written
+            pass
+        seen = s
+        end = time.perf_counter() + gap
+        while time.perf_counter() < end:
+            pass
+        channel.send_reply(Reply(1, 1, 0, 1, 1, 1, 1, 0.0, 1, time.monotonic(), 0, 0, 0.0))
+        to_parent.release()
+    channel.close()
 
 
 def _steal_ms(since: Any) -> float:
@@ -444,6 +515,9 @@ def decision_timing(lines: list[dict[str, Any]]) -> dict[str, Any]:
         "miss_causes": causes,
         "offers_taken": offers,
     }
+
+
+_QUANTILES = (("p50", 0.50), ("p99", 0.99), ("p999", 0.999))
 
 
 def _q(xs: list[float], p: float) -> float:
