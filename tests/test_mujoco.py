@@ -250,6 +250,31 @@ def test_ssp_keeps_the_pendulum_up_on_the_exact_and_on_a_mismatched_plant(option
     assert (result.corrections == 0) == (options == {})
 
 
+@pytest.mark.slow
+def test_rollouts_that_apply_no_force_see_the_inverted_pendulums_margin():
+    """Uniform random forces drop the pole within a few steps from any state, so every leaf
+    looked alike; with no force it falls in a time that grows with its margin to the angle
+    that ends the episode. The default rollout applies none: at 30 simulations a step it
+    keeps the pole up for 300 steps from each of seeds 1-4, where uniform rollouts drop it
+    in three of them (at 246, 102 and 57 steps)."""
+    plant = plants.make("InvertedPendulum-v5")
+    cfg = preset("ssp", **plant.planning, tau_min=plant.tau_range[0], tau_max=plant.tau_range[1])
+    default = plant.model_spec.build()
+    assert default.default_rollout.__func__ is pm.MujocoModel._rest_rollout
+    steps = {}
+    for name, model in (("rest", default), ("uniform", pm.MujocoModel("InvertedPendulum-v5"))):
+        steps[name] = [
+            run_episode_inline(
+                plant, model, planner_spec(cfg).build, sims_per_step=30, seed=seed,
+                max_steps=300,
+            ).steps
+            for seed in range(1, 5)
+        ]  # fmt: skip
+    assert steps["rest"] == [300] * 4, steps
+    assert sum(n < 300 for n in steps["uniform"]) >= 2, steps
+    plant.close()
+
+
 def test_the_lqr_rollout_balances_the_double_pendulum_and_reports_its_actions():
     """The model's default rollout: the LQR controller holds the double pendulum for 1,000
     steps from seeded starts (gymnasium's threshold is 9,100), and the actions it wrote are
