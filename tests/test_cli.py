@@ -348,6 +348,32 @@ def test_the_handoff_floor_times_bare_replies_and_leaves_nothing_behind():
     assert not left and shm_names() <= segments
 
 
+def test_the_handoff_floors_echo_ends_with_a_killed_benchmark():
+    import subprocess
+    import sys
+    import time
+
+    import psutil
+
+    code = (
+        "from anytime_mcts.app.bench import handoff_floor\n"
+        "if __name__ == '__main__':\n    handoff_floor(10**9)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code])
+    end = time.monotonic() + 60
+    echo: list[psutil.Process] = []
+    while time.monotonic() < end and not echo:
+        children = psutil.Process(proc.pid).children()
+        echo = [p for p in children if "resource_tracker" not in " ".join(p.cmdline())]
+        time.sleep(0.05)
+    assert echo, "the echo process never started"
+    time.sleep(2.0)  # it imports and replies
+    proc.kill()  # no finally runs: the echo sees its parent gone
+    proc.wait()
+    _, alive = psutil.wait_procs(echo, timeout=5.0)
+    assert not [p for p in alive if p.status() != psutil.STATUS_ZOMBIE]
+
+
 def test_bench_loads_burners_end_with_a_killed_benchmark():
     import subprocess
     import sys

@@ -457,14 +457,18 @@ def handoff_floor(messages: int, gap: float = 5e-4) -> list[float]:
 
 def _floor_echo(name: str, messages: int, gap: float, to_parent: Any) -> None:
     """:func:`handoff_floor`'s other side: at each go from the plant side, spin ``gap``
-    seconds and reply, stamped at the write."""
+    seconds and reply, stamped at the write; it ends with its parent, however that ends."""
+    import os
+
     from ..runtime._channel import Channel, Reply
 
+    parent = os.getppid()
     channel = Channel.attach(name, 8)
     seen = 0
     for _ in range(messages):
         while (s := channel.control.seq) == seen or s & 1:  # odd: the go is being written
-            pass
+            if os.getppid() != parent:
+                return
         seen = s
         end = time.perf_counter() + gap
         while time.perf_counter() < end:
