@@ -425,6 +425,7 @@ def handoff_floor(messages: int, gap: float = 5e-4) -> list[float]:
     after ``gap`` seconds of spinning, read by :func:`spin_then_wait` as the plant reads a
     worker's reply), with no search on either side. Nothing is left behind."""
     import multiprocessing
+    import os
 
     from ..runtime._channel import Channel, Control, spin_then_wait
 
@@ -432,7 +433,9 @@ def handoff_floor(messages: int, gap: float = 5e-4) -> list[float]:
     channel = Channel.create(8)
     to_parent = ctx.Semaphore(0)
     child = ctx.Process(
-        target=_floor_echo, args=(channel.name, messages, gap, to_parent), daemon=True
+        target=_floor_echo,
+        args=(channel.name, messages, gap, to_parent, os.getpid()),
+        daemon=True,
     )
     times: list[float] = []
     try:
@@ -455,14 +458,14 @@ def handoff_floor(messages: int, gap: float = 5e-4) -> list[float]:
     return sorted(times)
 
 
-def _floor_echo(name: str, messages: int, gap: float, to_parent: Any) -> None:
+def _floor_echo(name: str, messages: int, gap: float, to_parent: Any, parent: int) -> None:
     """:func:`handoff_floor`'s other side: at each go from the plant side, spin ``gap``
-    seconds and reply, stamped at the write; it ends with its parent, however that ends."""
+    seconds and reply, stamped at the write; it ends with its parent (pid ``parent``: one
+    killed while this process started is seen too), however that ends."""
     import os
 
     from ..runtime._channel import Channel, Reply
 
-    parent = os.getppid()
     channel = Channel.attach(name, 8)
     seen = 0
     for _ in range(messages):
