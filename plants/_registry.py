@@ -91,12 +91,13 @@ _NEVER = 1e300  # a drift scale that makes a dimension not count
 
 # MuJoCo (the mujoco extra): a control period is the environment's dt (frame skip x
 # timestep).
-# Its reward is 1 a step alive. Uniform random forces (the actuator's +-3, gear 100) drop
-# the pole within about 4 base steps from any state, so every leaf looked alike and the
-# search was blind to the margin left to the +-0.2 rad that ends the episode; with no force
-# the pole falls in a time that grows with that margin (simulated clock, 30 simulations a
-# step, seeds 0-4 of 1,000 steps: uniform 106, 246, 102, 57, 305 steps; rest 87, 1,000,
-# 386, 648, 1,000, at the same cost a simulation).
+
+# InvertedPendulum's reward is 1 a step alive. Uniform random forces (the actuator's +-3,
+# gear 100) drop the pole within about 4 base steps from any state, so every leaf looked
+# alike and the search was blind to the margin left to the +-0.2 rad that ends the
+# episode; with no force the pole falls in a time that grows with that margin (simulated
+# clock, 30 simulations a step, seeds 0-4 of 1,000 steps: uniform 106, 246, 102, 57, 305
+# steps; rest 87, 1,000, 386, 648, 1,000, at the same cost a simulation).
 _REGISTRY["InvertedPendulum-v5"] = Registration(
     ModelSpec("plants.mujoco:mujoco_model", {"env_id": "InvertedPendulum-v5", "policy": "rest"}),
     state=mujoco_state,
