@@ -450,17 +450,18 @@ def test_ssp_reaches_with_vector_actions_in_both_clocks(clock, options, tmp_path
     baseline = _no_torque_returns(plant, range(2))
     random = _random_torque_returns(plant, range(2))
     plant.close()
+    import json
+
+    rows = [json.loads(line) for line in path.read_text().splitlines()]
     assert all(e.steps == 50 for e in episodes), episodes
-    assert all(deadlines_met(e, plant.control_period) for e in episodes), episodes
+    misses = [r for r in rows if r.get("event") == "miss"]  # where each miss's time went
+    assert all(deadlines_met(e, plant.control_period) for e in episodes), (episodes, misses)
     got = [e.total_return for e in episodes]
     if clock == "sim":
         assert np.mean(got) > np.mean(baseline) + 2.0, (got, baseline)
     else:
         assert np.mean(got) > np.mean(random) + 15.0, (got, random)
     assert all((e.corrections > 0) == bool(options) for e in episodes)
-    import json
-
-    rows = [json.loads(line) for line in path.read_text().splitlines()]
     actions = np.array([r["action"] for r in rows if "lateness_ms" in r])  # rows, not events
     assert actions.shape == (100, 2) and np.all(np.abs(actions) <= 1.0)
     # Torques, more than one (a short search may hold the incumbent plan's action again,
