@@ -454,8 +454,9 @@ def test_ssp_reaches_with_vector_actions_in_both_clocks(clock, options, tmp_path
 
     rows = [json.loads(line) for line in path.read_text().splitlines()]
     assert all(e.steps == 50 for e in episodes), episodes
-    misses = [r for r in rows if r.get("event") == "miss"]  # where each miss's time went
-    assert all(deadlines_met(e, plant.control_period) for e in episodes), (episodes, misses)
+    # Where each miss's time went, first: pytest shortens a long message from its middle.
+    misses = [r for r in rows if r.get("event") == "miss"]
+    assert all(deadlines_met(e, plant.control_period) for e in episodes), (misses, episodes)
     got = [e.total_return for e in episodes]
     if clock == "sim":
         assert np.mean(got) > np.mean(baseline) + 2.0, (got, baseline)
