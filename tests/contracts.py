@@ -16,6 +16,7 @@ import pytest
 
 import plants
 from anytime_mcts import Box, Discrete, ModelError
+from anytime_mcts.runtime._controller import MARGIN_MOST
 
 
 def _same(a: Any, b: Any) -> bool:
@@ -39,7 +40,7 @@ def shm_names() -> set[str]:
 def deadlines_met(episode: Any, period_s: float) -> bool:
     """A real-clock episode (an ``Episode`` or a summary dict) met every deadline, or
     missed only in an episode whose worker stalled for longer than half a period: the most
-    margin the runtime learns (``RuntimeConfig.margin``), so a deadline that falls in such
+    margin the runtime learns (``MARGIN_MOST``), so a deadline that falls in such
     a stall is late whatever the margin. A worker's own search never stalls that long: such
     a stall is the host taking the vCPU away (``cpu_steal_ms`` in bench runtime), which no
     rule of the runtime can cover. Seen beside a nice-19 burner: 152 ms against Pong's
@@ -48,7 +49,8 @@ def deadlines_met(episode: Any, period_s: float) -> bool:
     fields = episode if isinstance(episode, dict) else {
         "misses": episode.misses, "worst_stall_ms": episode.worst_stall_ms
     }  # fmt: skip
-    return fields["misses"] == 0 or (fields.get("worst_stall_ms") or 0.0) > 0.5e3 * period_s
+    most = 1e3 * MARGIN_MOST * period_s
+    return fields["misses"] == 0 or (fields.get("worst_stall_ms") or 0.0) > most
 
 
 def _random_actions(space: Box | Discrete, n: int, seed: int) -> list[Any]:

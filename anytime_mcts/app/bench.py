@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import os
 import statistics
 import subprocess
 import sys
@@ -204,8 +205,6 @@ _BURNER = (
 def load(n: int) -> Iterator[None]:
     """``n`` CPU-bound processes at nice 19 while inside (a machine that is not quiet),
     stopped and reaped when the block ends, however it ends."""
-    import os
-
     import psutil
 
     procs: list[subprocess.Popen[bytes]] = []
@@ -425,7 +424,6 @@ def handoff_floor(messages: int, gap: float = 5e-4) -> list[float]:
     after ``gap`` seconds of spinning, read by :func:`spin_then_wait` as the plant reads a
     worker's reply), with no search on either side. Nothing is left behind."""
     import multiprocessing
-    import os
 
     from ..runtime._channel import Channel, Control, spin_then_wait
 
@@ -462,8 +460,6 @@ def _floor_echo(name: str, messages: int, gap: float, to_parent: Any, parent: in
     """:func:`handoff_floor`'s other side: at each go from the plant side, spin ``gap``
     seconds and reply, stamped at the write; it ends with its parent (pid ``parent``: one
     killed while this process started is seen too), however that ends."""
-    import os
-
     from ..runtime._channel import Channel, Reply
 
     channel = Channel.attach(name, 8)

@@ -68,6 +68,8 @@ from ._workers import WorkerProc, Workers, stop_signals_held
 
 MissPolicy = Literal["hold", "noop"] | Callable[[Any], Any]
 MAX_PLANNERS = 64
+# The learned margin's bounds (RuntimeConfig.margin None), as shares of a period.
+MARGIN_LEAST, MARGIN_MOST = 0.1, 0.5
 
 
 @dataclass(frozen=True, slots=True)
@@ -322,8 +324,8 @@ class Controller:
         self.config = config
         self.telemetry = telemetry if isinstance(telemetry, Telemetry) else Telemetry(telemetry)
         self.period = config.period or plant.control_period
-        self.margin = config.margin if config.margin is not None else 0.1 * self.period
-        self.margin_cap = 0.5 * self.period if config.margin is None else self.margin
+        self.margin = config.margin if config.margin is not None else MARGIN_LEAST * self.period
+        self.margin_cap = MARGIN_MOST * self.period if config.margin is None else self.margin
         self.clock = RealClock(config.scale)
         self._nice = os.getpriority(os.PRIO_PROCESS, 0)  # the caller's, for the workers
         if config.worker_nice is not None and config.worker_nice < self._nice:
