@@ -9,6 +9,7 @@ from ._errors import (
     ConfigError,
     ModelError,
     PlannerStateError,
+    StateError,
     TelemetryError,
 )
 from ._model import (
@@ -58,6 +59,7 @@ __all__ = [
     "RollingOut",
     "SSPConfig",
     "SSPPlanner",
+    "StateError",
     "StepResult",
     "TelemetryError",
     "WithPolicy",

@@ -13,8 +13,14 @@ class ModelError(AnytimeMCTSError, ValueError):
     """A model or plant was given a state or action it cannot take."""
 
 
-class PlannerStateError(AnytimeMCTSError, RuntimeError):
-    """A planner call was made in the wrong order (for example decide before reset)."""
+class StateError(AnytimeMCTSError, RuntimeError):
+    """A call was made in the wrong order for the object's state (``act`` before ``reset``
+    or after ``close``): nothing in the configuration is wrong."""
+
+
+class PlannerStateError(StateError):
+    """A planner call was made in the wrong order (for example decide before reset, or a
+    second ``advance`` of one decision)."""
 
 
 class TelemetryError(AnytimeMCTSError, RuntimeError):

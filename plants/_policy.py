@@ -7,8 +7,8 @@ from typing import IO, Any
 
 import numpy as np
 
-from anytime_mcts import ConfigError, SSPConfig
-from anytime_mcts.runtime import Controller, PlannerSpec, RuntimeConfig, planner_spec
+from anytime_mcts import ConfigError
+from anytime_mcts.runtime import Controller, PlannerSpec, RuntimeConfig
 
 from ._gym import GymPlant
 from ._registry import make
@@ -48,9 +48,6 @@ class EnvController(Controller):
             )
         self._space = plant.env.action_space
         self._read = plant.state_of
-        if planner is None:
-            lo, hi = plant.tau_range
-            planner = planner_spec(SSPConfig(**{**plant.planning, "tau_min": lo, "tau_max": hi}))
         try:
             super().__init__(plant, planner, config, telemetry)
         finally:

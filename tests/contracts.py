@@ -42,7 +42,7 @@ def deadlines_met(episode: Any, period_s: float) -> bool:
     missed only in an episode whose worker stalled for longer than half a period: the most
     margin the runtime learns (``MARGIN_MOST``), so a deadline that falls in such
     a stall is late whatever the margin. A worker's own search never stalls that long: such
-    a stall is the host taking the vCPU away (``cpu_steal_ms`` in bench runtime), which no
+    a stall is the host taking the vCPU away (``host_steal_ms`` in bench runtime), which no
     rule of the runtime can cover. Seen beside a nice-19 burner: 152 ms against Pong's
     83 ms period, 104 ms against Reacher's 20 ms; in CI, 14.1 ms against Reacher's 20 ms
     with the margin at its 10 ms cap (one miss in 50 steps)."""

@@ -284,7 +284,8 @@ def test_bad_adapt_options_are_one_line(capsys):
         estimator_for(plants.make("Pendulum-v1"), plants.pendulum_model(), ("mass",))
     with pytest.raises(ConfigError, match=r"^adapt is 'sometimes'; allowed: auto, off, or"):
         RuntimeConfig(adapt="sometimes")  # type: ignore[arg-type]
-    argv = ["run", "--plant", "Pendulum-v1", "--mode", "inline", "--max-steps", "3"]
+    argv = ["run", "--plant", "Pendulum-v1", "--clock", "sim", "--mode", "inline", "--max-steps",
+            "3"]  # fmt: skip
     with pytest.raises(SystemExit) as exit_:
         main([*argv, "--adapt", "m,,g"])
     assert exit_.value.code == 2
@@ -300,8 +301,8 @@ def test_bad_adapt_options_are_one_line(capsys):
 
 
 def test_run_json_reports_what_was_learned(capsys):
-    argv = ["run", "--plant", "Pendulum-v1", "--mode", "inline", "--episodes", "2",
-            "--max-steps", "40", "--plant-opt", 'params={"m": 1.3}', "--json"]  # fmt: skip
+    argv = ["run", "--plant", "Pendulum-v1", "--clock", "sim", "--mode", "inline", "--episodes",
+            "2", "--max-steps", "40", "--plant-opt", 'params={"m": 1.3}', "--json"]  # fmt: skip
     assert main(argv) == 0
     out = json.loads(capsys.readouterr().out)
     first, second = out["episodes"]

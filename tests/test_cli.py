@@ -67,6 +67,8 @@ def test_run_in_a_fresh_process_gives_the_same_output():
         "MountainCarContinuous-v0",
         "--planner",
         "pw_hoot",
+        "--clock",
+        "sim",
         "--sims-per-step",
         "10",
         "--max-steps",
@@ -159,7 +161,8 @@ def test_unknown_plant_names_close_matches(capsys):
 
 def test_inline_runs_refuse_a_telemetry_file_they_would_not_write(capsys, tmp_path):
     out = tmp_path / "t.jsonl"
-    argv = ["run", "--plant", "Pendulum-v1", "--mode", "inline", "--telemetry", str(out)]
+    argv = ["run", "--plant", "Pendulum-v1", "--clock", "sim", "--mode", "inline", "--telemetry",
+            str(out)]  # fmt: skip
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [
@@ -191,7 +194,7 @@ def test_bench_quality_smoke(capsys):
         "quality",
         "--plants",
         "MountainCarContinuous-v0",
-        "--planners",
+        "--compare",
         "ssp",
         "pw",
         "--episodes",
@@ -285,7 +288,7 @@ def test_bench_runtime_smoke(capsys):
     assert out["ticks"] >= 20 and out["deadline_misses"] >= 0
     assert sum(out["miss_causes"].values()) == out["deadline_misses"]
     assert 0 <= out["offers_taken"] <= out["ticks"]
-    assert out["cpu_steal_ms"] >= 0  # what the host took from this machine meanwhile
+    assert out["host_steal_ms"] >= 0  # what the host took from this machine meanwhile
     assert out["published_before_deadline_p50_ms"] > 0  # decisions come before their ticks
     assert out["read_after_publish_p99_ms"] >= 0
     for key in ("handoff_p50_us", "handoff_p99_us", "handoff_p999_us", "handoff_max_us"):

@@ -18,7 +18,7 @@ import pytest
 from contracts import deadlines_met, shm_names
 
 import plants
-from anytime_mcts import ConfigError
+from anytime_mcts import ConfigError, StateError
 from anytime_mcts.app.compose import planner_config
 from anytime_mcts.runtime import Controller, Runtime, RuntimeConfig, planner_spec
 
@@ -153,7 +153,7 @@ def test_bad_calls_are_one_line_and_leave_nothing_behind(bad, message):
     plant = plants.make("Pendulum-v1")
     ctl = Controller(plant, _spec(), RuntimeConfig(clock="sim", sims_per_step=10, standby=False))
     state = plant.reset(0)
-    with pytest.raises(ConfigError, match=r"act needs an episode: call reset\(state\) first"):
+    with pytest.raises(StateError, match=r"act needs an episode: call reset\(state\) first"):
         ctl.act(state)
     if bad == [0.1, 0.2]:  # Pendulum's model state is (theta, theta_dot): 2 floats
         bad = [0.1, 0.2, 0.3]
@@ -168,7 +168,7 @@ def test_bad_calls_are_one_line_and_leave_nothing_behind(bad, message):
     ctl.act(state)  # what went before changed nothing
     ctl.close()
     ctl.close()
-    with pytest.raises(ConfigError, match="the controller is closed"):
+    with pytest.raises(StateError, match="the controller is closed; open a new one"):
         ctl.act(state)
     del ctl
     gc.collect()

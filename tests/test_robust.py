@@ -130,10 +130,11 @@ def test_a_push_mid_edge_cuts_it_at_the_next_step_simulated_clock():
     assert _edge_starts(actions) == [10, 14, 24]
     pushed = states[13]  # the state after step 13: the one the next decision searched from
     assert any(np.array_equal(c, pushed) for c in made[0].corrected)
-    # Without the drift rule the edge runs to its end.
+    # Without the drift rule (drift None; the default is the plant's own) the edge runs to
+    # its end.
     plain = run_episode_inline(
         pushed_pendulum(), plant.model_spec.build(), planner_spec(CFG).build,
-        sims_per_step=30, seed=1, max_steps=30,
+        sims_per_step=30, seed=1, max_steps=30, drift=None,
     )  # fmt: skip
     assert plain.preemptions == 0 and plain.decisions == 3
 
@@ -160,7 +161,7 @@ def test_drift_rule_validates_and_measures_scaled_distance():
     msg = "preempt threshold is 0.0; allowed: a number > 0"
     with pytest.raises(Exception, match=re.escape(msg)):
         Drift(0.0, (1.0,))
-    msg = "preempt is -1.0; allowed: a number > 0, or None"
+    msg = "preempt is -1.0; allowed: auto, a number > 0, or None"
     with pytest.raises(Exception, match=re.escape(msg)):
         RuntimeConfig(preempt=-1.0)
 

@@ -327,7 +327,7 @@ def bench_runtime(
         **timing,
         "worker_stall_max_ms": stall,
         "worker_stall_period_fraction": stall / (1e3 / hz),
-        "cpu_steal_ms": steal_ms,
+        "host_steal_ms": steal_ms,
         **{f"handoff_{k}_us": 1e6 * _q(handoffs, q) for k, q in _QUANTILES},
         "handoff_max_us": 1e6 * handoffs[-1] if handoffs else float("nan"),
         "handoffs": len(handoffs),
@@ -572,9 +572,7 @@ def bench_soak(
         root = pathlib.Path("/dev/shm")
         return {p.name for p in root.iterdir()} if root.exists() else set()
 
-    rcfg = RuntimeConfig(
-        clock="real", period=1.0 / hz if hz else None, preempt=plant.preempt, adapt=adapt
-    )
+    rcfg = RuntimeConfig(clock="real", period=1.0 / hz if hz else None, adapt=adapt)
     # The first runtime of a process opens pipes that live as long as the process
     # (multiprocessing's resource tracker, libuv's signal pipe): run one step before counting.
     warm = dataclasses.replace(rcfg, standby=False, max_steps=1)

@@ -15,6 +15,7 @@ from typing import IO, Any
 
 from .._config import SSPConfig
 from .._errors import AnytimeMCTSError, ConfigError, TelemetryError
+from .._plant import Plant
 from .._ps import PSConfig
 from ..runtime import (
     EpisodeResult,
@@ -27,6 +28,7 @@ from ..runtime import (
     drift_of,
     estimator_for,
     planner_spec,
+    preempt_of,
     run_episode_inline,
     show_compiles,
     stop_on_signals,
@@ -35,12 +37,34 @@ from ..runtime._telemetry import Telemetry
 from .compose import PLANNERS, make_plant, planner_config, preempt_threshold, ssp_config
 
 
+def run_config(
+    args: argparse.Namespace, plant: Plant
+) -> tuple[SSPConfig | PSConfig, RuntimeConfig]:
+    """What ``run`` plans with: the planner fitted to ``plant`` and the runtime's settings.
+    With no planner or runtime flags they are ``planner_config(plant)`` and
+    ``RuntimeConfig()``, what :class:`~anytime_mcts.runtime.Runtime` takes by default."""
+    cfg = planner_config(plant, args.planner, args)
+    rcfg = RuntimeConfig(
+        clock=args.clock,
+        sims_per_step=args.sims_per_step,
+        loop=args.loop,
+        scale=args.scale,
+        period=1.0 / args.hz if args.hz else None,
+        max_steps=args.max_steps,
+        tolerance=args.tolerance,
+        preempt=preempt_threshold(plant, args.preempt),
+        margin=args.margin,
+        adapt=args.adapt,
+        **placement(args),
+    )
+    return cfg, rcfg
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     plant = make_plant(args.plant, args.plant_opt)
-    cfg = planner_config(plant, args.planner, args)
-    preempt = preempt_threshold(plant, args.preempt)
+    cfg, rcfg = run_config(args, plant)
     if args.mode == "inline" and args.clock != "sim":
-        raise ConfigError("--mode inline runs the simulated clock only; use --mode async")
+        raise ConfigError("--mode inline runs the simulated clock only; add --clock sim")
     if args.mode == "inline" and args.telemetry:
         raise ConfigError("--telemetry is written by the async runtime; use --mode async")
 
@@ -68,25 +92,12 @@ def cmd_run(args: argparse.Namespace) -> int:
                 ep = run_episode_inline(
                     plant, model, planner_spec(cfg).build, sims_per_step=args.sims_per_step,
                     seed=args.seed + k, max_steps=args.max_steps, tolerance=args.tolerance,
-                    drift=drift_of(plant, preempt), estimator=estimator,
+                    drift=drift_of(plant, preempt_of(plant, rcfg.preempt)), estimator=estimator,
                     planners=auto_planners() if args.planners == "auto" else args.planners,
                 )  # fmt: skip
                 episodes.append(ep)
                 report(k, ep)
         else:
-            rcfg = RuntimeConfig(
-                clock=args.clock,
-                sims_per_step=args.sims_per_step,
-                loop=args.loop,
-                scale=args.scale,
-                period=1.0 / args.hz if args.hz else None,
-                max_steps=args.max_steps,
-                tolerance=args.tolerance,
-                preempt=preempt,
-                margin=args.margin,
-                adapt=args.adapt,
-                **placement(args),
-            )
             with contextlib.ExitStack() as stack:
                 stream = None
                 if args.telemetry:
@@ -223,7 +234,7 @@ def cmd_bench_quality(args: argparse.Namespace) -> int:
 
     rows = bench_quality(
         args.plants,
-        args.planners,
+        args.compare,
         sims_per_step=args.sims_per_step,
         episodes=args.episodes,
         seed=args.seed,
@@ -336,8 +347,23 @@ def cmd_compile(args: argparse.Namespace) -> int:
     return 0
 
 
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """argparse's own ``(default: ...)`` after each option's help, except where the default
+    is None or False: then the help says what leaving the option out means."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        if action.default is None or action.default is False or "default" in (action.help or ""):
+            return action.help
+        return super()._get_help_string(action)
+
+
 class _Parser(argparse.ArgumentParser):
-    """argparse with a one-line usage error (the value, what is allowed) and exit code 2."""
+    """argparse with a one-line usage error (the value, what is allowed) and exit code 2,
+    and every option's default in ``--help``."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", _HelpFormatter)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> Any:
         self.exit(2, f"{self.prog}: error: {message}\n")
@@ -498,12 +524,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     def planner_options(p: argparse.ArgumentParser) -> None:
         p.add_argument("--plant", default="Pendulum-v1", help="gymnasium id of the plant")
-        p.add_argument("--planner", default="ssp", choices=PLANNERS)
-        p.add_argument("--depth", type=_COUNT, help="search horizon (base steps)")
-        p.add_argument("--tau-min", type=_COUNT, help="shortest hold (base steps)")
-        p.add_argument("--tau-max", type=_COUNT, help="longest hold (base steps)")
-        p.add_argument("--gamma", type=float, help="discount per base step")
-        p.add_argument("--ucb-c", type=float, help="UCB1 exploration constant")
+        p.add_argument(
+            "--planner", default="ssp", choices=PLANNERS,
+            help="ssp: SSP-MCTS; pw, pw_hoot, uct: the paper's baselines (presets of the same "
+            "search); ps: Predictive Sampling",
+        )  # fmt: skip
+        p.add_argument("--depth", type=_COUNT,
+                       help="search horizon (base steps; default: the plant's)")  # fmt: skip
+        p.add_argument("--tau-min", type=_COUNT,
+                       help="shortest hold (base steps; default: the plant's)")  # fmt: skip
+        p.add_argument("--tau-max", type=_COUNT,
+                       help="longest hold (base steps; default: the plant's)")  # fmt: skip
+        p.add_argument("--gamma", type=float,
+                       help="discount per base step (default: the plant's, else 0.99)")  # fmt: skip
+        p.add_argument("--ucb-c", type=float,
+                       help="UCB1 exploration constant (default: the preset's)")  # fmt: skip
         p.add_argument("--json", action="store_true", help="print one JSON object")
         p.add_argument(
             "--plant-opt",
@@ -515,19 +550,27 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run episodes of a plant planned by a planner")
     planner_options(run)
     run.add_argument(
-        "--clock", default="sim", choices=["sim", "real"], help="simulated or wall-clock time"
+        "--clock",
+        default="real",
+        choices=["sim", "real"],
+        help="real: wall time (the plant keeps moving while the workers plan); sim: "
+        "simulations gate time, a run repeats bit for bit",
     )
     run.add_argument("--sims-per-step", type=_COUNT, default=100, help="simulations per base step")
-    run.add_argument("--episodes", type=_COUNT, default=1)
+    run.add_argument("--episodes", type=_COUNT, default=1, help="episodes, seeds --seed on")
     run.add_argument("--seed", type=_SEED, default=0, help="seed of the first episode")
-    run.add_argument("--max-steps", type=_COUNT, help="stop an episode after this many base steps")
+    run.add_argument(
+        "--max-steps", type=_COUNT,
+        help="stop an episode after this many base steps (default: its own end)",
+    )  # fmt: skip
     run.add_argument(
         "--mode",
         default="async",
         choices=["async", "inline"],
         help="async: plant loop and planner worker process; inline: one process (sim clock)",
     )
-    run.add_argument("--loop", default="uvloop", choices=["uvloop", "asyncio"])
+    run.add_argument("--loop", default="uvloop", choices=["uvloop", "asyncio"],
+                     help="the plant loop's event loop")  # fmt: skip
     run.add_argument("--telemetry", metavar="FILE", help="JSON lines, one per plant step")
     run.add_argument("--scale", type=_RATE, default=1.0, help="real clock: plant s per wall s")
     run.add_argument("--hz", type=_RATE, help="control rate (default: the plant's own)")
@@ -578,7 +621,8 @@ def build_parser() -> argparse.ArgumentParser:
     br.add_argument(
         "--sim-steps", type=_COUNT, default=2000, help="simulated-clock base steps, at least"
     )
-    br.add_argument("--loop", default="uvloop", choices=["uvloop", "asyncio"])
+    br.add_argument("--loop", default="uvloop", choices=["uvloop", "asyncio"],
+                    help="the plant loop's event loop")  # fmt: skip
     placement_options(br)
     br.set_defaults(func=cmd_bench_runtime)
 
@@ -614,29 +658,39 @@ def build_parser() -> argparse.ArgumentParser:
     bs.set_defaults(func=cmd_bench_soak)
 
     bq = bench_sub.add_parser("quality", help="returns of the planners, simulated clock")
-    bq.add_argument("--plants", nargs="+", default=["Pendulum-v1", "MountainCarContinuous-v0"])
-    bq.add_argument("--planners", nargs="+", default=["ssp", "pw_hoot", "pw"])
-    bq.add_argument("--sims-per-step", type=_COUNT, default=100)
-    bq.add_argument("--episodes", type=_COUNT, default=20)
-    bq.add_argument("--seed", type=_SEED, default=0)
+    bq.add_argument("--plants", nargs="+", default=["Pendulum-v1", "MountainCarContinuous-v0"],
+                    help="gymnasium ids")  # fmt: skip
+    bq.add_argument("--compare", nargs="+", default=["ssp", "pw_hoot", "pw"], metavar="PLANNER",
+                    choices=PLANNERS, help="the planners compared, on the same seeds")  # fmt: skip
+    bq.add_argument("--sims-per-step", type=_COUNT, default=100, help="simulations per base step")
+    bq.add_argument("--episodes", type=_COUNT, default=20, help="episodes per plant and planner")
+    bq.add_argument("--seed", type=_SEED, default=0, help="seed of the first episode")
     bq.add_argument("--max-steps", type=_COUNT, help="cut episodes (smoke runs)")
-    bq.add_argument("--json", action="store_true")
+    bq.add_argument("--json", action="store_true", help="print one JSON object")
     bq.set_defaults(func=cmd_bench_quality)
 
     brob = bench_sub.add_parser(
         "robustness", help="returns against model error: the robustness panel, both clocks"
     )
-    brob.add_argument("--preset", default="smoke", choices=["smoke", "here"])
+    brob.add_argument(
+        "--preset", default="smoke", choices=["smoke", "here"],
+        help="smoke: one episode a row, seconds; here: the panel of docs/results.md",
+    )  # fmt: skip
     brob.add_argument("--out", help="keep the CSV, plot and summary in this folder")
     brob.add_argument("--workers", type=_COUNT, help="local pool size (default: all cores)")
-    brob.add_argument("--json", action="store_true")
+    brob.add_argument("--json", action="store_true", help="print one JSON object")
     brob.set_defaults(func=cmd_bench_robustness)
 
     exp = sub.add_parser("experiment", help="the paper's evaluation: sweeps, plots, tables")
-    exp.add_argument("experiment", choices=["continuous", "atari", "robustness"])
-    exp.add_argument("--preset", default="smoke", choices=["smoke", "here", "paper"])
+    exp.add_argument("experiment", choices=["continuous", "atari", "robustness"],
+                     help="continuous: Pendulum and Mountain Car; atari: five games; "
+                     "robustness: the model-error panel")  # fmt: skip
+    exp.add_argument("--preset", default="smoke", choices=["smoke", "here", "paper"],
+                     help="smoke: a minute; here: this machine's hour; paper: the paper's "
+                     "settings (see docs/results.md)")  # fmt: skip
     exp.add_argument("--out", required=True, help="folder for CSV, PNG and summary (resumable)")
-    exp.add_argument("--executor", default="local", choices=["local", "ray"])
+    exp.add_argument("--executor", default="local", choices=["local", "ray"],
+                     help="local: a process pool; ray: a Ray cluster")  # fmt: skip
     exp.add_argument("--ray-address", help="an existing Ray cluster (default: start one)")
     exp.add_argument(
         "--ray-runtime-env",
@@ -668,7 +722,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="Pendulum-v1",
         help="Pendulum-v1 (with a push), or a MuJoCo id such as InvertedDoublePendulum-v5",
     )
-    demo.add_argument("--seed", type=_SEED, default=0)
+    demo.add_argument("--seed", type=_SEED, default=0, help="seed of the episode")
     demo.add_argument(
         "--max-steps", type=_COUNT, default=None,
         help="MuJoCo: end the episode after this many base steps (default: its time limit)",

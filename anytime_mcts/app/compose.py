@@ -6,48 +6,29 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from typing import Any
+from typing import Any, Literal
 
-from .._config import PRESETS, SSPConfig, preset
+from .._config import PRESETS, SSPConfig
 from .._errors import ConfigError
 from .._plant import Plant
 from .._ps import PSConfig
+from ..runtime import PLANNERS
+from ..runtime import planner_config as runtime_planner_config
 
-PLANNERS = (*sorted(PRESETS), "ps")
+__all__ = ["PLANNERS", "make_plant", "planner_config", "preempt_threshold", "ssp_config"]
 
 
 def planner_config(
     plant: Plant, name: str, args: argparse.Namespace | None = None
 ) -> SSPConfig | PSConfig:
-    """The planner ``name`` fitted to ``plant``: an SSP-MCTS preset with the plant's planning
-    defaults and its tau range for the variants that choose tau, or Predictive Sampling
-    (``ps``) over the plant's horizon; then any command-line overrides."""
+    """:func:`~anytime_mcts.runtime.planner_config` with the command line's overrides."""
     overrides: dict[str, Any] = {}
     if args is not None:
         for key in ("depth", "tau_min", "tau_max", "gamma", "ucb_c"):
             value = getattr(args, key, None)
             if value is not None:
                 overrides[key] = value
-    if name == "ps":
-        ps: dict[str, Any] = {k: v for k, v in plant.planning.items() if k in ("depth", "gamma")}
-        for key in ("depth", "gamma"):
-            if key in overrides:
-                ps[key] = overrides.pop(key)
-        if "tau_max" in overrides:
-            ps["tau"] = overrides.pop("tau_max")
-        overrides.pop("tau_min", None)
-        if overrides:
-            raise ConfigError(f"ps takes --depth, --gamma, --tau-max; not {sorted(overrides)}")
-        return PSConfig(**ps)
-    base = preset(name)
-    fields = dict(plant.planning)
-    if base.tau_max > 1:
-        fields["tau_min"], fields["tau_max"] = plant.tau_range
-    fields.update(overrides)
-    if base.tau_max == 1:
-        fields.pop("tau_min", None)
-        fields.pop("tau_max", None)
-    return base.replace(**fields)
+    return runtime_planner_config(plant, name, **overrides)
 
 
 def make_plant(
@@ -73,10 +54,11 @@ def _plant_options(items: list[str]) -> dict[str, Any]:
     return out
 
 
-def preempt_threshold(plant: Plant, text: str) -> float | None:
-    """``--preempt``: ``auto`` (the plant's default), ``off``, or a threshold > 0."""
+def preempt_threshold(plant: Plant, text: str) -> float | Literal["auto"] | None:
+    """``--preempt`` as ``RuntimeConfig.preempt`` takes it: ``auto`` (the plant's own
+    threshold), ``off`` (None), or a threshold > 0."""
     if text == "auto":
-        return plant.preempt
+        return "auto"
     if text == "off":
         return None
     try:

@@ -88,7 +88,7 @@ def _run_episode(
     The runtime is appended to ``started`` once made (the view reads what it learned)."""
     with open(telemetry, "w") as stream:
         rcfg = RuntimeConfig(
-            clock="real", standby=False, preempt=plant.preempt, max_steps=max_steps,
+            clock="real", standby=False, max_steps=max_steps,
             adapt=adapt, planners=planners,
         )  # fmt: skip
         with Runtime(plant, planner_spec(cfg), rcfg, stream, on_step=on_step) as runtime:

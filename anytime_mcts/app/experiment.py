@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import io
 import json
 import math
@@ -45,8 +46,11 @@ COLUMNS = [
     "seconds",
     "seconds_per_step",
     "planners",
+    "commit",
+    "date",
 ]
-TIMING = {"seconds", "seconds_per_step"}  # the only columns that differ between machines
+# The columns that differ between machines and runs of the same cells.
+TIMING = {"seconds", "seconds_per_step", "commit", "date"}
 
 
 @dataclass(frozen=True, slots=True)
@@ -366,7 +370,29 @@ def run_cell(cell: SweepCell, progress: Any = None) -> dict[str, Any]:
 
 
 ROBUST_COLUMNS = [*COLUMNS, "clock", "preemptions"]
-PLANNERS_BEFORE = 1  # what a sweep's CSV written before the "planners" column ran with
+# What the rows of a CSV written before a column was added hold in it: one planner, and an
+# unknown commit and date.
+BEFORE = {"planners": 1, "commit": "", "date": ""}
+
+
+def provenance() -> dict[str, str]:
+    """The code a sweep runs and when: the clone's commit (``+`` after it when the tree
+    has changes; the package's version where it is not a clone) and today's date (UTC)."""
+    import datetime
+    import subprocess
+
+    here = pathlib.Path(__file__).resolve().parent
+    try:
+        git = ["git", "-C", str(here)]
+        run = functools.partial(subprocess.run, capture_output=True, text=True, check=True)
+        commit = run([*git, "rev-parse", "--short", "HEAD"]).stdout.strip()
+        dirty = run([*git, "status", "--porcelain", "--untracked-files=no"]).stdout.strip()
+        commit += "+" if dirty else ""
+    except (OSError, subprocess.CalledProcessError):
+        from importlib.metadata import version
+
+        commit = f"v{version('anytime-mcts')}"
+    return {"commit": commit, "date": datetime.datetime.now(datetime.UTC).date().isoformat()}
 
 
 class ResultsFile:
@@ -385,11 +411,12 @@ class ResultsFile:
             self.path.write_text(text)
         reader = csv.DictReader(text.splitlines())
         rows = [_typed(r) for r in reader]
-        if reader.fieldnames and "planners" not in reader.fieldnames:
-            # Written before the column: rewritten with it (whole, then renamed over the
+        missing = {k: v for k, v in BEFORE.items() if k not in (reader.fieldnames or [k])}
+        if missing:
+            # Written before the columns: rewritten with them (whole, then renamed over the
             # old file, so that a kill midway loses nothing), so that new rows line up.
             for r in rows:
-                r["planners"] = PLANNERS_BEFORE
+                r.update(missing)
             out = io.StringIO()
             writer = csv.DictWriter(out, fieldnames=self.columns, lineterminator="\n")
             writer.writeheader()
@@ -683,6 +710,7 @@ def sweep(
     if isinstance(planners, bool) or not isinstance(planners, int) or planners < 1:
         raise ConfigError(f"planners is {planners!r}; allowed: an integer >= 1")
     rows = results.done()
+    stamp = provenance()  # each row says what code made it, and when
     held = sorted({r["planners"] for r in rows} - {planners})
     if held:
         raise ConfigError(
@@ -722,6 +750,7 @@ def sweep(
             bar.update(per_cell[key], completed=step)
 
         def on_result(row: dict[str, Any]) -> None:
+            row = {**row, **stamp}
             results.append(row)
             rows.append(row)
             bar.advance(overall)

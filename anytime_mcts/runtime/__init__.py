@@ -4,6 +4,7 @@ with a planner worker process over shared memory."""
 from .._plant import ModelSpec, Plant, StepResult
 from ._async import Interrupted, Runtime, stop_on_signals
 from ._controller import Controller, RuntimeConfig, auto_planners
+from ._defaults import PLANNERS, default_planner, planner_config, preempt_of
 from ._estimate import Estimator, Fit, adapted_names, estimator_for
 from ._inline import EpisodeResult, PlannerFactory, ci95, run_episode_inline
 from ._parallel import Member, RootParallel, merge, planner_seed
@@ -19,6 +20,7 @@ from ._session import Drift, EdgeWatch, HoldCap, PlannerSession, drift_of
 from ._workers import WorkerLost
 
 __all__ = [
+    "PLANNERS",
     "AnytimePlanner",
     "Controller",
     "DecisionLike",
@@ -44,11 +46,14 @@ __all__ = [
     "adapted_names",
     "auto_planners",
     "ci95",
+    "default_planner",
     "drift_of",
     "estimator_for",
     "merge",
+    "planner_config",
     "planner_seed",
     "planner_spec",
+    "preempt_of",
     "run_episode_inline",
     "show_compiles",
     "stop_on_signals",

@@ -81,6 +81,9 @@ class Runtime:
     """Runs episodes of ``plant`` planned by ``planner`` in worker processes (one, or
     ``config.planners``): the asyncio plant loop around a :class:`Controller`.
 
+    ``planner`` None plans with SSP-MCTS fitted to the plant and ``config`` None is
+    ``RuntimeConfig()``: the defaults of ``anytime-mcts run`` (:class:`Controller`).
+
     Use as a context manager: leaving it stops the workers and releases the shared memory,
     whatever happened.
     """
@@ -88,16 +91,16 @@ class Runtime:
     def __init__(
         self,
         plant: Plant,
-        planner: PlannerSpec,
-        config: RuntimeConfig,
+        planner: PlannerSpec | None = None,
+        config: RuntimeConfig | None = None,
         telemetry: IO[str] | None = None,
         on_step: Callable[[StepRow, Any], None] | None = None,
     ) -> None:
         self.plant = plant
         self.on_step = on_step
-        self.planner = planner
-        self.config = config
         self.controller = Controller(plant, planner, config, telemetry)
+        self.planner = self.controller.planner  # None filled in: the plant's default
+        self.config = self.controller.config
 
     # What the controller knows, as the runtime's (its tests and benchmarks read them).
 

@@ -38,7 +38,7 @@ import numpy as np
 from clocks import RealClock
 
 from .._config import integer, number, require
-from .._errors import ConfigError
+from .._errors import ConfigError, StateError
 from .._model import CompiledModel, Refittable
 from .._plant import Plant
 from .._spaces import Discrete
@@ -57,6 +57,7 @@ from ._channel import (
     pack_state,
     spin_then_wait,
 )
+from ._defaults import default_planner, preempt_of
 from ._estimate import Adapt, adapted_names
 from ._parallel import is_deterministic, merge
 from ._protocol import PlannerSpec
@@ -64,7 +65,7 @@ from ._sched import PlantPlacement, check_cpus, check_nice_right
 from ._session import drift_of
 from ._telemetry import Telemetry
 from ._worker import ALL_WORKERS, WorkerConfig, estimate_len
-from ._workers import WorkerProc, Workers, stop_signals_held
+from ._workers import WorkerProc, Workers, check_importable, stop_signals_held
 
 MissPolicy = Literal["hold", "noop"] | Callable[[Any], Any]
 MAX_PLANNERS = 64
@@ -99,7 +100,8 @@ class RuntimeConfig:
         preempt: Cut the edge in force when the plant's state leaves the trajectory the
             decision was planned on by more than this scaled distance (see
             :class:`~anytime_mcts.runtime.Drift`; the scale is the plant's
-            ``drift_scale``); None never cuts an edge.
+            ``drift_scale``). ``"auto"``: the plant's own threshold (``plant.preempt``, as
+            ``anytime-mcts run --preempt auto``); None never cuts an edge.
         standby: Keep a warmed-up spare worker so that a lost worker is replaced at once.
         max_steps: Cut every episode after this many base steps.
         max_restarts: Workers lost in one episode before the run fails with the last
@@ -138,7 +140,7 @@ class RuntimeConfig:
     publish: Literal["anytime", "final"] = "anytime"
     miss_policy: MissPolicy = "hold"
     tolerance: float = 0.0
-    preempt: float | None = None
+    preempt: float | Literal["auto"] | None = "auto"
     standby: bool = True
     max_steps: int | None = None
     max_restarts: int = 3
@@ -169,9 +171,9 @@ class RuntimeConfig:
         need(self.publish in ("anytime", "final"), "publish", "anytime, final")
         need(number(self.tolerance) and self.tolerance >= 0, "tolerance", "a number >= 0")
         need(
-            self.preempt is None or (number(self.preempt) and self.preempt > 0),
+            self.preempt in (None, "auto") or (number(self.preempt) and self.preempt > 0),
             "preempt",
-            "a number > 0, or None",
+            "auto, a number > 0, or None",
         )
         need(self.standby in (True, False), "standby", "true or false")
         need(integer(self.max_restarts, 0), "max_restarts", "an integer >= 0")
@@ -276,8 +278,11 @@ class Controller:
             its ``model_spec``, ``action_space``, ``control_period``, ``drift_scale``,
             ``preempt`` and, if it has one, ``actuator_noise``; ``reset(0)`` is called once
             for a state to warm the workers up on. ``plants.make(env_id)`` is one.
-        planner: The planner the workers build (:func:`~anytime_mcts.runtime.planner_spec`).
-        config: How to plan: the clock, the period, the margin, the workers... (the
+        planner: The planner the workers build (:func:`~anytime_mcts.runtime.planner_spec`);
+            None: SSP-MCTS fitted to the plant (:func:`~anytime_mcts.runtime.default_planner`,
+            what ``anytime-mcts run`` builds with no planner flags).
+        config: How to plan (None: ``RuntimeConfig()``, the command's defaults): the clock,
+            the period, the margin, the workers... (the
             fields of :class:`RuntimeConfig` that concern a plant loop, ``loop`` and
             ``max_steps``, are the caller's business here).
         telemetry: A text stream for the JSON-lines events (decisions, misses, adoptions,
@@ -311,11 +316,13 @@ class Controller:
     def __init__(
         self,
         plant: Plant,
-        planner: PlannerSpec,
+        planner: PlannerSpec | None = None,
         config: RuntimeConfig | None = None,
         telemetry: IO[str] | Telemetry | None = None,
     ) -> None:
         config = RuntimeConfig() if config is None else config
+        planner = default_planner(plant) if planner is None else planner
+        self.preempt = preempt_of(plant, config.preempt)  # the threshold in force
         self._lock = threading.RLock()
         self._closed = False
         self.links: list[_Link] = []
@@ -333,6 +340,8 @@ class Controller:
         self._placement: PlantPlacement | None = None
         # Build the model and planner here once, so that a bad configuration is one error
         # in this process rather than a traceback from every worker.
+        check_importable(plant.model_spec.factory, "model")
+        check_importable(planner.factory, "planner")
         model = plant.model_spec.build()
         planner.build(model, 0)
         self.adapt = adapted_names(model, config.adapt)
@@ -423,7 +432,7 @@ class Controller:
             margin=self.margin,
             margin_cap=self.margin_cap,
             tolerance=self.config.tolerance,
-            drift=drift_of(self.plant, self.config.preempt),
+            drift=drift_of(self.plant, self.preempt),
             adapt=self.adapt,
             adapt_scale=self.plant.drift_scale,
             adapt_noise=float(getattr(self.plant, "actuator_noise", 0.0)),
@@ -802,7 +811,7 @@ class Controller:
         with self._lock:
             self._check_open()
             if self._k < 0:
-                raise ConfigError("act needs an episode: call reset(state) first")
+                raise StateError("act needs an episode: call reset(state) first")
             real = self.config.clock == "real"
             now = self.clock.now() if time is None else self._time(time) + self._offset
             state = self._checked(state)
@@ -846,7 +855,7 @@ class Controller:
 
     def _check_open(self) -> None:
         if self._closed:
-            raise ConfigError("the controller is closed; open a new one")
+            raise StateError("the controller is closed; open a new one")
 
     @staticmethod
     def _time(time: float) -> float:

@@ -9,15 +9,16 @@ import statistics
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 from .._errors import ConfigError
 from .._model import Model
 from .._plant import Plant
+from ._defaults import default_planner
 from ._estimate import Estimator
 from ._parallel import grouped
 from ._protocol import AnytimePlanner
-from ._session import Drift, Missed, PlannerSession
+from ._session import Drift, Missed, PlannerSession, drift_of
 
 
 @dataclass(frozen=True, slots=True)
@@ -70,20 +71,25 @@ PlannerFactory = Callable[[Model, int], AnytimePlanner]
 
 def run_episode_inline(
     plant: Plant,
-    model: Model,
-    make_planner: PlannerFactory,
+    model: Model | None = None,
+    make_planner: PlannerFactory | None = None,
     *,
-    sims_per_step: int,
-    seed: int,
+    sims_per_step: int = 100,
+    seed: int = 0,
     max_steps: int | None = None,
     on_step: Callable[[int, Any, float], None] | None = None,
     tolerance: float = 0.0,
-    drift: Drift | None = None,
+    drift: Drift | Literal["auto"] | None = "auto",
     estimator: Estimator | None = None,
     planners: int = 1,
 ) -> EpisodeResult:
     """Run one episode with the simulated clock, planner and plant in lockstep in this
     process (the budget, correction and pre-emption rules are :class:`PlannerSession`'s).
+
+    The defaults are the command's: ``model`` None builds the plant's model,
+    ``make_planner`` None is SSP-MCTS fitted to the plant
+    (:func:`~anytime_mcts.runtime.default_planner`), and ``drift`` ``"auto"`` cuts edges at
+    the plant's own threshold (None: never). Nothing is fit without an ``estimator``.
 
     With ``planners`` > 1, that many planners from ``make_planner`` search from the same
     root, each with ``sims_per_step`` simulations a step and its own random stream, and
@@ -94,6 +100,12 @@ def run_episode_inline(
     learned carries over, the plant being the same)."""
     if sims_per_step < 1:
         raise ConfigError(f"sims_per_step is {sims_per_step}; allowed: an integer >= 1")
+    if model is None:
+        model = plant.model_spec.build()
+    if make_planner is None:
+        make_planner = default_planner(plant).build
+    if drift == "auto":
+        drift = drift_of(plant)
     make_planner = grouped(make_planner, planners)
     state = plant.reset(seed)
     rebuild = None

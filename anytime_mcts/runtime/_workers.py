@@ -5,12 +5,21 @@ sleeps on its own semaphore and sends its traceback down a pipe if it fails. The
 loop talks to the active one through the channel and replaces it when it dies, up to
 ``max_restarts`` times in one episode. Several planning workers have a :class:`Workers`
 each.
+
+A worker does not import the caller's main module. ``multiprocessing``'s spawn runs the
+parent's ``__main__`` again in every child (as ``__mp_main__``), which is why its users
+guard their scripts with ``if __name__ == "__main__":``; a worker needs only its own
+module, the caller's import path (``sys.path``) and its folder, so a script without the
+guard, ``python -``, a notebook and the interactive interpreter can all open a runtime.
+A planner or model factory in the caller's main module is therefore refused in the parent
+(:func:`check_importable`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import itertools
+import multiprocessing.spawn
 import signal
 import threading
 import warnings
@@ -18,7 +27,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
-from .._errors import AnytimeMCTSError
+from .._errors import AnytimeMCTSError, ConfigError
 from ._telemetry import Telemetry
 from ._worker import WorkerConfig, worker_main
 
@@ -43,6 +52,37 @@ def stop_signals_held() -> Iterator[None]:
             signal.signal(sig, handler)
         if caught:
             signal.raise_signal(caught[0])
+
+
+_spawning = threading.local()  # this thread is starting a worker (see _preparation_data)
+_stdlib_preparation_data = multiprocessing.spawn.get_preparation_data
+
+
+def _preparation_data(name: str) -> dict[str, Any]:
+    """What a spawned child sets up before it runs its target: for a worker this thread
+    starts, everything but the parent's main module (its path or module name), so that the
+    child does not run the caller's script again. Other processes are left as they are."""
+    data: dict[str, Any] = _stdlib_preparation_data(name)
+    if getattr(_spawning, "worker", False):
+        data.pop("init_main_from_path", None)
+        data.pop("init_main_from_name", None)
+    return data
+
+
+multiprocessing.spawn.get_preparation_data = _preparation_data
+
+
+def check_importable(factory: str, what: str) -> None:
+    """A ConfigError when ``factory`` (``module:function``) lives in the caller's main
+    module, which the workers do not import."""
+    module = factory.partition(":")[0]
+    if module in ("__main__", "__mp_main__"):
+        name = factory.partition(":")[2] or "function"
+        raise ConfigError(
+            f"{what} factory {factory!r} is in the script being run, which worker processes "
+            f"do not import; move {name} to a module of its own (e.g. my_{what}.py beside "
+            f"the script) and name it 'my_{what}:{name}'"
+        )
 
 
 def _last_line(text: str) -> str:
@@ -144,9 +184,11 @@ class Workers:
                     name=f"anytime-mcts-worker-{wid}",
                     daemon=True,
                 )
+                _spawning.worker = True
                 try:
                     proc.start()
                 finally:
+                    _spawning.worker = False
                     errors_in.close()
         except BaseException:  # e.g. a signal held during the start: nobody else knows of it
             if proc is not None and proc.pid is not None:
