@@ -18,9 +18,10 @@ class EnvController(Controller):
     """A controller for a registered id (or any gymnasium id the generic model covers),
     for a loop that steps its own ``gymnasium`` environment of that id.
 
-    ``reset_env(env, seed)`` after the user's ``env.reset``, then ``act_env(env)`` after
-    each ``env.step``: each reads the true state from ``env.unwrapped`` as the registry
-    does for its own plants, and returns the action ready for ``env.step`` (the
+    ``reset_env(env, seed)`` after the user's ``env.reset``, then after each ``env.step``
+    ``observe_env(env)`` at once and ``act_env(env)`` when the next step comes: each reads
+    the true state from ``env.unwrapped`` as the registry does for its own plants, and
+    ``reset_env`` and ``act_env`` return the action ready for ``env.step`` (the
     environment's dtype and shape). ``planner`` defaults to SSP-MCTS with the plant's
     planning settings and τ range; ``options`` are the plant's options of
     ``plants.make`` (``params`` and the like describe the plant the model is built for).
@@ -64,6 +65,12 @@ class EnvController(Controller):
     def act_env(self, env: Any, time: float | None = None) -> Any:
         """:meth:`act` from ``env``'s state: this step's action, for ``env.step``."""
         return self.env_action(self.act(self.state_of(env), time))
+
+    def observe_env(self, env: Any) -> None:
+        """:meth:`observe` from ``env``'s state, right after ``env.step``: the workers
+        correct from it a period before the step it starts, as under the runtime's own
+        plant loop."""
+        self.observe(self.state_of(env))
 
     def env_action(self, action: Any) -> Any:
         """A controller's action as ``env.step`` takes it."""

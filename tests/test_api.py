@@ -11,6 +11,7 @@ import sys
 import textwrap
 import time
 
+import numpy as np
 import pytest
 from contracts import shm_names
 
@@ -86,6 +87,49 @@ def test_runtime_with_its_defaults_returns_what_the_command_returns_bit_for_bit(
     ]
     if env_id == "Pendulum-v1":  # the inline default pre-empts too: a noisy plant is cut
         assert inline == command
+
+
+def test_an_env_controller_loop_on_a_noisy_plant_is_the_runtime_bit_for_bit():
+    """A user's gymnasium loop with the plant's actuator noise, simulated clock: the same
+    returns, pre-emptions and all, as the runtime's own loop on plants.make's noisy plant."""
+    import gymnasium as gym
+
+    cfg = RuntimeConfig(clock="sim", sims_per_step=20, max_steps=40, standby=False)
+    env = gym.make("Pendulum-v1")
+    with plants.EnvController("Pendulum-v1", config=cfg, actuator_noise=0.5) as ctl:
+        env.reset(seed=7790)
+        noise = np.random.default_rng([7790, 0x5EED])  # as the noisy plant draws it
+        action, total = ctl.reset(ctl.state_of(env), seed=7790), 0.0
+        for _ in range(40):
+            a = np.array(float(action) + noise.normal(0.0, 0.5), np.float32).reshape(1)
+            total += env.step(a)[1]
+            action = ctl.act(ctl.state_of(env))
+        cuts = ctl.summary()["preemptions"]
+    with Runtime(plants.make("Pendulum-v1", actuator_noise=0.5), config=cfg) as rt:
+        (ep,) = rt.run(1, 7790)
+    assert ep.steps == 40 and total == ep.total_return
+    assert cuts == ep.preemptions > 0
+
+
+def test_observe_sends_the_next_steps_state_at_once_and_act_then_only_picks_up():
+    plant = plants.make("Pendulum-v1", actuator_noise=0.5)
+    cfg = RuntimeConfig(clock="sim", sims_per_step=20, standby=False)
+    runs = []
+    for observe in (True, False):
+        with Controller(plant, config=cfg) as ctl:
+            with pytest.raises(StateError, match=r"^observe needs an episode: call reset"):
+                ctl.observe(plant.reset(7790))
+            action, actions = ctl.reset(plant.reset(7790), seed=7790), []
+            for k in range(1, 30):
+                plant.step(action)
+                if observe:
+                    ctl.observe(plant.state())
+                    sent = ctl.links[0].channel.read_observation(ctl.episode_id, k)
+                    assert sent is not None and np.array_equal(sent.state, plant.state())
+                action = ctl.act(plant.state())
+                actions.append(action)
+            runs.append((actions, ctl.summary()["preemptions"]))
+    assert runs[0] == runs[1]  # the simulated clock: the same run, observed early or not
 
 
 def test_a_pendulum_with_noise_is_cut_by_default_and_not_with_preempt_none():

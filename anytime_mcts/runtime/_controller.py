@@ -321,11 +321,11 @@ class Controller:
         telemetry: IO[str] | Telemetry | None = None,
     ) -> None:
         config = RuntimeConfig() if config is None else config
-        planner = default_planner(plant) if planner is None else planner
-        self.preempt = preempt_of(plant, config.preempt)  # the threshold in force
         self._lock = threading.RLock()
         self._closed = False
         self.links: list[_Link] = []
+        planner = default_planner(plant) if planner is None else planner
+        self.preempt = preempt_of(plant, config.preempt)  # the threshold in force
         self.plant = plant
         self.planner = planner
         self.config = config
@@ -401,6 +401,8 @@ class Controller:
         self._k = -1
         self._last_time = -math.inf
         self._last_state: Any = None  # the state of the newest step (a repeat has it too)
+        self._step_time = 0.0  # the newest step's time (the controller's clock)
+        self._observed: tuple[int, Any] | None = None  # observe's (step, state), sent
         self._offset = 0.0
         # How much earlier than a period after the last the caller's recent steps came
         # (seconds): every deadline ahead is moved that much earlier (see act).
@@ -797,6 +799,7 @@ class Controller:
             if real:
                 self.clock.block_until(start)
             self._k = 0
+            self._step_time, self._observed = start, None
             # The first act is never the same step again, nor early: a timer loop's next
             # tick may come right after this returned.
             self._last_time = -math.inf
@@ -829,15 +832,37 @@ class Controller:
             # a caller whose steps come early by up to e (a jittered timer) has its
             # observations dated e earlier, so that a decision is published before the
             # earliest the step it is for may come (e: the most of its last steps).
-            self.publish(k, state, False, now - max(self._early))
+            observed, self._observed = self._observed, None
+            if observed is None or observed[0] != k or not np.array_equal(state, observed[1]):
+                self.publish(k, state, False, now - max(self._early))
             if real:
                 # Lateness and the late_ms of telemetry against this step's own time.
                 self.pick_up(k, now - k * self.period, 0.0)
             else:
                 self.lockstep(k)
-            self._k, self._last_time = k, now
+            self._k, self._last_time, self._step_time = k, now, now
             self._last_state = state.copy() if isinstance(state, np.ndarray) else state
             return self.plant_action(self.ep.action)
+
+    def observe(self, state: Any) -> None:
+        """The state the next base step starts from, given as soon as it is known: a
+        simulated plant (a gymnasium ``env.step``) has it a period before that step
+        comes. The workers correct and re-decide from it at once, as they do under the
+        runtime's own plant loop, which publishes each state when it steps the plant; the
+        next :meth:`act`, called with this state when the step comes, returns that step's
+        action without sending it again (another state is sent as well, and a worker that
+        took the observed one sees the difference with the next step's).
+        Without ``observe`` the workers see each state only when its step has come, and
+        a correction reaches the decisions a step later. A plant whose state can only be
+        read when its step comes (a robot's sensors) has nothing to observe early."""
+        with self._lock:
+            self._check_open()
+            if self._k < 0:
+                raise StateError("observe needs an episode: call reset(state) first")
+            state = self._checked(state)
+            k = self._k + 1
+            self.publish(k, state, False, self._step_time + self.period - max(self._early))
+            self._observed = (k, state.copy() if isinstance(state, np.ndarray) else state)
 
     def summary(self) -> dict[str, Any]:
         """The episode in hand so far: base steps, decisions, misses, offers taken,

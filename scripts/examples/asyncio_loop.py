@@ -43,6 +43,7 @@ async def episode(ctl: plants.EnvController, seed: int, jitter: float, steps: in
         k += 1
         if terminated or truncated or k == steps:
             break
+        ctl.observe_env(env)  # the state the next step starts from, known at once
         await asyncio.sleep(ctl.period * (1.0 + rng.uniform(-jitter, jitter)))
         action = ctl.act_env(env)
     env.close()

@@ -39,6 +39,7 @@ def episode(
         k += 1
         if terminated or truncated or k == steps:
             break
+        ctl.observe_env(env)  # the state the next step starts from: the worker corrects now
         next_step += ctl.period * (1.0 + rng.uniform(-jitter, jitter))
         time.sleep(max(0.0, next_step - time.monotonic()))  # the loop's own timer
         action = ctl.act_env(env)  # returns at once: the search runs in the worker
