@@ -64,17 +64,25 @@ def test_a_sweep_with_two_planners_keeps_its_count_and_a_folder_holds_one_count(
     assert "2 planners merged at each decision" in summary
     with pytest.raises(ConfigError, match=r"holds episodes of 2 planner\(s\); planners 1 needs"):
         sweep("continuous", "smoke", tmp_path / "two", workers=2, show_progress=False)
-    # A CSV written before the column was added reads as one planner's, and gains it.
+    # Each row says what code made it and when: the clone's commit and today's date.
+    assert all(r["commit"] and len(r["date"]) == 10 and r["date"][4] == "-" for r in one)
+    # A CSV written before the columns were added reads as one planner's, and gains them
+    # (an unknown commit and date).
     path = tmp_path / "one/continuous.csv"
     with open(path) as f:
-        old = [{k: v for k, v in r.items() if k != "planners"} for r in csv.DictReader(f)]
+        old = [
+            {k: v for k, v in r.items() if k not in ("planners", "commit", "date")}
+            for r in csv.DictReader(f)
+        ]
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(old[0]), lineterminator="\n")
         w.writeheader()
         w.writerows(old)
     again = sweep("continuous", "smoke", tmp_path / "one", workers=2, show_progress=False)
     assert comparable(again) == comparable(one)
-    assert path.read_text().splitlines()[0].endswith(",planners")
+    assert path.read_text().splitlines()[0].endswith(",planners,commit,date")
+    kept = list(csv.DictReader(path.read_text().splitlines()))
+    assert {(r["planners"], r["commit"], r["date"]) for r in kept} == {("1", "", "")}
 
 
 def test_experiment_takes_planners_and_refuses_a_bad_count_in_one_line(capsys, tmp_path):

@@ -496,8 +496,17 @@ class Worker:
                     if corrected:
                         reroot = True
                         self.corrections += 1
-                        # Cut the edge only if it has steps left after this observation.
-                        preempt = drifted and obs.step < obs.edge_end
+                        # Cut the edge only if it has steps left after this observation,
+                        # and only if the search can ready the cut's decision by its tick
+                        # (OFFER_AFTER simulations at the measured rate): a model too slow
+                        # for that would have every drifting step cut, and the plant left
+                        # with no decision at the edges' ends.
+                        time_left = obs.time - self.margin - clock.now()
+                        preempt = (
+                            drifted
+                            and obs.step < obs.edge_end
+                            and self.rate * time_left >= OFFER_AFTER
+                        )
                 if pending is not None and obs.edge_id == pending[0]:
                     if obs.edge_end != target:  # the plant started it late
                         reroot = moved = True
