@@ -69,6 +69,7 @@ def _cli_returns(*argv: str) -> list[float]:
     ("env_id", "options", "seed"),
     [("Pendulum-v1", {"actuator_noise": 0.5}, 7790), ("InvertedPendulum-v5", {}, 0)],
 )
+@pytest.mark.slow
 def test_runtime_with_its_defaults_returns_what_the_command_returns_bit_for_bit(
     env_id, options, seed
 ):
@@ -151,6 +152,7 @@ print("steps", ep.steps, "misses", ep.misses)
 """
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("clock", ["sim", "real"])
 @pytest.mark.parametrize("how", ["script", "stdin"])
 def test_a_script_without_a_main_guard_and_python_stdin_open_a_runtime(tmp_path, clock, how):

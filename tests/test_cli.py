@@ -104,6 +104,7 @@ def test_bench_planner_smoke(capsys):
     assert out["config"]["depth"] == 50 and out["config"]["tau_max"] == 10
 
 
+@pytest.mark.slow
 def test_bench_planner_with_two_planners_runs_two_searches_at_once_after_one_alone(capsys):
     out = _run_json(
         capsys, "bench", "planner", "--plant", "Pendulum-v1", "--depth", "20", "--seconds",
@@ -116,6 +117,7 @@ def test_bench_planner_with_two_planners_runs_two_searches_at_once_after_one_alo
     assert "raw_scaling" not in out  # a compiled model has no bare frames to compare
 
 
+@pytest.mark.slow
 def test_bench_planner_measures_an_emulated_plants_frames_against_the_bare_emulator(capsys):
     """A model with raw_frames (MuJoCo's, ALE's) is measured against its bare rate, and the
     plant's frame skip sets the decision budget (20 simulations, not 2,000). With two
@@ -278,6 +280,7 @@ def test_bench_controller_smoke(capsys):
         assert r["offers_taken"] <= r["decisions"]
 
 
+@pytest.mark.slow
 def test_bench_runtime_smoke(capsys):
     out = _run_json(
         capsys, "bench", "runtime", "--plant", "Pendulum-v1", "--depth", "10", "--hz", "20",
@@ -351,6 +354,7 @@ def test_the_handoff_floor_times_bare_replies_and_leaves_nothing_behind():
     assert not left and shm_names() <= segments
 
 
+@pytest.mark.slow
 def test_the_handoff_floors_echo_ends_with_a_killed_benchmark():
     import subprocess
     import sys
@@ -377,6 +381,7 @@ def test_the_handoff_floors_echo_ends_with_a_killed_benchmark():
     assert not [p for p in alive if p.status() != psutil.STATUS_ZOMBIE]
 
 
+@pytest.mark.slow
 def test_bench_loads_burners_end_with_a_killed_benchmark():
     import subprocess
     import sys

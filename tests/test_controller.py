@@ -76,6 +76,7 @@ def test_a_users_loop_in_the_simulated_clock_is_runtime_run_bit_for_bit(params):
         assert got[0][1]["corrections"] > 0 and got[0][1]["adoptions"] == 1
 
 
+@pytest.mark.slow
 def test_a_users_loop_on_its_own_thread_in_real_time_late_steps_and_repeated_calls():
     # Opened here, driven from another thread (a ROS executor's, a game's): one step two
     # periods late, one step asked twice, and one step right after the one before (a loop
@@ -116,6 +117,7 @@ def test_a_users_loop_on_its_own_thread_in_real_time_late_steps_and_repeated_cal
     assert sum(summary["tau_hist"].values()) == summary["decisions"]
 
 
+@pytest.mark.slow
 def test_the_worker_killed_under_a_users_loop_is_replaced_and_actions_keep_coming():
     plant = plants.make("Pendulum-v1")
     tel = io.StringIO()
@@ -196,6 +198,7 @@ def test_an_ale_game_is_refused_by_env_controller_in_one_line():
 EXAMPLES = pathlib.Path(__file__).resolve().parents[1] / "scripts" / "examples"
 
 
+@pytest.mark.slow
 def test_the_own_loop_examples_run_and_report_their_episodes():
     import subprocess
     import sys
@@ -221,6 +224,7 @@ def test_the_own_loop_examples_run_and_report_their_episodes():
     )
 
 
+@pytest.mark.slow
 def test_a_caller_whose_steps_come_early_has_its_deadlines_moved_earlier_by_as_much():
     # The worker counts deadlines from each observation's time: a step 10 ms early (a
     # timer jittered by 20%) dates the observations 10 ms earlier from then on, so that
@@ -237,6 +241,7 @@ def test_a_caller_whose_steps_come_early_has_its_deadlines_moved_earlier_by_as_m
     assert gaps == pytest.approx([0.8 * period - 0.2 * period, period], abs=1e-9)
 
 
+@pytest.mark.slow
 def test_a_reset_returns_no_sooner_than_the_time_the_deadlines_are_counted_from():
     # Step 0 starts when reset returns, and the workers count the deadlines of the steps
     # after it from observation 0's time. With steps that came 20% early, that time lies
@@ -257,6 +262,7 @@ def test_a_reset_returns_no_sooner_than_the_time_the_deadlines_are_counted_from(
     assert start + 0.2 * period <= t1 + 1e-9
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("planners", [1, 2])
 def test_a_plant_that_reads_the_first_decision_late_still_finds_it(planners):
     # The plant waits for every worker's first decision of an episode; a worker publishes

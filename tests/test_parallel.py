@@ -286,6 +286,7 @@ def test_two_planning_workers_in_the_simulated_clock_are_the_inline_run_with_two
         assert got[0].adoptions == 1 and got[0].parameters["m"] == pytest.approx(1.3, rel=0.03)
 
 
+@pytest.mark.slow
 def test_a_planning_worker_that_dies_costs_no_decision_and_is_replaced_in_the_background():
     plant = plants.make("Pendulum-v1")
     tel = io.StringIO()

@@ -272,6 +272,7 @@ def test_a_non_mcts_planner_runs_through_the_protocol():
     assert set(ep.tau_hist) <= {1, 2, 3, 4} and ep.decisions >= 30 // 4
 
 
+@pytest.mark.slow
 def test_a_worker_exception_is_survived(tmp_path):
     plant = plants.make("Pendulum-v1")
     cfg = planner_config(plant, "ssp")
