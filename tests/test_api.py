@@ -11,6 +11,7 @@ import sys
 import textwrap
 import time
 
+import gymnasium as gym
 import numpy as np
 import pytest
 from contracts import shm_names
@@ -93,8 +94,6 @@ def test_runtime_with_its_defaults_returns_what_the_command_returns_bit_for_bit(
 def test_an_env_controller_loop_on_a_noisy_plant_is_the_runtime_bit_for_bit():
     """A user's gymnasium loop with the plant's actuator noise, simulated clock: the same
     returns, pre-emptions and all, as the runtime's own loop on plants.make's noisy plant."""
-    import gymnasium as gym
-
     cfg = RuntimeConfig(clock="sim", sims_per_step=20, max_steps=40, standby=False)
     env = gym.make("Pendulum-v1")
     with plants.EnvController("Pendulum-v1", config=cfg, actuator_noise=0.5) as ctl:
@@ -175,7 +174,6 @@ def test_a_script_without_a_main_guard_and_python_stdin_open_a_runtime(tmp_path,
 def test_a_worker_imports_a_planner_from_the_callers_folder_without_a_guard(tmp_path):
     (tmp_path / "my_planner.py").write_text(
         textwrap.dedent("""\
-        from anytime_mcts.runtime import planner_spec
         def make(model, seed, depth):
             from anytime_mcts import SSPPlanner, preset
             return SSPPlanner(model, preset("ssp", depth=depth, tau_max=3), seed=seed)

@@ -299,7 +299,7 @@ def run_cell(cell: SweepCell, progress: Any = None) -> dict[str, Any]:
     """Run one cell in this process; ``progress.put((key, steps))`` reports as it goes."""
     import plants
 
-    from ..runtime import drift_of, estimator_for
+    from ..runtime import estimator_for
 
     learning = dict(cell.overrides)
     adapt = "auto" if learning.pop("adapt", False) else "off"
@@ -321,7 +321,7 @@ def run_cell(cell: SweepCell, progress: Any = None) -> dict[str, Any]:
         from ..runtime import Runtime, RuntimeConfig
 
         rcfg = RuntimeConfig(
-            clock="real", max_steps=cell.max_steps, preempt=plant.preempt, standby=False,
+            clock="real", max_steps=cell.max_steps, standby=False,
             adapt=adapt, planners=cell.planners,
         )  # fmt: skip
         with Runtime(plant, planner_spec(cfg), rcfg) as runtime:
@@ -336,7 +336,6 @@ def run_cell(cell: SweepCell, progress: Any = None) -> dict[str, Any]:
             seed=cell.seed,
             max_steps=cell.max_steps,
             on_step=on_step,
-            drift=drift_of(plant, plant.preempt),
             estimator=estimator_for(plant, model, adapt),
             planners=cell.planners,
         )

@@ -105,7 +105,7 @@ def run_episode_inline(
     if make_planner is None:
         make_planner = default_planner(plant).build
     if drift == "auto":
-        drift = drift_of(plant)
+        drift = drift_of(plant, plant.preempt)
     make_planner = grouped(make_planner, planners)
     state = plant.reset(seed)
     rebuild = None

@@ -72,12 +72,9 @@ class Drift:
         return self.distance(observed, nominal) > self.threshold
 
 
-def drift_of(plant: Any, threshold: float | str | None = "auto") -> Drift | None:
-    """The plant's drift rule at ``threshold``: ``"auto"`` the plant's own
-    (``plant.preempt``), a number > 0, or None (off). None when off or when the plant's
-    states have no scale."""
-    if threshold == "auto":
-        threshold = plant.preempt
+def drift_of(plant: Any, threshold: float | None) -> Drift | None:
+    """The plant's drift rule at ``threshold`` (None when off or the plant has no scale;
+    :func:`~._defaults.preempt_of` resolves ``RuntimeConfig.preempt`` to a threshold)."""
     if threshold is None:
         return None
     scale = plant.drift_scale
