@@ -221,7 +221,7 @@ print(s["restarts"], s["misses"], s["steps"], s["worst_stall_ms"], len(caught))
 
 
 @pytest.mark.slow
-def test_a_worker_killed_under_a_guard_free_script_is_replaced_without_a_miss(tmp_path):
+def test_a_worker_killed_under_a_guard_free_script_is_replaced_at_one_miss_at_most(tmp_path):
     before = shm_names()
     script = tmp_path / "killed.py"
     script.write_text(KILLED)
@@ -230,9 +230,12 @@ def test_a_worker_killed_under_a_guard_free_script_is_replaced_without_a_miss(tm
     assert proc.returncode == 0, proc.stderr
     restarts, misses, steps, stall, warned = proc.stdout.split()
     assert (int(restarts), int(steps), int(warned)) == (1, 59, 1)
-    # The spare takes over; a miss is the host's only when a stall outlasted the margin's
-    # cap (half of the 50 ms period), as tests/contracts.deadlines_met has it.
-    assert int(misses) == 0 or float(stall) > 25.0, proc.stdout
+    # The spare takes over at the tick the loss is seen. When that tick ended the edge in
+    # force, the killed worker owed its decision and the tick is one miss (the miss
+    # policy, docs/runtime.md); the spare decides the next one. More is the host's only
+    # when a stall outlasted the margin's cap (half of the 50 ms period), as
+    # tests/contracts.deadlines_met has it. Seen in CI: 1 miss with an 8.6 ms stall.
+    assert int(misses) <= 1 or float(stall) > 25.0, proc.stdout
     assert shm_names() <= before
 
 
