@@ -29,9 +29,9 @@ from anytime_mcts.runtime import (
     planner_spec,
     run_episode_inline,
 )
+from anytime_mcts.runtime._edges import predict
 from anytime_mcts.runtime._parallel import plan_after
 from anytime_mcts.runtime._protocol import edge_key
-from anytime_mcts.runtime._session import predict
 
 
 @dataclass

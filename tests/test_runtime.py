@@ -30,7 +30,7 @@ from anytime_mcts.runtime import (
     run_episode_inline,
 )
 from anytime_mcts.runtime._channel import Channel, _Slot
-from anytime_mcts.runtime._worker import OFFER_AFTER
+from anytime_mcts.runtime._deadlines import OFFER_AFTER
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts" / "examples"))  # random_shooting, for the workers too
@@ -204,7 +204,7 @@ def test_offers_come_on_a_plant_that_corrects_every_step_of_an_expensive_model(t
 
 
 def test_the_learned_margin_grows_with_the_stalls_and_shrinks_back_when_they_stop():
-    from anytime_mcts.runtime._worker import _Deadline, learned_margin
+    from anytime_mcts.runtime._deadlines import Budget, learned_margin
 
     class Clock:
         t = 0.0
@@ -213,7 +213,7 @@ def test_the_learned_margin_grows_with_the_stalls_and_shrinks_back_when_they_sto
             return self.t
 
     clock = Clock()
-    budget = _Deadline(clock)
+    budget = Budget(clock)
 
     def checks(n, gap, stall_every=0, stall=0.0):
         for i in range(n):
@@ -221,19 +221,19 @@ def test_the_learned_margin_grows_with_the_stalls_and_shrinks_back_when_they_sto
             budget.exhausted(0)
 
     least, most = 0.005, 0.025
-    checks(_Deadline.GAPS, 0.0005)  # a quiet machine: chunks of half a millisecond
+    checks(Budget.GAPS, 0.0005)  # a quiet machine: chunks of half a millisecond
     assert learned_margin(budget.gaps, least, most) == least
-    checks(_Deadline.GAPS, 0.0005, stall_every=50, stall=0.012)  # 12 ms stalls, 1 in 50
+    checks(Budget.GAPS, 0.0005, stall_every=50, stall=0.012)  # 12 ms stalls, 1 in 50
     grown = learned_margin(budget.gaps, least, most)
     assert 0.012 < grown <= most
-    checks(_Deadline.GAPS // 2, 0.0005)  # half the kept gaps quiet again: still stalls
+    checks(Budget.GAPS // 2, 0.0005)  # half the kept gaps quiet again: still stalls
     assert least < learned_margin(budget.gaps, least, most) <= grown
-    checks(_Deadline.GAPS // 2, 0.0005)  # all of them: back to the least
+    checks(Budget.GAPS // 2, 0.0005)  # all of them: back to the least
     assert learned_margin(budget.gaps, least, most) == least
 
 
 def test_the_learned_margin_makes_at_most_the_share_of_decisions_late_that_it_is_given():
-    from anytime_mcts.runtime._worker import learned_margin
+    from anytime_mcts.runtime._deadlines import learned_margin
 
     quiet = np.full(2000, 0.0005)  # chunks of half a millisecond
     assert learned_margin(quiet, 0.002, 0.01) == 0.002  # the least

@@ -5,6 +5,7 @@ from .._plant import ModelSpec, Plant, StepResult
 from ._async import Interrupted, Runtime, stop_on_signals
 from ._controller import Controller, RuntimeConfig, auto_planners
 from ._defaults import PLANNERS, default_planner, planner_config, preempt_of
+from ._edges import Drift, EdgeWatch, HoldCap, drift_of
 from ._estimate import Estimator, Fit, adapted_names, estimator_for
 from ._inline import EpisodeResult, PlannerFactory, ci95, run_episode_inline
 from ._parallel import Member, RootParallel, merge, planner_seed
@@ -16,7 +17,7 @@ from ._protocol import (
     PlannerSpec,
     planner_spec,
 )
-from ._session import Drift, EdgeWatch, HoldCap, PlannerSession, drift_of
+from ._session import PlannerSession
 from ._workers import WorkerLost
 
 __all__ = [

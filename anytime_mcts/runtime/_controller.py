@@ -58,11 +58,11 @@ from ._channel import (
     spin_then_wait,
 )
 from ._defaults import default_planner, preempt_of
+from ._edges import drift_of
 from ._estimate import Adapt, adapted_names
 from ._parallel import is_deterministic, merge
 from ._protocol import PlannerSpec
 from ._sched import PlantPlacement, check_cpus, check_nice_right
-from ._session import drift_of
 from ._telemetry import Telemetry
 from ._worker import ALL_WORKERS, WorkerConfig, estimate_len
 from ._workers import WorkerProc, Workers, check_importable, stop_signals_held
@@ -634,7 +634,7 @@ class Controller:
         self._control(CMD_RESET, seed, 0)
         firsts = self._first_decision(0, seed)
         start = max(time, self.clock.now()) if self.config.clock == "real" else time
-        for link in self.links:  # the workers may publish on (see Worker._episode_real)
+        for link in self.links:  # the workers may publish on (see RealEpisode.hear_begun)
             link.channel.send_begun(self.episode_id, start - early)
         self.ep.start(self._merged(firsts), 0)
         for member, r in enumerate(firsts):

@@ -15,10 +15,11 @@ from .._errors import ConfigError
 from .._model import Model
 from .._plant import Plant
 from ._defaults import default_planner
+from ._edges import Drift, drift_of
 from ._estimate import Estimator
 from ._parallel import grouped
 from ._protocol import AnytimePlanner
-from ._session import Drift, Missed, PlannerSession, drift_of
+from ._session import Missed, PlannerSession
 
 
 @dataclass(frozen=True, slots=True)

@@ -37,8 +37,8 @@ import numpy as np
 
 from .._errors import ConfigError
 from .._model import Model, action_noise, draws_noise
+from ._edges import predict
 from ._protocol import AnytimePlanner, DecisionLike, HoldLimited, PlanSharing, edge_key
-from ._session import predict
 
 SEED_STRIDE = 1_000_003  # planner i of an episode seeded s searches with s + i * stride
 
