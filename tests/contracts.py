@@ -16,7 +16,7 @@ import pytest
 
 import plants
 from anytime_mcts import Box, Discrete, ModelError
-from anytime_mcts.runtime._controller import MARGIN_MOST
+from anytime_mcts.runtime._runtime_config import MARGIN_MOST
 
 
 def _same(a: Any, b: Any) -> bool:

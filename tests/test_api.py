@@ -124,7 +124,7 @@ def test_observe_sends_the_next_steps_state_at_once_and_act_then_only_picks_up()
                 plant.step(action)
                 if observe:
                     ctl.observe(plant.state())
-                    sent = ctl.links[0].channel.read_observation(ctl.episode_id, k)
+                    sent = ctl.supervisor.links[0].channel.read_observation(ctl.episode_id, k)
                     assert sent is not None and np.array_equal(sent.state, plant.state())
                 action = ctl.act(plant.state())
                 actions.append(action)
@@ -204,7 +204,7 @@ from anytime_mcts.runtime import Controller, RuntimeConfig
 
 plant = plants.make("Pendulum-v1")
 with Controller(plant, config=RuntimeConfig(clock="real")) as ctl:
-    victim = ctl.active.process.pid
+    victim = ctl.supervisor.active.process.pid
     action = ctl.reset(plant.reset(3), seed=3)
     t0 = time.monotonic()
     with warnings.catch_warnings(record=True) as caught:

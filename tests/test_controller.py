@@ -122,8 +122,8 @@ def test_the_worker_killed_under_a_users_loop_is_replaced_and_actions_keep_comin
     plant = plants.make("Pendulum-v1")
     tel = io.StringIO()
     with Controller(plant, _spec(), RuntimeConfig(clock="real"), telemetry=tel) as ctl:
-        victim = ctl.active
-        assert victim is not None and ctl.spare is not None
+        victim = ctl.supervisor.active
+        assert victim is not None and ctl.supervisor.spare is not None
         state = plant.reset(3)
         action = ctl.reset(state, seed=3)
         t0 = time.monotonic()
@@ -236,7 +236,8 @@ def test_a_caller_whose_steps_come_early_has_its_deadlines_moved_earlier_by_as_m
         stamps = [100.0 + period, 100.0 + 1.8 * period, 100.0 + 2.8 * period]
         for t in stamps:
             ctl.act(state, time=t)
-        seen = [ctl.channel.read_observation(ctl.episode_id, k).time for k in (1, 2, 3)]
+        channel = ctl.supervisor.links[0].channel
+        seen = [channel.read_observation(ctl.episode_id, k).time for k in (1, 2, 3)]
     gaps = [seen[1] - seen[0], seen[2] - seen[1]]
     assert gaps == pytest.approx([0.8 * period - 0.2 * period, period], abs=1e-9)
 
@@ -257,7 +258,7 @@ def test_a_reset_returns_no_sooner_than_the_time_the_deadlines_are_counted_from(
         t0 = ctl.clock.now()
         ctl.reset(plant.reset(1), seed=1)
         t1 = ctl.clock.now()
-        start = ctl.channel.read_observation(ctl.episode_id, 0).time
+        start = ctl.supervisor.links[0].channel.read_observation(ctl.episode_id, 0).time
     assert start >= t0 + period  # the first decision had a period
     assert start + 0.2 * period <= t1 + 1e-9
 
@@ -276,7 +277,7 @@ def test_a_plant_that_reads_the_first_decision_late_still_finds_it(planners):
     class LateReader(Controller):
         def _first_decision(self, step: int, seed: int) -> Any:
             time.sleep(8 * self.period)
-            for link in self.links:
+            for link in self.supervisor.links:
                 r = link.channel.read_reply()[1]
                 if (r.episode, r.for_step, r.kind) != (self.episode_id, step, REPLY_DECISION):
                     raise AssertionError(f"the reply slot holds {r}")
@@ -289,7 +290,7 @@ def test_a_plant_that_reads_the_first_decision_late_still_finds_it(planners):
     with LateReader(plant, spec, rcfg) as ctl:
         action = ctl.reset(plant.reset(0), seed=0)
         for _ in range(3):
-            plant.step(ctl.plant_action(action))
+            plant.step(action)
             time.sleep(ctl.period)
             action = ctl.act(plant.state())
         # Once the plant has the first decisions, the next ones come before their steps

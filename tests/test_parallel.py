@@ -269,10 +269,11 @@ def test_two_planning_workers_in_the_simulated_clock_are_the_inline_run_with_two
     expected = [inline(4), inline(5)]
     rcfg = RuntimeConfig(clock="sim", sims_per_step=30, max_steps=80, planners=2, adapt=adapt)
     with Runtime(plant, planner_spec(cfg), rcfg) as rt:
-        assert rt.planners == 2 and rt.spare is None  # the other worker stands in
+        sup = rt.controller.supervisor
+        assert len(sup.links) == 2 and sup.spare is None  # the other worker stands in
         got = rt.run(2, seed=4)
         # The worker whose candidate lost re-rooted from the winner's plan, as in RootParallel.
-        assert sum(link.channel.read_reply()[1].seeded for link in rt.links) > 0
+        assert sum(link.channel.read_reply()[1].seeded for link in sup.links) > 0
     one = run_episode_inline(
         plant, model, planner_spec(cfg).build, sims_per_step=30, seed=4, max_steps=80
     )
@@ -292,8 +293,8 @@ def test_a_planning_worker_that_dies_costs_no_decision_and_is_replaced_in_the_ba
     tel = io.StringIO()
     rcfg = RuntimeConfig(clock="real", planners=2, max_steps=200, scale=0.5)
     with Runtime(plant, planner_spec(planner_config(plant, "ssp")), rcfg, telemetry=tel) as rt:
-        victim = rt.links[1].workers.active
-        assert victim is not None and rt.spare is None
+        victim = rt.controller.supervisor.links[1].workers.active
+        assert victim is not None and rt.controller.supervisor.spare is None
         timer = threading.Timer(2.0, os.kill, (victim.process.pid, signal.SIGKILL))
         timer.start()
         try:
@@ -301,20 +302,21 @@ def test_a_planning_worker_that_dies_costs_no_decision_and_is_replaced_in_the_ba
                 (ep,) = rt.run(1, seed=0)
         finally:
             timer.cancel()
-        replacement = rt.links[1].workers.active
+        replacement = rt.controller.supervisor.links[1].workers.active
         # Every merge has a loser (continuous actions: the candidates differ), which
         # re-roots from the winner's plan.
-        assert sum(link.reply.seeded for link in rt.links if link.reply is not None) > 0
+        links = rt.controller.supervisor.links
+        assert sum(link.reply.seeded for link in links if link.reply is not None) > 0
     events = [json.loads(line) for line in tel.getvalue().splitlines()]
     events = [e for e in events if "event" in e]
     at = {e["event"]: i for i, e in reversed(list(enumerate(events)))}  # first of each
     lost, takeover = events[at["worker_lost"]], events[at["takeover"]]
     assert lost["worker"] == victim.id and ep.restarts == 1
-    assert ep.steps == 200 and deadlines_met(ep, rt.period), ep
+    assert ep.steps == 200 and deadlines_met(ep, rt.controller.period), ep
     # The other worker went on deciding alone (which candidate wins a merge is the
     # searches' business: on a busy machine one may win them all), and the replacement
     # took over in the background.
-    survivor = rt.links[0].workers.active.id
+    survivor = rt.controller.supervisor.links[0].workers.active.id
     between = [e for e in events[at["worker_lost"] : at["takeover"]] if e["event"] == "decision"]
     assert between and {d["worker"] for d in between} == {survivor}
     assert takeover["worker"] == replacement.id != victim.id

@@ -150,7 +150,7 @@ def test_a_push_mid_edge_cuts_it_at_the_next_step_in_the_runtime(clock):
     )  # fmt: skip
     with Runtime(plant, planner_spec(CFG), rcfg, on_step=lambda row, s: rows.append(row)) as rt:
         (ep,) = rt.run(1, seed=1)
-    assert ep.preemptions == 1 and deadlines_met(ep, rt.period), ep
+    assert ep.preemptions == 1 and deadlines_met(ep, rt.controller.period), ep
     assert _edge_starts([r.action for r in rows]) == [10, 14, 24]
 
 

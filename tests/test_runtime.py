@@ -50,7 +50,7 @@ def test_simulated_clock_run_is_the_inline_run_bit_for_bit(loop, options):
     ]
     rcfg = RuntimeConfig(clock="sim", sims_per_step=30, loop=loop, max_steps=80, standby=False)
     with Runtime(plant, planner_spec(cfg), rcfg) as rt:
-        name = rt.channel.name.lstrip("/")
+        name = rt.controller.supervisor.links[0].channel.name.lstrip("/")
         assert name in shm_names()
         runs = [rt.run(2, seed=4), rt.run(2, seed=4)]
     assert name not in shm_names()
@@ -76,7 +76,7 @@ def test_real_clock_meets_its_deadlines_and_writes_telemetry(tmp_path):
         rcfg = RuntimeConfig(clock="real", max_steps=40, standby=False)
         with Runtime(plant, planner_spec(cfg), rcfg, stream) as rt:
             (ep,) = rt.run(1, seed=0)
-    assert ep.steps == 40 and deadlines_met(ep, rt.period), ep
+    assert ep.steps == 40 and deadlines_met(ep, rt.controller.period), ep
     rows = [json.loads(line) for line in path.read_text().splitlines()]
     steps = [r for r in rows if "lateness_ms" in r]  # rows, not events
     assert [r["step"] for r in steps] == list(range(1, 41))
@@ -312,11 +312,12 @@ def test_a_crash_looping_model_fails_the_run_with_its_error(clock, cap):
                       rf"{cap}\); last: FloatingPointError: the model diverged on purpose") as err,
         Runtime(plant, spec, rcfg) as rt,
     ):  # fmt: skip
-        procs = [w.process for w in (rt.active, rt.spare) if w is not None]
+        sup = rt.controller.supervisor
+        procs = [w.process for w in (sup.active, sup.spare) if w is not None]
         rt.run(1, seed=0)
     assert 'raise FloatingPointError("the model diverged on purpose")' in err.value.worker_traceback
     assert not any(p.is_alive() for p in procs)
-    del rt, err  # the semaphores go with the runtime's objects
+    del rt, err, sup  # the semaphores go with the runtime's objects
     gc.collect()
     assert shm_names() <= before
 
@@ -331,8 +332,8 @@ def test_a_plant_exception_stops_the_run_cleanly():
         pytest.raises(ValueError, match="the plant broke on purpose"),
         Runtime(plant, planner_spec(cfg), rcfg) as rt,
     ):
-        name = rt.channel.name.lstrip("/")
-        worker = rt.active.process
+        name = rt.controller.supervisor.links[0].channel.name.lstrip("/")
+        worker = rt.controller.supervisor.active.process
         rt.run(1, seed=0)
     assert name not in shm_names()
     assert not worker.is_alive()
@@ -344,9 +345,10 @@ def test_the_spare_is_ready_before_the_first_episode():
     plant = plants.make("Pendulum-v1")
     rcfg = RuntimeConfig(clock="real", max_steps=5, standby=True)
     with Runtime(plant, planner_spec(planner_config(plant, "ssp")), rcfg) as rt:
-        assert rt.active is not None and rt.spare is not None
-        assert rt.active.ready.is_set() and rt.spare.ready.is_set()
-        assert rt.active.process.is_alive() and rt.spare.process.is_alive()
+        active, spare = rt.controller.supervisor.active, rt.controller.supervisor.spare
+        assert active is not None and spare is not None
+        assert active.ready.is_set() and spare.ready.is_set()
+        assert active.process.is_alive() and spare.process.is_alive()
 
 
 def _children(pid: int) -> list[int]:
@@ -669,7 +671,7 @@ def test_real_clock_on_an_emulator_starts_no_simulation_it_cannot_finish():
     assert ep.steps == 40 and ep.corrections == 0
     # A simulation started too late shows as a miss after a stall of at most one
     # simulation, well under a period.
-    assert deadlines_met(ep, rt.period), ep
+    assert deadlines_met(ep, rt.controller.period), ep
 
 
 def test_a_writer_that_died_mid_write_leaves_no_torn_message_and_no_hang():

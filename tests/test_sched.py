@@ -40,7 +40,7 @@ def test_the_plant_and_the_worker_run_where_they_are_told_and_the_plant_gets_bac
     seen: list[tuple[set[int], int, int, set[int], int]] = []
 
     def look(row, state):
-        worker = psutil.Process(rt.active.process.pid)
+        worker = psutil.Process(rt.controller.supervisor.active.process.pid)
         seen.append(
             (os.sched_getaffinity(0), os.getpriority(os.PRIO_PROCESS, 0),
              os.sched_getscheduler(0), set(worker.cpu_affinity()), worker.nice())
@@ -124,7 +124,8 @@ def test_the_workers_run_at_the_niceness_they_are_given_and_a_bad_one_is_one_lin
     nice = os.getpriority(os.PRIO_PROCESS, 0)
     cfg = RuntimeConfig(clock="sim", sims_per_step=5, max_steps=3, planners=2, worker_nice=nice + 5)
     with Runtime(plant, spec, cfg) as rt:
-        niceness = [psutil.Process(link.workers.active.process.pid).nice() for link in rt.links]
+        links = rt.controller.supervisor.links
+        niceness = [psutil.Process(link.workers.active.process.pid).nice() for link in links]
         (ep,) = rt.run(1, 0)
     assert niceness == [nice + 5, nice + 5] and ep.steps == 3
     assert os.getpriority(os.PRIO_PROCESS, 0) == nice  # the plant's own is the caller's

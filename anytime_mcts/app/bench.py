@@ -17,8 +17,9 @@ from .._config import SSPConfig
 from .._model import CompiledModel, Model, RawFrames
 from .._planner import SSPPlanner
 from .._plant import FrameSkipping, WithPythonModel
-from ..runtime import Plant, ci95, planner_spec, run_episode_inline
+from ..runtime import Plant, planner_spec, run_episode_inline
 from .compose import planner_config
+from .stats import ci95
 
 
 def bench_planner(
@@ -284,13 +285,13 @@ def bench_runtime(
     clock = RealClock()
     with Runtime(plant, spec, sim) as rt:
         rt.run(1, 0)  # warm the loop and the worker's caches
-        rt.handoffs.clear()
+        rt.controller.supervisor.handoffs.clear()
         t0 = clock.now()
         episodes: list[Any] = []
         while sum(e.steps for e in episodes) < sim_steps:
             episodes += rt.run(1, 1 + len(episodes))
         runtime_s = clock.now() - t0
-        handoffs = sorted(rt.handoffs)
+        handoffs = sorted(rt.controller.supervisor.handoffs)
     floor = handoff_floor(len(handoffs))  # the same number of bare replies, no search
     model = plant.model_spec.build()
     timed = _TimedPlant(plant, clock)
@@ -378,13 +379,13 @@ def bench_controller(
         stream = io.StringIO() if timing else None
         steal = psutil.cpu_times()
         with Controller(plant, planner_spec(config), rcfg, stream) as ctl:
-            slot = ctl.links[0].channel.reply
+            slot = ctl.supervisor.links[0].channel.reply
             while len(times) < calls:
                 state = plant.reset(episodes)
                 action = ctl.reset(state, seed=episodes)
                 t0, k = time.monotonic(), 0
                 while len(times) < calls:
-                    result = plant.step(ctl.plant_action(action))
+                    result = plant.step(action)
                     if result.terminated or result.truncated:
                         break
                     k += 1
@@ -597,12 +598,12 @@ def bench_soak(
     with Runtime(plant, planner_spec(config), rcfg, on_step=keep) as rt:
         while not episodes or clock.now() < end:
             episodes += rt.run(1, len(episodes))
-            assert rt.active is not None
-            worker = psutil.Process(rt.active.process.pid)
+            assert rt.controller.supervisor.active is not None
+            worker = psutil.Process(rt.controller.supervisor.active.process.pid)
             rss["plant"].append(me.memory_info().rss)
             rss["worker"].append(worker.memory_info().rss)
         worker_fds = worker.num_fds()
-        restarts = rt.restarts
+        restarts = rt.controller.supervisor.restarts
     del rt, worker  # what the runtime still holds goes with it
     gc.collect()
     late = sorted(lateness)

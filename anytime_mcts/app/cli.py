@@ -24,7 +24,6 @@ from ..runtime import (
     RuntimeConfig,
     WorkerLost,
     auto_planners,
-    ci95,
     drift_of,
     estimator_for,
     planner_spec,
@@ -35,6 +34,7 @@ from ..runtime import (
 )
 from ..runtime._telemetry import Telemetry
 from .compose import PLANNERS, make_plant, planner_config, preempt_threshold, ssp_config
+from .stats import ci95
 
 
 def run_config(
@@ -115,7 +115,9 @@ def cmd_run(args: argparse.Namespace) -> int:
                     stopped = {"stopped_by": signal.Signals(err.signum).name, "stopped_in": during}
                     raise
                 finally:  # a stopped run too: what it finished, and where it stopped
-                    telemetry = runtime.telemetry if runtime is not None else Telemetry(stream)
+                    telemetry = (
+                        runtime.controller.telemetry if runtime is not None else Telemetry(stream)
+                    )
                     telemetry.summary(episodes=len(episodes), **_summary(episodes), **stopped)
     plant.close()
     out = {
@@ -407,7 +409,7 @@ _adapt.__name__ = "value"
 
 def _planners(text: str) -> Any:
     """--planners: auto, or an integer from 1 to MAX_PLANNERS."""
-    from ..runtime._controller import MAX_PLANNERS
+    from ..runtime._runtime_config import MAX_PLANNERS
 
     if text == "auto":
         return text

@@ -45,9 +45,9 @@ def _view(row: StepRow, angle: float, total: float, note: str, model: str) -> Ta
 
 def learned_text(runtime: Runtime | None) -> str:
     """The parameters the runtime plans on, ``m=1.300 g=10.00``; empty without any."""
-    if runtime is None or not runtime.parameters:
+    if runtime is None or not runtime.controller.parameters:
         return ""
-    return " ".join(f"{k}={v:.4g}" for k, v in runtime.parameters.items())
+    return " ".join(f"{k}={v:.4g}" for k, v in runtime.controller.parameters.items())
 
 
 def draw_pendulum(theta: float, torque: float, size: int = 160, note: str = "") -> Any:
@@ -101,7 +101,7 @@ def _run_episode(
             finally:
                 if live is not None:
                     live.stop()
-            runtime.telemetry.summary(
+            runtime.controller.telemetry.summary(
                 mean_return=result.total_return, misses=result.misses,
                 corrections=result.corrections, preemptions=result.preemptions,
                 restarts=result.restarts, worst_stall_ms=result.worst_stall_ms,
@@ -225,8 +225,8 @@ def run_demo(args: argparse.Namespace) -> int:
         runtime = started[0] if started else None
         if push is not None and row.step == PUSH_STEP + 1:
             event, short = f"push at step {row.step}: +4 rad/s", "push +4 rad/s"
-        if runtime is not None and runtime.adoptions > learned[0]:
-            learned[0] = runtime.adoptions
+        if runtime is not None and runtime.controller.adoptions > learned[0]:
+            learned[0] = runtime.controller.adoptions
             event = f"model refit at step {row.step}: {learned_text(runtime)}"
             short = "model refit"
             console.print(event)

@@ -27,8 +27,9 @@ from clocks import RealClock
 
 from .._errors import ConfigError
 from .._plant import EpisodeCapped
-from ..runtime import Interrupted, ci95, planner_spec, run_episode_inline, stop_on_signals
+from ..runtime import Interrupted, planner_spec, run_episode_inline, stop_on_signals
 from .compose import planner_config
+from .stats import ci95
 
 COLUMNS = [
     "experiment",

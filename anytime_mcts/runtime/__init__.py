@@ -3,11 +3,11 @@ with a planner worker process over shared memory."""
 
 from .._plant import ModelSpec, Plant, StepResult
 from ._async import Interrupted, Runtime, stop_on_signals
-from ._controller import Controller, RuntimeConfig, auto_planners
+from ._controller import Controller
 from ._defaults import PLANNERS, default_planner, planner_config, preempt_of
 from ._edges import Drift, EdgeWatch, HoldCap, drift_of
 from ._estimate import Estimator, Fit, adapted_names, estimator_for
-from ._inline import EpisodeResult, PlannerFactory, ci95, run_episode_inline
+from ._inline import PlannerFactory, run_episode_inline
 from ._parallel import Member, RootParallel, merge, planner_seed
 from ._progress import show_compiles
 from ._protocol import (
@@ -17,8 +17,10 @@ from ._protocol import (
     PlannerSpec,
     planner_spec,
 )
+from ._results import EpisodeResult
+from ._runtime_config import RuntimeConfig, auto_planners
 from ._session import PlannerSession
-from ._workers import WorkerLost
+from ._supervisor import WorkerLost
 
 __all__ = [
     "PLANNERS",
@@ -46,7 +48,6 @@ __all__ = [
     "WorkerLost",
     "adapted_names",
     "auto_planners",
-    "ci95",
     "default_planner",
     "drift_of",
     "estimator_for",

@@ -24,29 +24,12 @@ from clocks import RealClock, SimulatedClock
 
 from .._errors import AnytimeMCTSError
 from .._plant import Plant
-from ._channel import Channel
-from ._controller import (
-    MAX_PLANNERS,
-    Controller,
-    MissPolicy,
-    RuntimeConfig,
-    _Link,
-    auto_planners,
-)
-from ._inline import EpisodeResult
+from ._controller import Controller
 from ._protocol import PlannerSpec
-from ._telemetry import StepRow, Telemetry
-from ._workers import STOP_SIGNALS, WorkerProc, Workers
-
-__all__ = [
-    "MAX_PLANNERS",
-    "Interrupted",
-    "MissPolicy",
-    "Runtime",
-    "RuntimeConfig",
-    "auto_planners",
-    "stop_on_signals",
-]
+from ._results import EpisodeResult
+from ._runtime_config import RuntimeConfig
+from ._supervisor import STOP_SIGNALS
+from ._telemetry import StepRow
 
 
 @contextlib.contextmanager
@@ -102,73 +85,6 @@ class Runtime:
         self.planner = self.controller.planner  # None filled in: the plant's default
         self.config = self.controller.config
 
-    # What the controller knows, as the runtime's (its tests and benchmarks read them).
-
-    @property
-    def telemetry(self) -> Telemetry:
-        return self.controller.telemetry
-
-    @property
-    def period(self) -> float:
-        return self.controller.period
-
-    @property
-    def clock(self) -> RealClock:
-        return self.controller.clock
-
-    @property
-    def links(self) -> list[_Link]:
-        return self.controller.links
-
-    @property
-    def channel(self) -> Channel:
-        """The first planning worker's channel."""
-        return self.controller.channel
-
-    @property
-    def workers(self) -> Workers:
-        """The first planning worker's processes."""
-        return self.controller.workers
-
-    @property
-    def active(self) -> WorkerProc | None:
-        """The (first) worker that plans now."""
-        return self.controller.active
-
-    @property
-    def spare(self) -> WorkerProc | None:
-        """The warmed-up worker that takes over when the active one is lost."""
-        return self.controller.spare
-
-    @property
-    def restarts(self) -> int:
-        """Workers replaced since the runtime started."""
-        return self.controller.restarts
-
-    @property
-    def planners(self) -> int:
-        """Planning workers."""
-        return self.controller.planners
-
-    @property
-    def handoffs(self) -> list[float]:
-        """Simulated clock: each reply's time from the worker's publication to the read."""
-        return self.controller.handoffs
-
-    @property
-    def adoptions(self) -> int:
-        """Fits adopted in the run so far, as the workers' replies told."""
-        return self.controller.adoptions
-
-    @property
-    def parameters(self) -> dict[str, float]:
-        """The model's fitted parameters in use, as the newest reply told."""
-        return self.controller.parameters
-
-    @property
-    def parameter_std(self) -> dict[str, float]:
-        return self.controller.parameter_std
-
     # -- one episode -----------------------------------------------------------------------
 
     async def episode(self, seed: int) -> EpisodeResult:
@@ -185,7 +101,6 @@ class Runtime:
         # Time of tick 0: the plant gives the first decision one period while it waits
         # (real clock: tick 0 comes then, or as soon as the first decisions came if later).
         start = ctl.begin(seed, state, clock.now() + period)
-        ep = ctl.ep
         t_start = start if real else clock.now()
         k = 0
         next_yield = time.monotonic()
@@ -193,29 +108,15 @@ class Runtime:
             lateness = await clock.sleep_until(t_start + k * period)
             if real:
                 ctl.pick_up(k, t_start, lateness)
-            result = plant.step(ctl.plant_action(ep.action))
+            result = plant.step(ctl.action)
             k += 1
-            ep.total += result.reward
             done = result.terminated or result.truncated or k == self.config.max_steps
             state_after = plant.state()
-            tick = t_start + k * period
-            ctl.publish(k, state_after, done, tick)
-            row = StepRow(
-                ctl.episode_id, tick, k, ctl.row_action(ep.action), ep.edge_tau, ep.sims,
-                1000.0 * lateness, result.reward, ep.misses, ep.corrections, ctl.restarts,
-                ep.preemptions, ep.margin_now,
-            )  # fmt: skip
-            self.telemetry.row(row)
+            row = ctl.stepped(k, state_after, result.reward, done, t_start + k * period, lateness)
             if self.on_step is not None:
                 self.on_step(row, state_after)
             if done:
-                return EpisodeResult(
-                    seed, ep.total, k, ep.decisions, dict(ep.taus), ep.corrections,
-                    ep.misses, result.terminated, restarts=ctl.restarts,
-                    preemptions=ep.preemptions, worst_stall_ms=ep.stall if real else None,
-                    offers=ep.offers if real else None,
-                    margin_ms=ep.margin if real else None, **ctl.learned_fields(ep),
-                )  # fmt: skip
+                return ctl.result(k, result.terminated)
             if isinstance(clock, SimulatedClock):
                 ctl.lockstep(k)
                 clock.charge(self.config.sims_per_step)
@@ -263,7 +164,7 @@ class Runtime:
             return asyncio.run(main())
         except asyncio.CancelledError:
             if caught:
-                self.telemetry.event("stopped", signal=signal.Signals(caught[0]).name)
+                self.controller.telemetry.event("stopped", signal=signal.Signals(caught[0]).name)
                 raise Interrupted(caught[0]) from None
             raise
 

@@ -10,9 +10,12 @@ it each base step's state and gets the action to apply. Two callers use it the s
   :meth:`Controller.reset` at the start of an episode, then :meth:`Controller.act` once per
   base step with the state just observed;
 - the project's own asyncio plant loop, :class:`~anytime_mcts.runtime.Runtime`, which
-  steps a :class:`~anytime_mcts.runtime.Plant` on its ticks and calls the same steps
-  (:meth:`Controller.begin`, :meth:`Controller.publish`, :meth:`Controller.pick_up`,
-  :meth:`Controller.lockstep`) that ``act`` is made of.
+  steps a :class:`~anytime_mcts.runtime.Plant` on its ticks and calls the steps ``act``
+  is made of, its plant-loop calls: :meth:`Controller.begin`, :meth:`Controller.pick_up`
+  (real clock), :meth:`Controller.stepped`, :meth:`Controller.lockstep` (simulated
+  clock) and :meth:`Controller.result`.
+
+The planning workers are the controller's :class:`~._supervisor.Supervisor`.
 
 With the real clock the controller never waits for a worker (except for the first
 decision of an episode): at the end of an edge it takes the newest decision, or applies
@@ -22,200 +25,45 @@ makes the run the inline run.
 
 from __future__ import annotations
 
-import functools
-import itertools
 import math
-import multiprocessing
 import os
 import threading
 from collections import Counter, deque
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import IO, Any, Literal
+from typing import IO, Any
 
 import numpy as np
 
 from clocks import RealClock
 
-from .._config import integer, number, require
+from .._config import number
 from .._errors import ConfigError, StateError
 from .._model import CompiledModel, Refittable
 from .._plant import Plant
 from .._spaces import Discrete
 from ._channel import (
     CMD_RESET,
-    CMD_STOP,
     CMD_TAKEOVER,
     REPLY_DECISION,
     REPLY_MISSED,
     REPLY_OFFER,
     STATE_VECTOR,
-    Channel,
-    Control,
     Observation,
     Reply,
     pack_state,
-    spin_then_wait,
 )
 from ._defaults import default_planner, preempt_of
 from ._edges import drift_of
-from ._estimate import Adapt, adapted_names
-from ._parallel import is_deterministic, merge
+from ._estimate import adapted_names
+from ._parallel import is_deterministic
 from ._protocol import PlannerSpec
-from ._sched import PlantPlacement, check_cpus, check_nice_right
-from ._telemetry import Telemetry
-from ._worker import ALL_WORKERS, WorkerConfig, estimate_len
-from ._workers import WorkerProc, Workers, check_importable, stop_signals_held
-
-MissPolicy = Literal["hold", "noop"] | Callable[[Any], Any]
-MAX_PLANNERS = 64
-# The learned margin's bounds (RuntimeConfig.margin None), as shares of a period.
-MARGIN_LEAST, MARGIN_MOST = 0.1, 0.5
-
-
-@dataclass(frozen=True, slots=True)
-class RuntimeConfig:
-    """How the runtime runs a plant and a planner.
-
-    Attributes:
-        clock: ``"sim"`` (simulations gate time, deterministic) or ``"real"`` (wall time).
-        sims_per_step: Simulated clock: simulations per base step.
-        loop: ``"uvloop"`` or ``"asyncio"``.
-        scale: Real clock: plant seconds per wall second (0.25 runs at quarter speed).
-        period: Plant seconds per base step; None takes the plant's control period.
-        margin: Real clock: plant seconds before a deadline at which the worker publishes.
-            None learns it from the machine: at least 10% of the period, at most half of
-            it, 1.25 times the margin at which the worker's recent stalls would make two
-            decisions in a thousand late (``learned_margin`` in the worker); a number
-            fixes it.
-        publish: Real clock: ``"anytime"`` (the worker also offers the best decision it
-            has before each deadline, anew as the search changes its mind, and the plant
-            takes the newest offer when the decision is not there at the deadline: a miss
-            then happens only when nothing at all was published for the deadline) or
-            ``"final"`` (only the decision, at the deadline minus the margin).
-        miss_policy: What the plant does when no decision is ready at the end of an edge:
-            ``"hold"`` the previous action one more step, ``"noop"`` (action 0 or the middle
-            of the box), or a function of the previous action.
-        tolerance: Largest state difference that is not a correction (0: any difference).
-        preempt: Cut the edge in force when the plant's state leaves the trajectory the
-            decision was planned on by more than this scaled distance (see
-            :class:`~anytime_mcts.runtime.Drift`; the scale is the plant's
-            ``drift_scale``). ``"auto"``: the plant's own threshold (``plant.preempt``, as
-            ``anytime-mcts run --preempt auto``); None never cuts an edge.
-        standby: Keep a warmed-up spare worker so that a lost worker is replaced at once.
-        max_steps: Cut every episode after this many base steps.
-        max_restarts: Workers lost in one episode before the run fails with the last
-            worker's error (:class:`WorkerLost`); a lost worker is replaced up to this often.
-        adapt: Which of the model's physical parameters the worker fits to the plant as it
-            runs (see :class:`~anytime_mcts.runtime.Estimator`): ``"auto"`` the model's
-            default set (nothing for a model that declares no parameters, and, on the
-            real clock, nothing for a model without a step kernel: a MuJoCo model's fit
-            is 0.3-0.8 s of Python, longer than the time between two deadlines),
-            ``"off"`` nothing, or a tuple of names. What is learned carries across the episodes of a
-            run; a replacement or standby worker starts from the model as built.
-        plant_cpus: The CPUs the plant's process runs on (None: as it is); see
-            :mod:`~anytime_mcts.runtime._sched`, restored at :meth:`Runtime.close`.
-        worker_cpus: The CPUs every worker runs on (None: the caller's).
-        worker_nice: The workers' niceness (None: the caller's). At or above the caller's
-            needs no right: a normal user may let the plant loop go first when every core
-            searches (``planners`` as many as the cores).
-        plant_nice: The plant process's niceness while the runtime is open (below 0 needs
-            the right to it); the workers keep the caller's.
-        realtime: Run the plant process under ``SCHED_FIFO`` while the runtime is open (the
-            workers do not inherit it).
-        planners: Planning workers, each searching its own tree from the same root with its
-            own random stream (root parallelisation, :mod:`~anytime_mcts.runtime._parallel`);
-            the plant merges their candidates at each decision point and every worker
-            follows the decision. ``"auto"``: :func:`auto_planners`. With more than one, a
-            lost worker is replaced in the background while the others decide (no spare is
-            kept), and a simulated-clock run is the inline run with as many planners.
-    """
-
-    clock: Literal["sim", "real"] = "real"
-    sims_per_step: int = 100
-    loop: Literal["uvloop", "asyncio"] = "uvloop"
-    scale: float = 1.0
-    period: float | None = None
-    margin: float | None = None
-    publish: Literal["anytime", "final"] = "anytime"
-    miss_policy: MissPolicy = "hold"
-    tolerance: float = 0.0
-    preempt: float | Literal["auto"] | None = "auto"
-    standby: bool = True
-    max_steps: int | None = None
-    max_restarts: int = 3
-    adapt: Adapt = "auto"
-    plant_cpus: tuple[int, ...] | None = None
-    worker_cpus: tuple[int, ...] | None = None
-    plant_nice: int | None = None
-    worker_nice: int | None = None
-    realtime: bool = False
-    planners: int | Literal["auto"] = 1
-
-    def __post_init__(self) -> None:
-        need = functools.partial(require, self)
-        need(self.clock in ("sim", "real"), "clock", "sim, real")
-        need(self.loop in ("uvloop", "asyncio"), "loop", "uvloop, asyncio")
-        need(integer(self.sims_per_step, 1), "sims_per_step", "an integer >= 1")
-        need(number(self.scale) and self.scale > 0, "scale", "a number > 0")
-        need(
-            self.period is None or (number(self.period) and self.period > 0),
-            "period",
-            "a number > 0 (seconds), or None",
-        )
-        need(
-            self.margin is None or (number(self.margin) and self.margin >= 0),
-            "margin",
-            "a number >= 0 (seconds), or None",
-        )
-        need(self.publish in ("anytime", "final"), "publish", "anytime, final")
-        need(number(self.tolerance) and self.tolerance >= 0, "tolerance", "a number >= 0")
-        need(
-            self.preempt in (None, "auto") or (number(self.preempt) and self.preempt > 0),
-            "preempt",
-            "auto, a number > 0, or None",
-        )
-        need(self.standby in (True, False), "standby", "true or false")
-        need(integer(self.max_restarts, 0), "max_restarts", "an integer >= 0")
-        need(
-            self.max_steps is None or integer(self.max_steps, 1),
-            "max_steps",
-            "an integer >= 1, or None",
-        )
-        need(
-            callable(self.miss_policy) or self.miss_policy in ("hold", "noop"),
-            "miss_policy",
-            "hold, noop, a function",
-        )
-        need(
-            self.adapt in ("auto", "off")
-            or (
-                isinstance(self.adapt, tuple)
-                and bool(self.adapt)
-                and all(isinstance(n, str) and n for n in self.adapt)
-            ),
-            "adapt",
-            "auto, off, or a tuple of parameter names",
-        )
-        need(self.realtime in (True, False), "realtime", "true or false")
-        need(
-            self.plant_nice is None or (integer(self.plant_nice, -20) and self.plant_nice <= 19),
-            "plant_nice",
-            "an integer from -20 to 19, or None",
-        )
-        need(
-            self.worker_nice is None or (integer(self.worker_nice, -20) and self.worker_nice <= 19),
-            "worker_nice",
-            "an integer from -20 to 19, or None",
-        )
-        check_cpus(self.plant_cpus, "plant_cpus")
-        check_cpus(self.worker_cpus, "worker_cpus")
-        need(
-            self.planners == "auto"
-            or (integer(self.planners, 1) and self.planners <= MAX_PLANNERS),
-            "planners",
-            f"an integer from 1 to {MAX_PLANNERS}, or auto",
-        )
+from ._results import EpisodeResult
+from ._runtime_config import MARGIN_LEAST, MARGIN_MOST, RuntimeConfig, auto_planners
+from ._sched import PlantPlacement, check_nice_right
+from ._supervisor import Link, Supervisor, check_importable
+from ._telemetry import StepRow, Telemetry
+from ._worker import WorkerConfig, estimate_len
 
 
 @dataclass(slots=True)
@@ -249,25 +97,6 @@ class _Episode:
         self.offers += r.kind == REPLY_OFFER
         self.decisions += 1
         self.taus[r.tau] += 1
-
-
-@dataclass(slots=True)
-class _Link:
-    """One planning worker's channel and processes (the active worker, and its spare)."""
-
-    channel: Channel
-    workers: Workers
-    joining: bool = False  # real clock: a new worker is starting; it takes over once ready
-    # Real clock: the reply slot's sequence word when last decoded, and what it held (a
-    # tick decodes the slot only when it changed: most ticks find the same reply).
-    seen: int = -1
-    reply: Reply | None = None
-
-
-def auto_planners() -> int:
-    """Planning workers for ``planners="auto"``: one per CPU this process may run on,
-    less one for the plant loop and the rest of the machine, and at least one."""
-    return max(1, len(os.sched_getaffinity(0)) - 1)
 
 
 class Controller:
@@ -323,7 +152,7 @@ class Controller:
         config = RuntimeConfig() if config is None else config
         self._lock = threading.RLock()
         self._closed = False
-        self.links: list[_Link] = []
+        self._placement: PlantPlacement | None = None
         planner = default_planner(plant) if planner is None else planner
         self.preempt = preempt_of(plant, config.preempt)  # the threshold in force
         self.plant = plant
@@ -337,7 +166,6 @@ class Controller:
         self._nice = os.getpriority(os.PRIO_PROCESS, 0)  # the caller's, for the workers
         if config.worker_nice is not None and config.worker_nice < self._nice:
             check_nice_right(config.worker_nice, self._nice, "worker_nice")
-        self._placement: PlantPlacement | None = None
         # Build the model and planner here once, so that a bad configuration is one error
         # in this process rather than a traceback from every worker.
         check_importable(plant.model_spec.factory, "model")
@@ -370,31 +198,15 @@ class Controller:
         self._state_shape = np.shape(start_state) if kind == STATE_VECTOR else None
         self.deterministic = is_deterministic(model)  # how candidates are merged
         n = auto_planners() if config.planners == "auto" else int(config.planners)
-        # With several workers a winner's plan reaches the others (see _merged).
+        # With several workers a winner's plan reaches the others (Supervisor.merged).
         self._plan_len = planner.plan_steps() * self._action_dim if n > 1 else 0
-        ctx = multiprocessing.get_context("spawn")
-        ids = itertools.count(1)
-        try:
-            with stop_signals_held():  # a resource is registered for clean-up once made
-                self.to_plant = ctx.Semaphore(0)
-                for member in range(n):
-                    channel = Channel.create(
-                        self._state_cap, self._action_dim, estimate_len(self.adapt),
-                        self._plan_len,
-                    )  # fmt: skip
-                    workers = Workers(
-                        ctx, functools.partial(self._worker_config, member=member, members=n),
-                        self.to_plant, start_state, config.standby and n == 1,
-                        config.max_restarts, self.telemetry, self.clock, channel.clear_reply,
-                        ids,
-                    )  # fmt: skip
-                    self.links.append(_Link(channel, workers))
-        except BaseException:
-            self.close()
-            raise
-        self.channel, self.workers = self.links[0].channel, self.links[0].workers
         self.episode_id = 0
-        self.handoffs: list[float] = []  # simulated clock: worker publish to plant read (s)
+        self.supervisor = Supervisor(
+            self._worker_config, n, config.clock == "real", config.sims_per_step,
+            config.standby, config.max_restarts, start_state,
+            (self._state_cap, self._action_dim, estimate_len(self.adapt), self._plan_len),
+            self.deterministic, self.telemetry, self.clock,
+        )  # fmt: skip
         self.ep = _Episode(0)  # the episode in hand
         # A caller's loop (reset and act): its step, the time of its last step (the
         # controller's clock), and the offset of the caller's clock.
@@ -407,22 +219,20 @@ class Controller:
         # How much earlier than a period after the last the caller's recent steps came
         # (seconds): every deadline ahead is moved that much earlier (see act).
         self._early: deque[float] = deque([0.0], maxlen=self.EARLY_WINDOW)
-        try:
-            for link in self.links:  # every worker starts (compiles) at once
-                link.workers.start(wait=False)
-            for link in self.links:
-                link.workers.await_started()
-            if config.plant_cpus or config.plant_nice is not None or config.realtime:
+        if config.plant_cpus or config.plant_nice is not None or config.realtime:
+            try:
                 self._placement = PlantPlacement.apply(
                     config.plant_cpus, config.plant_nice, config.realtime
                 )
-        except BaseException:
-            self.close()
-            raise
+            except BaseException:
+                self.close()
+                raise
 
-    def _worker_config(self, worker_id: int, member: int = 0, members: int = 1) -> WorkerConfig:
+    def _worker_config(
+        self, channel: str, worker_id: int, member: int, members: int
+    ) -> WorkerConfig:
         return WorkerConfig(
-            channel=self.links[member].channel.name,
+            channel=channel,
             state_cap=self._state_cap,
             action_dim=self._action_dim,
             model=self.plant.model_spec,
@@ -470,132 +280,23 @@ class Controller:
                 std=std,
             )  # fmt: skip
 
-    @property
-    def active(self) -> WorkerProc | None:
-        """The worker that plans now."""
-        return self.workers.active
-
-    @property
-    def spare(self) -> WorkerProc | None:
-        """The warmed-up worker that takes over when the active one is lost."""
-        return self.workers.spare
-
-    @property
-    def restarts(self) -> int:
-        """Workers replaced since the runtime started."""
-        return sum(link.workers.restarts for link in self.links)
-
-    @property
-    def planners(self) -> int:
-        """Planning workers."""
-        return len(self.links)
-
-    # -- messages --------------------------------------------------------------------------
+    # -- messages ------------------------------------------------------------------------
 
     def _control(
-        self, command: int, seed: int, step: int, links: Sequence[_Link] | None = None
+        self, command: int, seed: int, step: int, links: Sequence[Link] | None = None
     ) -> None:
-        """Send a command to the active worker of each of ``links`` (default: all)."""
-        for link in self.links if links is None else links:
-            active = link.workers.active
-            assert active is not None
-            link.channel.send_control(
-                Control(
-                    episode=self.episode_id,
-                    seed=seed,
-                    command=command,
-                    worker=active.id,
-                    real_clock=self.config.clock == "real",
-                    sims_per_step=self.config.sims_per_step,
-                    step=step,
-                )
-            )
-            active.wake.release()
+        self.supervisor.control(command, self.episode_id, seed, step, links)
 
-    def publish(self, step: int, state: Any, done: bool, time: float) -> None:
+    def _publish(self, step: int, state: Any, done: bool, time: float) -> None:
         """The observation of base step ``step`` (the state after it; plant time ``time``,
         the tick at which the step ends) to every worker, with the action applied on the
         step that led to it and the edge in force."""
         ep = self.ep
-        observation = Observation(
-            self.episode_id, step, ep.action, done, ep.edge_id, ep.edge_end, time, state
+        self.supervisor.send(
+            Observation(
+                self.episode_id, step, ep.action, done, ep.edge_id, ep.edge_end, time, state
+            )
         )
-        for link in self.links:
-            link.channel.send_observation(observation)
-            if self.config.clock == "sim" and link.workers.active is not None:
-                link.workers.active.wake.release()
-
-    def _reply_for(self, link: _Link, step: int) -> Reply | None:
-        _, r = link.channel.read_reply()
-        active = link.workers.active
-        if (
-            r.episode == self.episode_id
-            and active is not None
-            and r.worker == active.id
-            and r.for_step == step
-        ):
-            return r
-        return None
-
-    def _wait_replies(self, step: int) -> list[Reply | None]:
-        """Block until every planning worker answers for ``step`` (None for one that
-        died)."""
-        return [self._wait_reply(link, step) for link in self.links]
-
-    def _wait_reply(self, link: _Link, step: int) -> Reply | None:
-        got: list[Reply] = []
-        seen = [-1]  # the reply slot's sequence word when last read
-
-        def ready() -> bool:
-            # The spin reads one word until it changes: decoding a reply on every turn took
-            # microseconds and made garbage, whose collection landed in the handoff.
-            seq = link.channel.reply.seq
-            if seq == seen[0]:
-                return False
-            seen[0] = seq
-            r = self._reply_for(link, step)
-            if r is not None:
-                got.append(r)
-            return bool(got)
-
-        if spin_then_wait(ready, self.to_plant, link.workers.alive):
-            self.handoffs.append(self.clock.now() - got[0].time)
-            return got[0]
-        return None
-
-    def _newest_decision(self, link: _Link, in_force: int) -> tuple[Reply | None, bool]:
-        """The worker's newest decision or offer of this episode, if it is not the one in
-        force, and whether it is new since the last call (its estimate then counts)."""
-        fresh = link.channel.reply.seq != link.seen
-        if fresh:
-            link.seen, link.reply = link.channel.read_reply()
-        r = link.reply
-        if r is None:
-            return None, False
-        active = link.workers.active
-        ok = (
-            r.episode == self.episode_id
-            and r.kind in (REPLY_DECISION, REPLY_OFFER)
-            and r.decision_id != in_force
-            and active is not None
-            and r.worker == active.id
-        )
-        return (r, fresh) if ok else (None, False)
-
-    def _merged(self, replies: Sequence[Reply]) -> Reply:
-        """The decision of several workers' candidates (:func:`~._parallel.merge`). The
-        winner's plan (from the end of its edge) goes to every other worker before the
-        observation that shows the edge began, so that a worker which re-roots there
-        starts from it (``_parallel.seed``)."""
-        if len(self.links) == 1:
-            return replies[0]
-        r = replies[0] if len(replies) == 1 else replies[merge(replies, self.deterministic)]
-        if r.plan:
-            for link in self.links:
-                active = link.workers.active
-                if active is not None and active.id != r.worker:
-                    link.channel.send_plan(r.decision_id, r.plan)
-        return r
 
     def _miss_action(self, previous: Any) -> Any:
         policy = self.config.miss_policy
@@ -607,11 +308,11 @@ class Controller:
         assert callable(policy)
         return self.plant.action_space.check(policy(previous))
 
-    def row_action(self, action: Any) -> Any:
+    def _row_action(self, action: Any) -> Any:
         """The action as a telemetry row holds it: a float, or a list for a vector."""
         return float(action) if self._action_dim == 1 else np.asarray(action).tolist()
 
-    def plant_action(self, action: Any) -> Any:
+    def _plant_action(self, action: Any) -> Any:
         """An action as the plant takes it: an int index, a float, or a float64 vector."""
         space = self.plant.action_space
         if isinstance(space, Discrete):
@@ -627,21 +328,59 @@ class Controller:
         ``time``, or later with the real clock when the first decisions came late; the
         workers count their deadlines from it."""
         self.episode_id += 1
-        for link in self.links:
-            link.workers.episode_restarts = 0
+        self.supervisor.new_episode()
         self.ep = _Episode(seed)
-        self.publish(0, state, False, time - early)
+        self._publish(0, state, False, time - early)
         self._control(CMD_RESET, seed, 0)
         firsts = self._first_decision(0, seed)
         start = max(time, self.clock.now()) if self.config.clock == "real" else time
-        for link in self.links:  # the workers may publish on (see RealEpisode.hear_begun)
-            link.channel.send_begun(self.episode_id, start - early)
-        self.ep.start(self._merged(firsts), 0)
+        # The workers may publish on (see RealEpisode.hear_begun).
+        self.supervisor.send_begun(self.episode_id, start - early)
+        self.ep.start(self.supervisor.merged(firsts), 0)
         for member, r in enumerate(firsts):
             self._heard(self.ep, r, 0, member)
         return start
 
-    def learned_fields(self, ep: _Episode) -> dict[str, Any]:
+    @property
+    def action(self) -> Any:
+        """The action in force, as the plant takes it (an int index, a float, or a float64
+        vector)."""
+        return self._plant_action(self.ep.action)
+
+    def stepped(
+        self, k: int, state: Any, reward: float, done: bool, time: float, lateness: float
+    ) -> StepRow:
+        """The plant loop's base step ``k`` is done (``reward``; the state after it,
+        ``state``; ``done``: the episode ends with it): the workers get the observation
+        (dated ``time``, the tick at which the step ends; ``lateness``: seconds the tick
+        woke late), and the step's telemetry row is written and returned."""
+        ep = self.ep
+        ep.total += reward
+        self._publish(k, state, done, time)
+        row = StepRow(
+            episode=self.episode_id, time=time, step=k, action=self._row_action(ep.action),
+            tau=ep.edge_tau, sims=ep.sims, lateness_ms=1e3 * lateness, reward=reward,
+            misses=ep.misses, corrections=ep.corrections,
+            restarts=self.supervisor.restarts, preemptions=ep.preemptions,
+            margin_ms=ep.margin_now,
+        )  # fmt: skip
+        self.telemetry.row(row)
+        return row
+
+    def result(self, steps: int, terminated: bool) -> EpisodeResult:
+        """The plant loop's episode, ended after ``steps`` base steps (``terminated``: the
+        plant said so)."""
+        ep, real = self.ep, self.config.clock == "real"
+        return EpisodeResult(
+            seed=ep.seed, total_return=ep.total, steps=steps, decisions=ep.decisions,
+            tau_hist=dict(ep.taus), corrections=ep.corrections, misses=ep.misses,
+            terminated=terminated, restarts=self.supervisor.restarts,
+            preemptions=ep.preemptions, worst_stall_ms=ep.stall if real else None,
+            offers=ep.offers if real else None, margin_ms=ep.margin if real else None,
+            **self._learned_fields(ep),
+        )  # fmt: skip
+
+    def _learned_fields(self, ep: _Episode) -> dict[str, Any]:
         if not self.adapt:
             return {}
         return {
@@ -662,7 +401,8 @@ class Controller:
         ep = self.ep
         candidates: list[Reply] = []
         newest: Reply | None = None
-        for member, link in enumerate(self.links):
+        sup = self.supervisor
+        for member, link in enumerate(sup.links):
             if not link.workers.alive():
                 link.workers.replace(wait=False)
                 link.joining = True
@@ -671,7 +411,7 @@ class Controller:
                 self._control(CMD_TAKEOVER, ep.seed, k, [link])
                 self.telemetry.event("takeover", worker=active.id, step=k, time=self.clock.now())
                 link.joining = False
-            r, fresh = self._newest_decision(link, ep.edge_id)
+            r, fresh = sup.newest_decision(link, self.episode_id, ep.edge_id)
             if r is None:
                 continue
             if fresh:
@@ -685,7 +425,7 @@ class Controller:
                 candidates.append(r)
         cut = [r for r in candidates if r.start_step == k < ep.edge_end]  # a pre-emption
         if cut or candidates:
-            r = self._merged(cut or candidates)
+            r = sup.merged(cut or candidates)
             ep.preemptions += k < ep.edge_end
             ep.start(r, k)
             ep.corrections = r.corrections
@@ -738,9 +478,9 @@ class Controller:
         miss, or nothing new while the edge runs); a lost worker is replaced from here, and
         then every worker takes over from this state (so that they search from one root)."""
         ep = self.ep
-        replies = self._wait_replies(k)
+        replies = self.supervisor.wait_replies(self.episode_id, k)
         if any(r is None for r in replies):
-            self._replace_lost()
+            self.supervisor.replace_lost()
             self._control(CMD_TAKEOVER, ep.seed, k)
             replies = list(self._first_decision(k, ep.seed))
         got = [r for r in replies if r is not None]
@@ -753,22 +493,17 @@ class Controller:
             ep.misses += 1
             ep.edge_end = k + 1
         elif decisions:
-            ep.start(self._merged(decisions), k)
-
-    def _replace_lost(self) -> None:
-        for link in self.links:
-            if not link.workers.alive():
-                link.workers.replace()
+            ep.start(self.supervisor.merged(decisions), k)
 
     def _first_decision(self, step: int, seed: int) -> list[Reply]:
         """The plant waits for the decisions that start at ``step``, one from each worker;
         when one is lost, it is replaced and every worker starts anew."""
         while True:
-            replies = self._wait_replies(step)
+            replies = self.supervisor.wait_replies(self.episode_id, step)
             if all(r is not None and r.kind == REPLY_DECISION for r in replies):
                 return [r for r in replies if r is not None]
             if any(r is None for r in replies):
-                self._replace_lost()
+                self.supervisor.replace_lost()
                 self._control(CMD_TAKEOVER if step else CMD_RESET, seed, step)
 
     # -- a loop the caller owns ------------------------------------------------------------
@@ -804,7 +539,7 @@ class Controller:
             # tick may come right after this returned.
             self._last_time = -math.inf
             self.repeats = 0
-            return self.plant_action(self.ep.action)
+            return self._plant_action(self.ep.action)
 
     def act(self, state: Any, time: float | None = None) -> Any:
         """One base step later: ``state`` is the state just observed (the caller's clock
@@ -824,7 +559,7 @@ class Controller:
                 and np.array_equal(state, self._last_state)
             ):
                 self.repeats += 1  # the same step, called again
-                return self.plant_action(self.ep.action)
+                return self._plant_action(self.ep.action)
             k = self._k + 1
             if real and math.isfinite(self._last_time):
                 self._early.append(max(0.0, self.period - (now - self._last_time)))
@@ -834,7 +569,7 @@ class Controller:
             # earliest the step it is for may come (e: the most of its last steps).
             observed, self._observed = self._observed, None
             if observed is None or observed[0] != k or not np.array_equal(state, observed[1]):
-                self.publish(k, state, False, now - max(self._early))
+                self._publish(k, state, False, now - max(self._early))
             if real:
                 # Lateness and the late_ms of telemetry against this step's own time.
                 self.pick_up(k, now - k * self.period, 0.0)
@@ -842,7 +577,7 @@ class Controller:
                 self.lockstep(k)
             self._k, self._last_time, self._step_time = k, now, now
             self._last_state = state.copy() if isinstance(state, np.ndarray) else state
-            return self.plant_action(self.ep.action)
+            return self._plant_action(self.ep.action)
 
     def observe(self, state: Any) -> None:
         """The state the next base step starts from, given as soon as it is known: a
@@ -861,7 +596,7 @@ class Controller:
                 raise StateError("observe needs an episode: call reset(state) first")
             state = self._checked(state)
             k = self._k + 1
-            self.publish(k, state, False, self._step_time + self.period - max(self._early))
+            self._publish(k, state, False, self._step_time + self.period - max(self._early))
             self._observed = (k, state.copy() if isinstance(state, np.ndarray) else state)
 
     def summary(self) -> dict[str, Any]:
@@ -875,7 +610,8 @@ class Controller:
                 "offers": ep.offers, "corrections": ep.corrections,
                 "preemptions": ep.preemptions, "repeats": getattr(self, "repeats", 0),
                 "tau_hist": dict(ep.taus), "worst_stall_ms": ep.stall,
-                "margin_ms": ep.margin, "restarts": self.restarts, **self.learned_fields(ep),
+                "margin_ms": ep.margin, "restarts": self.supervisor.restarts,
+                **self._learned_fields(ep),
             }  # fmt: skip
 
     def _check_open(self) -> None:
@@ -919,18 +655,11 @@ class Controller:
             self._stop()
 
     def _stop(self) -> None:
-        for link in self.links:
-            link.workers.stop(
-                functools.partial(
-                    link.channel.send_control,
-                    Control(getattr(self, "episode_id", 0), 0, CMD_STOP, ALL_WORKERS, False, 1, 0),
-                )
-            )
         try:
+            if hasattr(self, "supervisor"):
+                self.supervisor.stop(self.episode_id)
             self.telemetry.flush()
         finally:
-            for link in self.links:
-                link.channel.close()
             if self._placement is not None:
                 self._placement.restore()
 

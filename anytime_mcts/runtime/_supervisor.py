@@ -1,10 +1,11 @@
-"""The runtime's worker processes: their start, a warmed-up spare, and the restart policy.
+"""The parent's side of the planning workers: :class:`Supervisor` (the channels, the
+messages, the merge of candidates, replacement) over :class:`Workers` (the processes of
+one planning worker: their start, a warmed-up spare, and the restart policy).
 
 A worker is a spawned process running :func:`~anytime_mcts.runtime._worker.worker_main`; it
 sleeps on its own semaphore and sends its traceback down a pipe if it fails. The plant
 loop talks to the active one through the channel and replaces it when it dies, up to
-``max_restarts`` times in one episode. Several planning workers have a :class:`Workers`
-each.
+``max_restarts`` times in one episode.
 
 A worker does not import the caller's main module. ``multiprocessing``'s spawn runs the
 parent's ``__main__`` again in every child (as ``__mp_main__``), which is why its users
@@ -18,18 +19,31 @@ A planner or model factory in the caller's main module is therefore refused in t
 from __future__ import annotations
 
 import contextlib
+import functools
 import itertools
+import multiprocessing
 import multiprocessing.spawn
 import signal
 import threading
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 from .._errors import AnytimeMCTSError, ConfigError
+from ._channel import (
+    CMD_STOP,
+    REPLY_DECISION,
+    REPLY_OFFER,
+    Channel,
+    Control,
+    Observation,
+    Reply,
+    spin_then_wait,
+)
+from ._parallel import merge
 from ._telemetry import Telemetry
-from ._worker import WorkerConfig, worker_main
+from ._worker import ALL_WORKERS, WorkerConfig, worker_main
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
@@ -270,3 +284,215 @@ class Workers:
                 w.process.kill()
                 w.process.join(timeout=0.5)
             w.errors.close()
+
+
+@dataclass(slots=True)
+class Link:
+    """One planning worker's channel and processes (the active worker, and its spare)."""
+
+    channel: Channel
+    workers: Workers
+    joining: bool = False  # real clock: a new worker is starting; it takes over once ready
+    # Real clock: the reply slot's sequence word when last decoded, and what it held (a
+    # tick decodes the slot only when it changed: most ticks find the same reply).
+    seen: int = -1
+    reply: Reply | None = None
+
+
+class Supervisor:
+    """A controller's planning workers: a :class:`Link` for each, the control messages to
+    them, the observations out and the replies in, the merge of several workers'
+    candidates, and the replacement of a lost worker.
+
+    Args:
+        worker_config: The worker configuration for a worker id, a place among the
+            planning workers and their number (``WorkerConfig`` but those three fields).
+        planners: Planning workers (one channel each).
+        real_clock, sims_per_step: What every control message tells the workers.
+        standby, max_restarts: See :class:`RuntimeConfig`.
+        warm_state: A state to compile the planner's search on while starting.
+        channel_sizes: ``Channel.create``'s sizes (state, action, estimate, plan).
+        deterministic: The model is deterministic (how candidates are merged).
+        telemetry, clock: Where worker events go, and their time.
+
+    The workers are started (and compiled) together; the constructor returns once they
+    are ready. :meth:`stop` stops them and releases the shared memory.
+    """
+
+    def __init__(
+        self, worker_config: Callable[..., WorkerConfig], planners: int, real_clock: bool,
+        sims_per_step: int, standby: bool, max_restarts: int, warm_state: Any,
+        channel_sizes: tuple[int, int, int, int], deterministic: bool, telemetry: Telemetry,
+        clock: Any,
+    ) -> None:  # fmt: skip
+        self.links: list[Link] = []
+        self.real_clock, self.sims_per_step = real_clock, sims_per_step
+        self.deterministic = deterministic
+        self.handoffs: list[float] = []  # simulated clock: worker publish to plant read (s)
+        self.clock = clock
+        ctx = multiprocessing.get_context("spawn")
+        ids = itertools.count(1)
+        try:
+            with stop_signals_held():  # a resource is registered for clean-up once made
+                self.to_plant = ctx.Semaphore(0)
+                for member in range(planners):
+                    channel = Channel.create(*channel_sizes)
+                    config_for = functools.partial(
+                        _named_config, worker_config, channel.name, member, planners
+                    )
+                    workers = Workers(
+                        ctx, config_for, self.to_plant, warm_state,
+                        standby and planners == 1, max_restarts, telemetry, clock,
+                        channel.clear_reply, ids,
+                    )  # fmt: skip
+                    self.links.append(Link(channel, workers))
+            for link in self.links:  # every worker starts (compiles) at once
+                link.workers.start(wait=False)
+            for link in self.links:
+                link.workers.await_started()
+        except BaseException:
+            self.stop(0)
+            raise
+
+    @property
+    def active(self) -> WorkerProc | None:
+        """The (first) worker that plans now."""
+        return self.links[0].workers.active if self.links else None
+
+    @property
+    def spare(self) -> WorkerProc | None:
+        """The warmed-up worker that takes over when the (first) active one is lost."""
+        return self.links[0].workers.spare if self.links else None
+
+    @property
+    def restarts(self) -> int:
+        """Workers replaced since the workers started."""
+        return sum(link.workers.restarts for link in self.links)
+
+    def new_episode(self) -> None:
+        for link in self.links:
+            link.workers.episode_restarts = 0
+
+    # -- messages --------------------------------------------------------------------------
+
+    def control(
+        self, command: int, episode: int, seed: int, step: int,
+        links: Sequence[Link] | None = None,
+    ) -> None:  # fmt: skip
+        """Send a command to the active worker of each of ``links`` (default: all)."""
+        for link in self.links if links is None else links:
+            active = link.workers.active
+            assert active is not None
+            link.channel.send_control(
+                Control(
+                    episode=episode, seed=seed, command=command, worker=active.id,
+                    real_clock=self.real_clock, sims_per_step=self.sims_per_step, step=step,
+                )
+            )  # fmt: skip
+            active.wake.release()
+
+    def send(self, observation: Observation) -> None:
+        """An observation to every worker (the simulated clock wakes them for it)."""
+        for link in self.links:
+            link.channel.send_observation(observation)
+            if not self.real_clock and link.workers.active is not None:
+                link.workers.active.wake.release()
+
+    def send_begun(self, episode: int, time: float) -> None:
+        """The plant has every first decision of ``episode``; its step 0 began at ``time``."""
+        for link in self.links:
+            link.channel.send_begun(episode, time)
+
+    def wait_replies(self, episode: int, step: int) -> list[Reply | None]:
+        """Block until every planning worker answers for ``step`` (None for one that
+        died)."""
+        return [self._wait_reply(link, episode, step) for link in self.links]
+
+    def _wait_reply(self, link: Link, episode: int, step: int) -> Reply | None:
+        got: list[Reply] = []
+        seen = [-1]  # the reply slot's sequence word when last read
+
+        def ready() -> bool:
+            # The spin reads one word until it changes: decoding a reply on every turn
+            # makes garbage, whose collection would land in the handoff.
+            seq = link.channel.reply.seq
+            if seq == seen[0]:
+                return False
+            seen[0] = seq
+            _, r = link.channel.read_reply()
+            active = link.workers.active
+            if (
+                r.episode == episode
+                and active is not None
+                and r.worker == active.id
+                and r.for_step == step
+            ):
+                got.append(r)
+            return bool(got)
+
+        if spin_then_wait(ready, self.to_plant, link.workers.alive):
+            self.handoffs.append(self.clock.now() - got[0].time)
+            return got[0]
+        return None
+
+    def newest_decision(self, link: Link, episode: int, in_force: int) -> tuple[Reply | None, bool]:
+        """The worker's newest decision or offer of ``episode``, if it is not the one in
+        force, and whether it is new since the last call (its estimate then counts)."""
+        fresh = link.channel.reply.seq != link.seen
+        if fresh:
+            link.seen, link.reply = link.channel.read_reply()
+        r = link.reply
+        if r is None:
+            return None, False
+        active = link.workers.active
+        ok = (
+            r.episode == episode
+            and r.kind in (REPLY_DECISION, REPLY_OFFER)
+            and r.decision_id != in_force
+            and active is not None
+            and r.worker == active.id
+        )
+        return (r, fresh) if ok else (None, False)
+
+    def merged(self, replies: Sequence[Reply]) -> Reply:
+        """The decision of several workers' candidates (:func:`~._parallel.merge`). The
+        winner's plan (from the end of its edge) goes to every other worker before the
+        observation that shows the edge began, so that a worker which re-roots there
+        starts from it (``_parallel.seed``)."""
+        if len(self.links) == 1:
+            return replies[0]
+        r = replies[0] if len(replies) == 1 else replies[merge(replies, self.deterministic)]
+        if r.plan:
+            for link in self.links:
+                active = link.workers.active
+                if active is not None and active.id != r.worker:
+                    link.channel.send_plan(r.decision_id, r.plan)
+        return r
+
+    def replace_lost(self, wait: bool = True) -> list[Link]:
+        """Every link whose active worker died gets the spare or a new worker (``wait``
+        False: without waiting for it to be ready); the links replaced."""
+        lost = [link for link in self.links if not link.workers.alive()]
+        for link in lost:
+            link.workers.replace(wait=wait)
+        return lost
+
+    def stop(self, episode: int) -> None:
+        """Stop every worker and release the shared memory."""
+        stop = Control(
+            episode=episode, seed=0, command=CMD_STOP, worker=ALL_WORKERS, real_clock=False,
+            sims_per_step=1, step=0,
+        )  # fmt: skip
+        try:
+            for link in self.links:
+                link.workers.stop(functools.partial(link.channel.send_control, stop))
+        finally:
+            for link in self.links:
+                link.channel.close()
+
+
+def _named_config(
+    worker_config: Callable[..., WorkerConfig], channel: str, member: int, members: int,
+    worker_id: int,
+) -> WorkerConfig:  # fmt: skip
+    return worker_config(channel=channel, worker_id=worker_id, member=member, members=members)
