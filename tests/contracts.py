@@ -1,4 +1,6 @@
-"""Rules every plant and every planning model obey, stated once (dm_env style mixins).
+"""Rules every plant and every planning model obey, stated once (dm_env style mixins),
+and the helpers the test files share (the command in a process of its own, the shared
+memory in /dev/shm, the deadline rule).
 
 A plant's test subclasses both and sets ``env_id`` and ``options``; the rules run against
 the real environment and the real model.
@@ -6,9 +8,12 @@ the real environment and the real model.
 
 from __future__ import annotations
 
+import json
 import multiprocessing
 import pathlib
 import pickle
+import subprocess
+import sys
 from typing import Any, ClassVar
 
 import numpy as np
@@ -28,6 +33,22 @@ def _same(a: Any, b: Any) -> bool:
 def _build_and_describe(spec_bytes: bytes) -> str:
     spec = pickle.loads(spec_bytes)
     return repr(spec.build().action_space)
+
+
+def cli(*args: str, **kw: Any) -> subprocess.Popen[str]:
+    """The ``anytime-mcts`` command with ``args`` in a process of its own, its output piped."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "anytime_mcts.app.cli", *args],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw,
+    )  # fmt: skip
+
+
+def cli_returns(*args: str) -> list[float]:
+    """``anytime-mcts run *args --json`` to its end: the episodes' returns."""
+    proc = cli("run", *args, "--json")
+    out, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err
+    return [e["return"] for e in json.loads(out)["episodes"]]
 
 
 def shm_names() -> set[str]:

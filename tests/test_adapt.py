@@ -12,7 +12,7 @@ import pytest
 from contracts import ModelContract
 
 import plants
-from anytime_mcts import ConfigError, SSPConfig, SSPPlanner, refit
+from anytime_mcts import ConfigError, Discrete, SSPConfig, SSPPlanner, refit
 from anytime_mcts.app.cli import main
 from anytime_mcts.runtime import (
     Estimator,
@@ -42,14 +42,20 @@ class TestMountainCarWithOtherPower(ModelContract):
     }
 
 
-def _transitions(plant: Any, n: int, seed: int) -> list[tuple[Any, float, Any]]:
-    """``n`` transitions of ``plant`` under uniform random torques."""
+def _transitions(plant: Any, n: int, seed: int = 0) -> list[tuple[Any, Any, Any]]:
+    """Transitions of ``plant`` under ``n`` uniform random actions (a float torque or an
+    index); a step that ends the episode starts another and gives no transition."""
     rng = np.random.default_rng(seed)
     state, rows = plant.reset(seed), []
     space = plant.action_space
     for _ in range(n):
-        a = float(np.float32(rng.uniform(space.low, space.high)))
-        plant.step(a)
+        if isinstance(space, Discrete):
+            a: Any = int(rng.integers(space.n))
+        else:
+            a = float(np.float32(rng.uniform(space.low, space.high)))
+        if plant.step(a).terminated:
+            state = plant.reset(len(rows))
+            continue
         after = plant.state()
         rows.append((state, a, after))
         state = after
@@ -240,27 +246,13 @@ def test_the_generic_model_declares_the_environments_floats_and_fits_the_named_o
     assert {"gravity", "masspole", "force_mag", "length"} <= set(model.parameters)
     assert estimator_for(cart, model, "auto") is None  # auto: the user names them
     est = Estimator(model, ("force_mag",))
-    for row in _transitions_discrete(cart, 40):
+    for row in _transitions(cart, 40):
         est.add(*row)
     fit = est.fit(est.snapshot())
     assert fit.values["force_mag"] == pytest.approx(12.0, rel=1e-6)
     assert (est.adopt(fit) is not None and est.model.parameter_values["force_mag"] == 12.0) or (
         est.model.parameter_values["force_mag"] == pytest.approx(12.0, rel=1e-6)
     )
-
-
-def _transitions_discrete(plant: Any, n: int) -> list[tuple[Any, int, Any]]:
-    rng = np.random.default_rng(0)
-    state, rows = plant.reset(0), []
-    for _ in range(n):
-        a = int(rng.integers(plant.action_space.n))
-        if plant.step(a).terminated:
-            state = plant.reset(len(rows))
-            continue
-        after = plant.state()
-        rows.append((state, a, after))
-        state = after
-    return rows
 
 
 @pytest.mark.parametrize(

@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -14,7 +13,7 @@ import time
 import gymnasium as gym
 import numpy as np
 import pytest
-from contracts import shm_names
+from contracts import cli_returns, shm_names
 
 import plants
 from anytime_mcts import ConfigError, PlannerStateError, SSPPlanner, StateError, preset
@@ -58,14 +57,6 @@ def test_runtime_controller_and_env_controller_fill_in_the_same_defaults():
         assert ctl.preempt == plant.preempt
 
 
-def _cli_returns(*argv: str) -> list[float]:
-    out = subprocess.run(
-        [sys.executable, "-m", "anytime_mcts.app.cli", "run", *argv, "--json"],
-        capture_output=True, text=True, check=True,
-    ).stdout  # fmt: skip
-    return [e["return"] for e in json.loads(out)["episodes"]]
-
-
 @pytest.mark.parametrize(
     ("env_id", "options", "seed"),
     [("Pendulum-v1", {"actuator_noise": 0.5}, 7790), ("InvertedPendulum-v5", {}, 0)],
@@ -78,7 +69,7 @@ def test_runtime_with_its_defaults_returns_what_the_command_returns_bit_for_bit(
             "--episodes", "2", "--seed", str(seed)]  # fmt: skip
     for key, value in options.items():
         argv += ["--plant-opt", f"{key}={value}"]
-    command = _cli_returns(*argv)
+    command = cli_returns(*argv)
     plant = plants.make(env_id, **options)
     with Runtime(plant, config=RuntimeConfig(clock="sim", sims_per_step=20, max_steps=40)) as rt:
         api = [ep.total_return for ep in rt.run(2, seed)]

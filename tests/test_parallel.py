@@ -222,9 +222,24 @@ def test_the_channel_carries_a_plan_beside_the_estimate_and_hands_it_for_one_dec
         plan = np.arange(10.0).reshape(5, 2)
         estimate = (1.0, 7.0, 1.3, 0.01)
         ch.send_reply(
-            Reply(1, 1, 5, 1, 9, 5, 3, np.array([0.5, -0.5]), 10, 0.0, 0, 0, 0.0,
-                  estimate=estimate, plan=plan.tobytes())
-        )  # fmt: skip
+            Reply(
+                episode=1,
+                worker=1,
+                for_step=5,
+                kind=1,
+                decision_id=9,
+                start_step=5,
+                tau=3,
+                action=np.array([0.5, -0.5]),
+                sims=10,
+                time=0.0,
+                corrections=0,
+                preemptions=0,
+                stall_ms=0.0,
+                estimate=estimate,
+                plan=plan.tobytes(),
+            )
+        )
         _, r = ch.read_reply()
         assert r.estimate == estimate
         np.testing.assert_array_equal(np.frombuffer(r.plan).reshape(5, 2), plan)
@@ -233,8 +248,25 @@ def test_the_channel_carries_a_plan_beside_the_estimate_and_hands_it_for_one_dec
         np.testing.assert_array_equal(ch.read_plan(9), plan)
         assert ch.read_plan(10) is None  # a plan is for its own decision only
         with pytest.raises(ModelError, match="2 estimate values; the channel carries 4"):
-            ch.send_reply(Reply(1, 1, 5, 1, 9, 5, 3, 0.0, 10, 0.0, 0, 0, 0.0,
-                                estimate=(1.0, 2.0), plan=plan.tobytes()))  # fmt: skip
+            ch.send_reply(
+                Reply(
+                    episode=1,
+                    worker=1,
+                    for_step=5,
+                    kind=1,
+                    decision_id=9,
+                    start_step=5,
+                    tau=3,
+                    action=0.0,
+                    sims=10,
+                    time=0.0,
+                    corrections=0,
+                    preemptions=0,
+                    stall_ms=0.0,
+                    estimate=(1.0, 2.0),
+                    plan=plan.tobytes(),
+                )
+            )
         ch.clear_reply()
         assert ch.read_reply()[1].episode == 0
     finally:

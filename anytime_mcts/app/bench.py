@@ -445,7 +445,10 @@ def handoff_floor(messages: int, gap: float = 5e-4) -> list[float]:
             return channel.reply.seq != seen[0]
 
         for i in range(1, messages + 1):
-            channel.send_control(Control(0, 0, 0, 0, True, 0, i))  # go: reply number i
+            go = Control(
+                episode=0, seed=0, command=0, worker=0, real_clock=True, sims_per_step=0, step=i
+            )  # reply number i
+            channel.send_control(go)
             if not spin_then_wait(changed, to_parent, child.is_alive):
                 raise RuntimeError("the handoff benchmark's echo process died")
             seen[0], r = channel.read_reply()
@@ -473,7 +476,12 @@ def _floor_echo(name: str, messages: int, gap: float, to_parent: Any, parent: in
         end = time.perf_counter() + gap
         while time.perf_counter() < end:
             pass
-        channel.send_reply(Reply(1, 1, 0, 1, 1, 1, 1, 0.0, 1, time.monotonic(), 0, 0, 0.0))
+        reply = Reply(
+            episode=1, worker=1, for_step=0, kind=1, decision_id=1, start_step=1, tau=1,
+            action=0.0, sims=1, time=time.monotonic(), corrections=0, preemptions=0,
+            stall_ms=0.0,
+        )  # fmt: skip
+        channel.send_reply(reply)
         to_parent.release()
     channel.close()
 

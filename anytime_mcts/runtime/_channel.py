@@ -7,6 +7,12 @@ write them one after the other: other machines are refused (``SUPPORTED_MACHINES
 them with the simulated clock inline). No pickling on the hot path: fields are packed with
 ``struct`` and states are raw bytes.
 
+Every message is a record (:class:`Control`, :class:`Observation`, :class:`Reply`,
+:class:`PlanNote`, :class:`Begun`) whose wire format is derived from its fields
+(:class:`_Codec`): an ``int`` field is an int64, a ``float`` a float64, a ``bool`` one byte,
+an ``Action`` ``action_dim`` float64s; the fields named as a record's blob (a state, an
+estimate, a plan) follow the struct as raw bytes. A new field is added to its record alone.
+
 One owner (the plant side) creates and unlinks the segment; workers attach and never unlink.
 """
 
@@ -44,45 +50,28 @@ SUPPORTED_MACHINES = ("x86_64", "amd64")  # platform.machine(), lower case
 STATE_VECTOR = 1  # float64 vector
 STATE_BYTES = 2  # opaque bytes (an emulator state)
 
-# episode, seed, command, worker id, clock (0 sim, 1 real), sims_per_step, step
-CONTROL = struct.Struct("<qqqqqqq")
-# The decision whose winner's plan the blob holds (see Reply.plan).
-PLAN = struct.Struct("<q")
-# The episode whose first decisions the plant has from every worker, and the plant time
-# its step 0 is dated from (its observation's time, if the plant started late).
-BEGUN = struct.Struct("<qd")
-
-
-def _observation_fields(action_dim: int) -> struct.Struct:
-    # episode, step, applied action (action_dim floats), done, edge id, edge end, time
-    # (plant s), state kind
-    return struct.Struct(f"<qq{action_dim}dqqqdq")
-
-
-def _reply_fields(action_dim: int) -> struct.Struct:
-    # episode, worker id, for step, kind, decision id, start step, tau, action (action_dim
-    # floats), sims, publish time (plant s), corrections and pre-emptions so far in the
-    # episode, the worker's worst stall so far in the episode (ms), the margin it
-    # published this decision with (ms), the decision's value, best value and visits, the
-    # other workers' plans it started from so far in the episode
-    return struct.Struct(f"<qqqqqqq{action_dim}dqdqqddddqq")
+Action = Any  # a float, or a float64 array of the channel's action_dim
+State = Any  # a float64 vector or opaque bytes (see pack_state), carried in the blob
 
 
 @dataclass(frozen=True, slots=True)
 class Observation:
+    """Plant to worker, one a base step (a ring of them)."""
+
     episode: int
     step: int  # base steps since reset; the state is the one after them
-    applied_action: Any  # action applied on the step that led here (nan at step 0): a
-    # float, or a float64 array for a vector action
+    applied_action: Action  # action applied on the step that led here (nan at step 0)
     done: bool
     edge_id: int  # decision in force for the next step
     edge_end: int  # step at which the plant takes its next decision
     time: float  # plant time of the observation (seconds)
-    state: Any
+    state: State
 
 
 @dataclass(frozen=True, slots=True)
 class Reply:
+    """Worker to plant: a decision, an offer, or (simulated clock) what a step did."""
+
     episode: int
     worker: int
     for_step: int
@@ -90,7 +79,7 @@ class Reply:
     decision_id: int
     start_step: int  # the step at which the decision is meant to start
     tau: int
-    action: Any  # a float, or a float64 array for a vector action
+    action: Action
     sims: int
     time: float
     corrections: int
@@ -116,6 +105,8 @@ class Reply:
 
 @dataclass(frozen=True, slots=True)
 class Control:
+    """Plant to worker: start an episode, take one over, or stop."""
+
     episode: int
     seed: int
     command: int
@@ -125,14 +116,73 @@ class Control:
     step: int  # the observation to start from (0 at reset, the newest at a takeover)
 
 
-def _values(cls: type) -> Callable[[Any], tuple[Any, ...]]:
-    """A record's fields as a tuple, in order: ``dataclasses.astuple`` copies every field
-    deeply and took 11 us a reply, inside the handoff."""
-    return operator.attrgetter(*(f.name for f in dataclasses.fields(cls)))
+@dataclass(frozen=True, slots=True)
+class PlanNote:
+    """Plant to worker: the winner's plan of decision ``decision_id`` (see
+    :attr:`Reply.plan`), before the observation that shows its edge began."""
+
+    decision_id: int
+    plan: bytes
 
 
-_CONTROL_VALUES = _values(Control)
-_REPLY_VALUES = _values(Reply)
+@dataclass(frozen=True, slots=True)
+class Begun:
+    """Plant to worker: the plant has every worker's first decision of ``episode`` and
+    dates its step 0 at plant time ``time``."""
+
+    episode: int
+    time: float
+
+
+_FORMATS = {"int": "q", "float": "d", "bool": "?"}
+_BLOBS = {Observation: ("state",), Reply: ("estimate", "plan"), PlanNote: ("plan",)}
+
+
+class _Codec:
+    """A record's fields in the struct of its slot, derived from its annotations: every
+    field but the record's blob fields (``_BLOBS``), in order; an observation's state kind
+    (:func:`pack_state`) after them."""
+
+    def __init__(self, cls: type, action_dim: int = 1) -> None:
+        blobs = _BLOBS.get(cls, ())
+        fields = dataclasses.fields(cls)
+        head = fields[: len(fields) - len(blobs)]
+        assert tuple(f.name for f in fields[len(head) :]) == blobs, cls
+        self.cls, self.action_dim, self.action_at = cls, action_dim, -1
+        fmt = "<"
+        for i, f in enumerate(head):
+            if f.type == "Action":
+                self.action_at = i
+                fmt += f"{action_dim}d"
+            else:
+                fmt += _FORMATS[str(f.type)]
+        self.struct = struct.Struct(fmt + ("q" if cls is Observation else ""))
+        # attrgetter, not dataclasses.astuple, which copies every field deeply (11 us a
+        # reply, inside the handoff).
+        self._get = operator.attrgetter(*(f.name for f in head))
+        self.names = tuple(f.name for f in head)
+
+    def values(self, record: Any) -> tuple[Any, ...]:
+        """The record's struct fields, an action spread over ``action_dim`` floats."""
+        v = self._get(record)
+        v = v if isinstance(v, tuple) else (v,)
+        a, d = self.action_at, self.action_dim
+        if a < 0 or d == 1:
+            return v
+        action = np.broadcast_to(np.asarray(v[a], np.float64), (d,))
+        return (*v[:a], *action.tolist(), *v[a + 1 :])
+
+    def fields(self, v: tuple[Any, ...]) -> dict[str, Any]:
+        """The record's struct fields by name, from its struct's values (an action folded
+        back into one field)."""
+        a, d = self.action_at, self.action_dim
+        if a >= 0 and d > 1:
+            v = (*v[:a], np.array(v[a : a + d]), *v[a + d :])
+        return dict(zip(self.names, v, strict=False))
+
+    def blank(self) -> tuple[Any, ...]:
+        """Zero in every field: a message of episode 0, which matches none."""
+        return self.struct.unpack(bytes(self.struct.size))
 
 
 class _Slot:
@@ -140,20 +190,21 @@ class _Slot:
 
     SPIN = 200_000  # reads of an odd sequence word before giving up (a few milliseconds)
 
-    def __init__(self, buf: memoryview, offset: int, fields: struct.Struct, blob_cap: int):
+    def __init__(self, buf: memoryview, offset: int, codec: _Codec, blob_cap: int):
         self._buf = buf
         # The sequence word and the blob's length as Python ints in place: an item of a
         # memoryview is read and stored in one 8-byte access, at a tenth of a NumPy
         # scalar's cost (a write takes four of them).
         self._seq = buf[offset : offset + 16].cast("Q")
-        self._fields = fields
+        self.codec = codec
+        self._fields = fields = codec.struct
         self._f_off = offset + 16
         self._b_off = self._f_off + fields.size
         self._cap = blob_cap
 
     @staticmethod
-    def footprint(fields: struct.Struct, blob_cap: int) -> int:
-        return (16 + fields.size + blob_cap + 63) // 64 * 64
+    def footprint(codec: _Codec, blob_cap: int) -> int:
+        return (16 + codec.struct.size + blob_cap + 63) // 64 * 64
 
     @property
     def seq(self) -> int:
@@ -191,7 +242,7 @@ class _Slot:
             blob = bytes(self._buf[self._b_off : self._b_off + min(n, self._cap)])
             if seq[0] == s1:
                 return s1, values, blob
-        return 0, self._fields.unpack(bytes(self._fields.size)), b""
+        return 0, self.codec.blank(), b""
 
 
 def pack_state(state: Any) -> tuple[int, bytes]:
@@ -234,24 +285,24 @@ class Channel:
         assert buf is not None
         self.estimate_len, self.plan_len = estimate_len, plan_len
         slots, off = [], 0
-        for fields, blob_cap in self._layout(state_cap, action_dim, estimate_len, plan_len):
-            slots.append(_Slot(buf, off, fields, blob_cap))
-            off += _Slot.footprint(fields, blob_cap)
+        for codec, blob_cap in self._layout(state_cap, action_dim, estimate_len, plan_len):
+            slots.append(_Slot(buf, off, codec, blob_cap))
+            off += _Slot.footprint(codec, blob_cap)
         self._slots = slots
         self.control, self.reply, self.plan, self.begun, *self.ring = slots
 
     @classmethod
     def _layout(
         cls, state_cap: int, action_dim: int, estimate_len: int, plan_len: int
-    ) -> list[tuple[struct.Struct, int]]:
-        """The segment's slots in order, as (fields, blob capacity): control, reply (its
+    ) -> list[tuple[_Codec, int]]:
+        """The segment's slots in order, as (codec, blob capacity): control, reply (its
         blob: the estimate and the plan), plan, begun, and the ring of observations."""
         return [
-            (CONTROL, 0),
-            (_reply_fields(action_dim), 8 * (estimate_len + plan_len)),
-            (PLAN, 8 * plan_len),
-            (BEGUN, 0),
-            *[(_observation_fields(action_dim), state_cap)] * cls.RING,
+            (_Codec(Control), 0),
+            (_Codec(Reply, action_dim), 8 * (estimate_len + plan_len)),
+            (_Codec(PlanNote), 8 * plan_len),
+            (_Codec(Begun), 0),
+            *[(_Codec(Observation, action_dim), state_cap)] * cls.RING,
         ]
 
     @classmethod
@@ -259,19 +310,7 @@ class Channel:
         cls, state_cap: int, action_dim: int = 1, estimate_len: int = 0, plan_len: int = 0
     ) -> int:
         layout = cls._layout(state_cap, action_dim, estimate_len, plan_len)
-        return sum(_Slot.footprint(fields, blob_cap) for fields, blob_cap in layout)
-
-    def _action(self, values: tuple[Any, ...], at: int) -> Any:
-        """The action in ``values[at:]``: a float, or a float64 array of action_dim."""
-        d = self.action_dim
-        return values[at] if d == 1 else np.array(values[at : at + d])
-
-    def _action_values(self, action: Any) -> tuple[float, ...]:
-        """An action (a float, a vector, or nan for "none") as action_dim floats."""
-        if self.action_dim == 1:
-            return (action,)
-        v = np.broadcast_to(np.asarray(action, np.float64), (self.action_dim,))
-        return tuple(v.tolist())
+        return sum(_Slot.footprint(codec, blob_cap) for codec, blob_cap in layout)
 
     @classmethod
     def create(
@@ -311,26 +350,19 @@ class Channel:
     # -- typed messages --------------------------------------------------------------------
 
     def send_control(self, c: Control) -> None:
-        self.control.write(_CONTROL_VALUES(c))
+        self.control.write(self.control.codec.values(c))
 
     def read_control(self) -> tuple[int, Control]:
         seq, v, _ = self.control.read()
-        return seq, Control(v[0], v[1], v[2], v[3], bool(v[4]), v[5], v[6])
+        return seq, Control(**self.control.codec.fields(v))
 
     def send_observation(self, o: Observation) -> None:
+        slot = self.ring[o.step % self.RING]
         kind, blob = pack_state(o.state)
-        values = (
-            o.episode, o.step, *self._action_values(o.applied_action), int(o.done), o.edge_id,
-            o.edge_end, o.time, kind,
-        )  # fmt: skip
-        self.ring[o.step % self.RING].write(values, blob)
+        slot.write((*slot.codec.values(o), kind), blob)
 
-    def _observation(self, v: tuple[Any, ...], blob: bytes) -> Observation:
-        e = 2 + self.action_dim  # the fields after the action
-        return Observation(
-            v[0], v[1], self._action(v, 2), bool(v[e]), v[e + 1], v[e + 2], v[e + 3],
-            unpack_state(v[e + 4], blob),
-        )  # fmt: skip
+    def _observation(self, slot: _Slot, v: tuple[Any, ...], blob: bytes) -> Observation:
+        return Observation(**slot.codec.fields(v), state=unpack_state(v[-1], blob))
 
     def read_observation(self, episode: int, step: int) -> Observation | None:
         """The observation of ``step`` in ``episode``; None while it is not written yet.
@@ -338,28 +370,23 @@ class Channel:
         A reader more than ``RING`` steps behind finds its step overwritten: it gets the
         newest observation of the episode instead (its ``step`` is larger than asked for),
         so that it catches up rather than waiting for a step that is gone."""
-        seq, v, blob = self.ring[step % self.RING].read()
+        slot = self.ring[step % self.RING]
+        seq, v, blob = slot.read()
         if seq == 0 or v[0] != episode or v[1] < step:
             return None
         if v[1] > step:
             return self._newest(episode)
-        return self._observation(v, blob)
+        return self._observation(slot, v, blob)
 
     def _newest(self, episode: int) -> Observation | None:
         best = None
         for slot in self.ring:
             seq, v, blob = slot.read()
-            if seq != 0 and v[0] == episode and (best is None or v[1] > best[0][1]):
-                best = (v, blob)
-        if best is None:
-            return None
-        v, blob = best
-        return self._observation(v, blob)
+            if seq != 0 and v[0] == episode and (best is None or v[1] > best[1][1]):
+                best = (slot, v, blob)
+        return None if best is None else self._observation(*best)
 
     def send_reply(self, r: Reply) -> None:
-        v = _REPLY_VALUES(r)[:-2]  # the estimate and the plan go in the blob
-        if self.action_dim > 1:  # the action's components in its place
-            v = v[:7] + self._action_values(v[7]) + v[8:]
         blob = np.asarray(r.estimate, np.float64).tobytes() if r.estimate else b""
         if r.plan:
             if len(r.estimate) != self.estimate_len:
@@ -368,48 +395,45 @@ class Channel:
                     f"carries {self.estimate_len}"
                 )
             blob += r.plan[: 8 * self.plan_len]
-        self.reply.write(v, blob)
+        self.reply.write(self.reply.codec.values(r), blob)
 
     def clear_reply(self) -> None:
         """Overwrite the reply slot with a blank message (episode 0 matches none), half-written
         ones included. The plant's process does it once the worker that wrote there is dead,
         so that its reads neither spin on an odd sequence word nor see its last message."""
-        self.reply.write((0,) * (len(dataclasses.fields(Reply)) + self.action_dim - 3))
+        self.reply.write(self.reply.codec.blank())
 
     def read_reply(self) -> tuple[int, Reply]:
         seq, v, blob = self.reply.read()
         e = 8 * self.estimate_len if len(blob) >= 8 * self.estimate_len else 0
         estimate = tuple(np.frombuffer(blob[:e], np.float64).tolist()) if e else ()
-        d = self.action_dim
-        fields: tuple[Any, ...] = (
-            (*v, estimate, blob[e:])
-            if d == 1
-            else (*v[:7], self._action(v, 7), *v[7 + d :], estimate, blob[e:])
-        )
-        return seq, Reply(*fields)
+        return seq, Reply(**self.reply.codec.fields(v), estimate=estimate, plan=blob[e:])
 
     def send_plan(self, decision_id: int, plan: bytes) -> None:
         """The plant hands this channel's worker the winner's plan of decision
         ``decision_id`` (:attr:`Reply.plan`), before the observation that shows it began."""
-        self.plan.write((decision_id,), plan[: 8 * self.plan_len])
+        note = PlanNote(decision_id=decision_id, plan=plan[: 8 * self.plan_len])
+        self.plan.write(self.plan.codec.values(note), note.plan)
 
     def read_plan(self, decision_id: int) -> np.ndarray | None:
         """The plan the plant handed over for decision ``decision_id`` (rows of actions, one
         a base step), or None if it handed none for it."""
-        _, (for_id,), blob = self.plan.read()
-        if for_id != decision_id or decision_id == 0 or not blob:
+        _, v, blob = self.plan.read()
+        note = PlanNote(**self.plan.codec.fields(v), plan=blob)
+        if note.decision_id != decision_id or decision_id == 0 or not note.plan:
             return None
-        return np.frombuffer(blob, np.float64).reshape(-1, self.action_dim).copy()
+        return np.frombuffer(note.plan, np.float64).reshape(-1, self.action_dim).copy()
 
     def send_begun(self, episode: int, time: float) -> None:
         """The plant has every worker's first decision of ``episode`` and dates its step 0
         at plant time ``time``: from here on it reads the reply slot at every tick."""
-        self.begun.write((episode, time))
+        self.begun.write(self.begun.codec.values(Begun(episode=episode, time=time)))
 
     def begun_at(self, episode: int) -> float | None:
         """The time step 0 of ``episode`` is dated from, once the plant has begun it."""
-        _, (for_episode, time), _ = self.begun.read()
-        return time if for_episode == episode else None
+        _, v, _ = self.begun.read()
+        begun = Begun(**self.begun.codec.fields(v))
+        return begun.time if begun.episode == episode else None
 
     def close(self) -> None:
         # Views into the buffer must go before the mapping can close.

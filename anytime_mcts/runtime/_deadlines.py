@@ -179,27 +179,32 @@ class RealEpisode:
         worker.budget.restart()  # the waits before the first search are not stalls
 
     def run(self) -> None:
-        """Between two deadlines, in order: the new observations, the tree they ask for, a
-        due fit, the plant's start; then the decision if due, else a slice and an offer."""
-        w = self.w
-        while True:
-            if not w.alive():
-                raise SystemExit(0)  # the plant's process is gone
-            seen = self.take_in()
-            if seen is None:
-                return  # the episode is done
-            if seen.preempt:
-                self.cut()
-            elif seen.reroot:
-                self.reroot(seen)
-            if self.refit():
-                self.rebuild(from_observed=seen.preempt)
-            self.hear_begun()
-            if self.due():
-                self.publish()
-                continue
-            if self.search_slice():
-                self.offer_best()
+        """Rounds until the episode is done (or superseded: ``_Superseded`` from a read)."""
+        while self.round():
+            pass
+
+    def round(self) -> bool:
+        """What a worker does between two reads of the observations, in order: the new
+        observations, the tree they ask for, a due fit, the plant's start; then the
+        decision if due, else a slice of search and an offer. False once the episode is
+        done."""
+        if not self.w.alive():
+            raise SystemExit(0)  # the plant's process is gone
+        seen = self.take_in()
+        if seen is None:
+            return False
+        if seen.preempt:
+            self.cut()
+        elif seen.reroot:
+            self.reroot(seen)
+        if self.refit():
+            self.rebuild(from_observed=seen.preempt)
+        self.hear_begun()
+        if self.due():
+            self.publish()
+        elif self.search_slice():
+            self.offer_best()
+        return True
 
     # -- the observations ------------------------------------------------------------------
 
