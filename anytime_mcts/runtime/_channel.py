@@ -54,9 +54,11 @@ Action = Any  # a float, or a float64 array of the channel's action_dim
 State = Any  # a float64 vector or opaque bytes (see pack_state), carried in the blob
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Observation:
-    """Plant to worker, one a base step (a ring of them)."""
+    """Plant to worker, one a base step (a ring of them). Not frozen: the plant makes one
+    at every step inside ``act``, where a frozen record's ``__init__`` (a call of
+    ``object.__setattr__`` a field) took 40 of its microseconds after a sleep."""
 
     episode: int
     step: int  # base steps since reset; the state is the one after them
@@ -290,6 +292,10 @@ class Channel:
             off += _Slot.footprint(codec, blob_cap)
         self._slots = slots
         self.control, self.reply, self.plan, self.begun, *self.ring = slots
+        # The worker's heartbeat: the plant time of its newest slice of search, one aligned
+        # float64 (a single store, never torn), so that the plant loop sees a live worker
+        # with one read rather than a system call (see Supervisor.lost).
+        self._beat = buf[off : off + 8].cast("d")
 
     @classmethod
     def _layout(
@@ -310,7 +316,7 @@ class Channel:
         cls, state_cap: int, action_dim: int = 1, estimate_len: int = 0, plan_len: int = 0
     ) -> int:
         layout = cls._layout(state_cap, action_dim, estimate_len, plan_len)
-        return sum(_Slot.footprint(codec, blob_cap) for codec, blob_cap in layout)
+        return sum(_Slot.footprint(codec, blob_cap) for codec, blob_cap in layout) + 64
 
     @classmethod
     def create(
@@ -356,9 +362,10 @@ class Channel:
         seq, v, _ = self.control.read()
         return seq, Control(**self.control.codec.fields(v))
 
-    def send_observation(self, o: Observation) -> None:
+    def send_observation(self, o: Observation, packed: tuple[int, bytes] | None = None) -> None:
+        """``packed``: ``pack_state(o.state)``, if the caller has it already."""
         slot = self.ring[o.step % self.RING]
-        kind, blob = pack_state(o.state)
+        kind, blob = pack_state(o.state) if packed is None else packed
         slot.write((*slot.codec.values(o), kind), blob)
 
     def _observation(self, slot: _Slot, v: tuple[Any, ...], blob: bytes) -> Observation:
@@ -435,10 +442,20 @@ class Channel:
         begun = Begun(**self.begun.codec.fields(v))
         return begun.time if begun.episode == episode else None
 
+    def beat(self, time: float) -> None:
+        """The worker is searching at plant time ``time``."""
+        self._beat[0] = time
+
+    @property
+    def last_beat(self) -> float:
+        """The plant time of the worker's newest heartbeat (0 before the first)."""
+        return float(self._beat[0])
+
     def close(self) -> None:
         # Views into the buffer must go before the mapping can close.
         for slot in self._slots:
             slot.release()
+        self._beat.release()
         self._slots, self.ring = [], []
         self.control = self.reply = self.plan = self.begun = None  # type: ignore[assignment]
         self.shm.close()

@@ -31,7 +31,7 @@ import threading
 from collections import Counter, deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import IO, Any
+from typing import IO, Any, NoReturn
 
 import numpy as np
 
@@ -212,13 +212,15 @@ class Controller:
         # controller's clock), and the offset of the caller's clock.
         self._k = -1
         self._last_time = -math.inf
-        self._last_state: Any = None  # the state of the newest step (a repeat has it too)
+        self._last_key: Any = None  # the newest step's state as bytes (a repeat has it too)
         self._step_time = 0.0  # the newest step's time (the controller's clock)
-        self._observed: tuple[int, Any] | None = None  # observe's (step, state), sent
+        self._observed: tuple[int, Any] | None = None  # observe's (step, state bytes), sent
         self._offset = 0.0
         # How much earlier than a period after the last the caller's recent steps came
         # (seconds): every deadline ahead is moved that much earlier (see act).
         self._early: deque[float] = deque([0.0], maxlen=self.EARLY_WINDOW)
+        self._early_most = 0.0  # max(self._early), kept as the window moves
+        self._real = config.clock == "real"
         if config.plant_cpus or config.plant_nice is not None or config.realtime:
             try:
                 self._placement = PlantPlacement.apply(
@@ -287,16 +289,20 @@ class Controller:
     ) -> None:
         self.supervisor.control(command, self.episode_id, seed, step, links)
 
-    def _publish(self, step: int, state: Any, done: bool, time: float) -> None:
+    def _publish(
+        self, step: int, state: Any, done: bool, time: float,
+        packed: tuple[int, bytes] | None = None,
+    ) -> None:  # fmt: skip
         """The observation of base step ``step`` (the state after it; plant time ``time``,
         the tick at which the step ends) to every worker, with the action applied on the
-        step that led to it and the edge in force."""
+        step that led to it and the edge in force (``packed``: the state on the channel,
+        if the caller packed it already)."""
         ep = self.ep
-        self.supervisor.send(
-            Observation(
-                self.episode_id, step, ep.action, done, ep.edge_id, ep.edge_end, time, state
-            )
-        )
+        observation = Observation(
+            episode=self.episode_id, step=step, applied_action=ep.action, done=done,
+            edge_id=ep.edge_id, edge_end=ep.edge_end, time=time, state=state,
+        )  # fmt: skip
+        self.supervisor.send(observation, packed)
 
     def _miss_action(self, previous: Any) -> Any:
         policy = self.config.miss_policy
@@ -402,8 +408,9 @@ class Controller:
         candidates: list[Reply] = []
         newest: Reply | None = None
         sup = self.supervisor
+        now = self.clock.now()
         for member, link in enumerate(sup.links):
-            if not link.workers.alive():
+            if sup.lost(link, now):
                 link.workers.replace(wait=False)
                 link.joining = True
             active = link.workers.active
@@ -518,7 +525,7 @@ class Controller:
             self._check_open()
             if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
                 raise ConfigError(f"seed is {seed!r}; allowed: an integer >= 0")
-            state = self._checked(state)
+            state, _ = self._checked(state)
             now = self.clock.now()
             if time is not None:
                 self._offset = now - self._time(time)
@@ -529,7 +536,7 @@ class Controller:
             # (as act dates them): a reset that returned as soon as the first decision was
             # published, a margin early, had step 1 of a jittered loop come before its
             # decision.
-            early = max(self._early) if real else 0.0
+            early = self._early_most if real else 0.0
             start = self.begin(seed, state, now + self.period + early, early)
             if real:
                 self.clock.block_until(start)
@@ -547,37 +554,49 @@ class Controller:
         the real clock (the newest decision whose edge starts now, the edge in force, or
         the miss policy), after the workers' lockstep reply with the simulated clock."""
         with self._lock:
-            self._check_open()
-            if self._k < 0:
+            if self._k < 0 or self._closed:
+                self._check_open()
                 raise StateError("act needs an episode: call reset(state) first")
-            real = self.config.clock == "real"
+            real = self._real
             now = self.clock.now() if time is None else self._time(time) + self._offset
-            state = self._checked(state)
-            if (
-                real
-                and now - self._last_time < 0.5 * self.period
-                and np.array_equal(state, self._last_state)
-            ):
+            state, packed = self._checked(state)
+            key = packed[1]
+            if real and now - self._last_time < 0.5 * self.period and key == self._last_key:
                 self.repeats += 1  # the same step, called again
                 return self._plant_action(self.ep.action)
             k = self._k + 1
-            if real and math.isfinite(self._last_time):
-                self._early.append(max(0.0, self.period - (now - self._last_time)))
+            if real and self._last_time > -math.inf:
+                early = self.period - (now - self._last_time)
+                if early <= 0.0 and self._early_most == 0.0:
+                    self._early.append(0.0)  # on time or late, as every step in the window
+                else:
+                    self._early_add(early)
             # The worker counts the deadlines ahead from this step's time, a period a step:
             # a caller whose steps come early by up to e (a jittered timer) has its
             # observations dated e earlier, so that a decision is published before the
             # earliest the step it is for may come (e: the most of its last steps).
             observed, self._observed = self._observed, None
-            if observed is None or observed[0] != k or not np.array_equal(state, observed[1]):
-                self._publish(k, state, False, now - max(self._early))
+            if observed is None or observed[0] != k or observed[1] != key:
+                self._publish(k, state, False, now - self._early_most, packed)
             if real:
                 # Lateness and the late_ms of telemetry against this step's own time.
                 self.pick_up(k, now - k * self.period, 0.0)
             else:
                 self.lockstep(k)
-            self._k, self._last_time, self._step_time = k, now, now
-            self._last_state = state.copy() if isinstance(state, np.ndarray) else state
+            self._k, self._last_time, self._step_time, self._last_key = k, now, now, key
             return self._plant_action(self.ep.action)
+
+    def _early_add(self, early: float) -> None:
+        """One more step's earliness (seconds before its period was up; 0 if late) in the
+        window, and the window's most kept without a scan of it at every step."""
+        early = max(0.0, early)
+        window = self._early
+        dropped = window[0] if len(window) == window.maxlen else -1.0
+        window.append(early)
+        if early >= self._early_most:
+            self._early_most = early
+        elif dropped >= self._early_most:
+            self._early_most = max(window)
 
     def observe(self, state: Any) -> None:
         """The state the next base step starts from, given as soon as it is known: a
@@ -594,10 +613,10 @@ class Controller:
             self._check_open()
             if self._k < 0:
                 raise StateError("observe needs an episode: call reset(state) first")
-            state = self._checked(state)
+            state, packed = self._checked(state)
             k = self._k + 1
-            self._publish(k, state, False, self._step_time + self.period - max(self._early))
-            self._observed = (k, state.copy() if isinstance(state, np.ndarray) else state)
+            self._publish(k, state, False, self._step_time + self.period - self._early_most, packed)
+            self._observed = (k, packed[1])
 
     def summary(self) -> dict[str, Any]:
         """The episode in hand so far: base steps, decisions, misses, offers taken,
@@ -624,27 +643,35 @@ class Controller:
             raise ConfigError(f"time is {time!r}; allowed: a finite number (seconds)")
         return float(time)
 
-    def _checked(self, state: Any) -> Any:
-        """A caller's state as the workers take it, or one line that says what it must be."""
+    def _checked(self, state: Any) -> tuple[Any, tuple[int, bytes]]:
+        """A caller's state as the workers take it, with its kind and bytes on the channel
+        (:func:`~._channel.pack_state`), or one line that says what it must be."""
         shape = self._state_shape
-        if shape is None:
-            return state
-        try:
-            s = np.asarray(state, dtype=np.float64)  # published as a copy: no copy here
-        except (TypeError, ValueError):
-            s = None
+        if shape is None:  # opaque bytes (an emulator's state)
+            return state, pack_state(state)
+        if type(state) is np.ndarray and state.dtype == np.float64 and state.shape == shape:
+            s = state  # the common case, without a conversion
+        else:
+            try:
+                s = np.asarray(state, dtype=np.float64)
+            except (TypeError, ValueError):
+                self._bad_state(state)
+            if s.shape != shape:
+                self._bad_state(state)
+        values = s.ravel().tolist()
         # A finite sum is the quick check; a sum that overflows looks at each component.
-        if (
-            s is None
-            or s.shape != shape
-            or (not math.isfinite(s.sum()) and not np.isfinite(s).all())
-        ):
-            text = repr(state) if np.size(state) <= 16 else f"an array of shape {np.shape(state)}"
-            raise ConfigError(
-                f"state is {text}; allowed: {int(np.prod(shape))} finite floats "
-                f"(shape {shape}) for {getattr(self.plant, 'env_id', 'this model')}"
-            )
-        return s
+        if not math.isfinite(sum(values)) and not all(map(math.isfinite, values)):
+            self._bad_state(state)
+        return s, (STATE_VECTOR, s.tobytes())
+
+    def _bad_state(self, state: Any) -> NoReturn:
+        shape = self._state_shape
+        assert shape is not None
+        text = repr(state) if np.size(state) <= 16 else f"an array of shape {np.shape(state)}"
+        raise ConfigError(
+            f"state is {text}; allowed: {int(np.prod(shape))} finite floats "
+            f"(shape {shape}) for {getattr(self.plant, 'env_id', 'this model')}"
+        )
 
     def close(self) -> None:
         """Stop every worker and release the shared memory (idempotent)."""

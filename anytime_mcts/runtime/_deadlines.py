@@ -387,6 +387,7 @@ class RealEpisode:
         slice (else it got one more simulation, and nothing is offered)."""
         w, planner, clock = self.w, self.planner, self.w.clock
         t0 = clock.now()
+        w.channel.beat(t0)
         lead = 1.0 / w.rate if w.rate > 0.0 else 0.0  # one simulation's time
         slice_end = t0 + SLICE * w.cfg.scale
         if not self.held:

@@ -23,6 +23,7 @@ import functools
 import itertools
 import multiprocessing
 import multiprocessing.spawn
+import os
 import signal
 import threading
 import warnings
@@ -46,6 +47,7 @@ from ._telemetry import Telemetry
 from ._worker import ALL_WORKERS, WorkerConfig, worker_main
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+_EXITED_NOWAIT = os.WEXITED | os.WNOHANG | os.WNOWAIT
 
 
 @contextlib.contextmanager
@@ -268,7 +270,16 @@ class Workers:
         return new
 
     def alive(self) -> bool:
-        return self.active is not None and self.active.process.is_alive()
+        """The active worker runs: one ``waitid`` that leaves its exit for ``join`` to
+        collect (``Process.is_alive`` reaps it, with a ``getpid`` and three frames more: the
+        plant loop asks at every tick)."""
+        w = self.active
+        if w is None:
+            return False
+        try:
+            return os.waitid(os.P_PID, w.process.pid, _EXITED_NOWAIT) is None
+        except ChildProcessError:  # collected already
+            return False
 
     def stop(self, send_stop: Callable[[], None]) -> None:
         """Ask every worker to stop (``send_stop`` posts the command), wake them, and kill
@@ -318,6 +329,8 @@ class Supervisor:
     The workers are started (and compiled) together; the constructor returns once they
     are ready. :meth:`stop` stops them and releases the shared memory.
     """
+
+    BEAT = 0.005  # wall seconds: a searching worker beats once a slice (2 ms)
 
     def __init__(
         self, worker_config: Callable[..., WorkerConfig], planners: int, real_clock: bool,
@@ -369,6 +382,13 @@ class Supervisor:
         """Workers replaced since the workers started."""
         return sum(link.workers.restarts for link in self.links)
 
+    def lost(self, link: Link, now: float) -> bool:
+        """Real clock, at plant time ``now``: the link's active worker is gone. A worker
+        that searched within :attr:`BEAT` (wall seconds) says so in the channel (one read);
+        only a quiet one costs a system call (:meth:`Workers.alive`)."""
+        quiet = now - link.channel.last_beat > self.BEAT * self.clock.scale
+        return quiet and not link.workers.alive()
+
     def new_episode(self) -> None:
         for link in self.links:
             link.workers.episode_restarts = 0
@@ -391,10 +411,11 @@ class Supervisor:
             )  # fmt: skip
             active.wake.release()
 
-    def send(self, observation: Observation) -> None:
-        """An observation to every worker (the simulated clock wakes them for it)."""
+    def send(self, observation: Observation, packed: tuple[int, bytes] | None = None) -> None:
+        """An observation to every worker (the simulated clock wakes them for it);
+        ``packed``: its state as the channel carries it, if packed already."""
         for link in self.links:
-            link.channel.send_observation(observation)
+            link.channel.send_observation(observation, packed)
             if not self.real_clock and link.workers.active is not None:
                 link.workers.active.wake.release()
 
