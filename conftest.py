@@ -16,6 +16,7 @@ import subprocess
 import sys
 import tempfile
 
+import pytest
 from sybil import Example, Sybil
 from sybil.parsers.markdown import CodeBlockParser, SkipParser
 
@@ -69,3 +70,11 @@ pytest_collect_file = Sybil(
     patterns=["README.md", "docs/*.md"],
     path=str(ROOT),
 ).pytest()
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Every example is a new interpreter, and most start worker processes on the real
+    clock: they are in the whole suite, not the quick tier (``-m "not slow"``)."""
+    for item in items:
+        if item.path.suffix == ".md":
+            item.add_marker(pytest.mark.slow)

@@ -251,7 +251,7 @@ class SSPPlanner:
     def limit_tau(self, cap: int | None) -> None:
         """Propose no edge longer than ``cap`` base steps from now on (None: the config's
         ``tau_max``), clipped to [tau_min, tau_max]. The runtime lowers it while the plant
-        keeps drifting off the planned holds (see ``runtime.HoldCap``)."""
+        keeps drifting off the planned holds (see ``runtime._edges.HoldCap``)."""
         cfg = self.config
         cap = cfg.tau_max if cap is None else min(max(int(cap), cfg.tau_min), cfg.tau_max)
         self._params["tau_max"] = cap
@@ -322,7 +322,7 @@ class SSPPlanner:
         gives them; a planner of the same model) the incumbent plan from the root: the
         rollouts follow it and a box node's first edge holds its action, until a
         simulation beats its return (measured anew). Several planners searching as one
-        hand each other the winner's plan this way (``runtime.RootParallel``)."""
+        hand each other the winner's plan this way (``runtime._parallel.RootParallel``)."""
         tree = self._require_tree()
         dim = self._action_dim
         rows = np.asarray(plan, np.float64).reshape(-1, dim)[max(int(skip), 0) :]

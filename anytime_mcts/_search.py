@@ -8,7 +8,7 @@ continuation, whatever the hold of the edges above it, so a long hold is not fav
 leaving less of a random rollout below it.
 
 A stochastic model (``action_noise`` > 0) adds state widening (:func:`widen_state`), fresh
-rewards for every path edge (:func:`_fresh_rewards`) and Bellman backups; see
+rewards for every path edge (``_fresh_rewards`` in :mod:`._stepped`) and Bellman backups; see
 ``SSPConfig.backup`` and ``SSPConfig.state_widening_k``.
 
 The same kernels serve the two simulation drivers of :mod:`._drivers` (whole simulations

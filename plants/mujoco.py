@@ -5,8 +5,6 @@ The state is MuJoCo's full physics state and the solver's warm start (``mj_getSt
 qacc_warmstart) as a float64 vector, so a model in another process rebuilds the plant's
 physics from it exactly.
 
-Two models:
-
 :class:`MujocoModel` steps a private copy of the environment from that state: one
 ``mj_step`` call per base step, with the reward and termination of gymnasium's source
 (written out for the ids in :data:`NATIVE`, the environment's own ``step`` for the others).

@@ -218,6 +218,7 @@ def test_the_runtime_learns_a_wrong_mass_and_plans_on_it_in_both_clocks(clock):
     assert ep.misses == 0 or clock == "real"
 
 
+@pytest.mark.slow
 def test_inline_and_async_learn_the_same_and_return_the_same():
     plant = plants.make("Pendulum-v1", params={"g": 12.0})
     cfg = SSPConfig(**plant.planning)

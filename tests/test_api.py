@@ -17,7 +17,8 @@ from contracts import cli_returns, shm_names
 
 import plants
 from anytime_mcts import ConfigError, PlannerStateError, SSPPlanner, StateError, preset
-from anytime_mcts.app.cli import build_parser, run_config
+from anytime_mcts.app.cli import build_parser
+from anytime_mcts.app.commands import run_config
 from anytime_mcts.runtime import (
     Controller,
     Runtime,
@@ -45,6 +46,7 @@ def test_the_command_with_no_flags_plans_as_the_api_does_by_default(env_id):
         plant.close()
 
 
+@pytest.mark.slow
 def test_runtime_controller_and_env_controller_fill_in_the_same_defaults():
     plant = plants.make("Pendulum-v1", actuator_noise=0.5)
     cfg, rcfg = run_config(build_parser().parse_args(["run", "--plant", "Pendulum-v1"]), plant)
@@ -82,6 +84,7 @@ def test_runtime_with_its_defaults_returns_what_the_command_returns_bit_for_bit(
         assert inline == command
 
 
+@pytest.mark.slow
 def test_an_env_controller_loop_on_a_noisy_plant_is_the_runtime_bit_for_bit():
     """A user's gymnasium loop with the plant's actuator noise, simulated clock: the same
     returns, pre-emptions and all, as the runtime's own loop on plants.make's noisy plant."""
@@ -102,6 +105,7 @@ def test_an_env_controller_loop_on_a_noisy_plant_is_the_runtime_bit_for_bit():
     assert cuts == ep.preemptions > 0
 
 
+@pytest.mark.slow
 def test_observe_sends_the_next_steps_state_at_once_and_act_then_only_picks_up():
     plant = plants.make("Pendulum-v1", actuator_noise=0.5)
     cfg = RuntimeConfig(clock="sim", sims_per_step=20, standby=False)
@@ -162,6 +166,7 @@ def test_a_script_without_a_main_guard_and_python_stdin_open_a_runtime(tmp_path,
     assert shm_names() <= before
 
 
+@pytest.mark.slow
 def test_a_worker_imports_a_planner_from_the_callers_folder_without_a_guard(tmp_path):
     (tmp_path / "my_planner.py").write_text(
         textwrap.dedent("""\

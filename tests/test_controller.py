@@ -51,6 +51,7 @@ def _own_loop(
     return total, actions
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("params", [{}, {"m": 1.3}], ids=["exact", "heavier"])
 def test_a_users_loop_in_the_simulated_clock_is_runtime_run_bit_for_bit(params):
     # The user's env is the plant; the model is built for the nominal pendulum, so the
@@ -142,6 +143,7 @@ def test_the_worker_killed_under_a_users_loop_is_replaced_and_actions_keep_comin
     assert summary["decisions"] >= 79 // 10
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("bad", "message"),
     [
@@ -177,6 +179,7 @@ def test_bad_calls_are_one_line_and_leave_nothing_behind(bad, message):
     assert shm_names() <= before
 
 
+@pytest.mark.slow
 def test_a_time_that_is_not_a_number_is_one_line():
     plant = plants.make("Pendulum-v1")
     with Controller(plant, _spec(), RuntimeConfig(clock="real", standby=False)) as ctl:

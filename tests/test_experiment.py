@@ -113,22 +113,22 @@ def test_robustness_smoke_covers_both_clocks_every_planner_and_resumes(tmp_path)
     from anytime_mcts.app.experiment import ROBUST_PLANNERS, ROBUST_PLANTS, robustness_table
 
     rows = sweep("robustness", "smoke", tmp_path, workers=2, show_progress=False)
-    planners = {p for p, *_ in ROBUST_PLANNERS}
+    planners = {p.label for p in ROBUST_PLANNERS}
     sim = [r for r in rows if r["clock"] == "sim"]
     real = [r for r in rows if r["clock"] == "real"]
-    assert {r["env"] for r in sim} == {label for label, *_ in ROBUST_PLANTS}
+    assert {r["env"] for r in sim} == {p.label for p in ROBUST_PLANTS}
     assert {r["planner"] for r in sim} == planners
     # The smoke's real clock runs the exact plant only: no noise to model, no oracle.
     assert {r["planner"] for r in real} == planners - {"ssp noise model", "oracle"}
-    mismatched = {label for label, _, opts, *_ in ROBUST_PLANTS if "params" in opts}
+    mismatched = {p.label for p in ROBUST_PLANTS if "params" in p.options}
     assert {r["env"] for r in sim if r["planner"] == "oracle"} == mismatched
     assert {r["env"] for r in sim if r["planner"] == "ssp adapt"} == {
-        label for label, env, *_ in ROBUST_PLANTS if not env.startswith("ALE/")
+        p.label for p in ROBUST_PLANTS if not p.env.startswith("ALE/")
     }
     noisy = {
-        label
-        for label, env, opts, *_ in ROBUST_PLANTS
-        if opts.get("actuator_noise") or env.startswith("ALE/")  # sticky by default
+        p.label
+        for p in ROBUST_PLANTS
+        if p.options.get("actuator_noise") or p.env.startswith("ALE/")  # sticky by default
     }
     assert {r["env"] for r in sim if r["planner"] == "ssp noise model"} == noisy
     assert all(r["steps"] == 12 for r in rows)

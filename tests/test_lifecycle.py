@@ -79,6 +79,7 @@ def test_a_crash_looping_model_fails_the_run_with_its_error(clock, cap):
     assert shm_names() <= before
 
 
+@pytest.mark.slow
 def test_a_plant_exception_stops_the_run_cleanly():
     from faulty import FailingPlant
 
@@ -96,6 +97,7 @@ def test_a_plant_exception_stops_the_run_cleanly():
     assert not worker.is_alive()
 
 
+@pytest.mark.slow
 def test_the_spare_is_ready_before_the_first_episode():
     """A spare that still compiles while the first real-clock episode runs takes the
     worker's core: the runtime starts both workers together and waits for both."""

@@ -19,18 +19,14 @@ import plants
 from anytime_mcts import Box, ConfigError, ModelError
 from anytime_mcts.app.compose import planner_config
 from anytime_mcts.runtime import (
-    Member,
-    RootParallel,
     Runtime,
     RuntimeConfig,
     estimator_for,
-    merge,
-    planner_seed,
     planner_spec,
     run_episode_inline,
 )
 from anytime_mcts.runtime._edges import predict
-from anytime_mcts.runtime._parallel import plan_after
+from anytime_mcts.runtime._parallel import Member, RootParallel, merge, plan_after, planner_seed
 from anytime_mcts.runtime._protocol import edge_key
 
 
@@ -276,6 +272,7 @@ def test_the_channel_carries_a_plan_beside_the_estimate_and_hands_it_for_one_dec
 # -- several planning workers in the runtime --------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "options",
     [{}, {"actuator_noise": 0.2}, {"params": {"m": 1.3}}],
@@ -362,6 +359,7 @@ def test_a_bad_number_of_planners_is_one_line(bad):
         RuntimeConfig(planners=bad)
 
 
+@pytest.mark.slow
 def test_run_with_two_planners_is_the_same_inline_and_async(capsys):
     from anytime_mcts.app.cli import main
 

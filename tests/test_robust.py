@@ -19,13 +19,13 @@ from anytime_mcts import ActionNoise, ConfigError, PSConfig, PSPlanner, SSPPlann
 from anytime_mcts.app.compose import planner_config
 from anytime_mcts.runtime import (
     Drift,
-    HoldCap,
     Runtime,
     RuntimeConfig,
     drift_of,
     planner_spec,
     run_episode_inline,
 )
+from anytime_mcts.runtime._edges import HoldCap
 
 
 class TestSSPPlannerContract(PlannerContract):

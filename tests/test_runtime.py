@@ -24,8 +24,12 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts" / "examples"))  # random_shooting, for the workers too
 
 
-@pytest.mark.parametrize("loop", ["uvloop", "asyncio"])
-@pytest.mark.parametrize("options", [{}, {"actuator_noise": 0.2}], ids=["exact", "noisy"])
+@pytest.mark.parametrize("loop", ["uvloop", pytest.param("asyncio", marks=pytest.mark.slow)])
+@pytest.mark.parametrize(
+    "options",
+    [{}, pytest.param({"actuator_noise": 0.2}, marks=pytest.mark.slow)],
+    ids=["exact", "noisy"],
+)
 def test_simulated_clock_run_is_the_inline_run_bit_for_bit(loop, options):
     plant = plants.make("Pendulum-v1", **options)
     cfg = planner_config(plant, "ssp").replace(depth=30)
@@ -85,6 +89,7 @@ def test_real_clock_meets_its_deadlines_and_writes_telemetry(tmp_path):
     assert np.allclose(np.diff(times), 0.05)  # 20 Hz ticks on absolute deadlines
 
 
+@pytest.mark.slow
 def test_a_non_mcts_planner_runs_through_the_protocol():
     plant = plants.make("Pendulum-v1")
     spec = PlannerSpec("random_shooting:make", {"horizon": 20, "tau_max": 4})

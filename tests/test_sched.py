@@ -117,6 +117,7 @@ def test_a_priority_the_process_has_no_right_to_is_refused_in_one_line():
     assert out[3].endswith("allowed without them: 0 to 19")
 
 
+@pytest.mark.slow
 def test_the_workers_run_at_the_niceness_they_are_given_and_a_bad_one_is_one_line():
     # A normal user may make the searches nicer than the plant loop (every core busy).
     plant = plants.make("Pendulum-v1")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import statistics
 import subprocess
@@ -16,8 +17,8 @@ from clocks import RealClock
 from .._config import SSPConfig
 from .._model import CompiledModel, Model, RawFrames
 from .._planner import SSPPlanner
-from .._plant import FrameSkipping, WithPythonModel
-from ..runtime import Plant, planner_spec, run_episode_inline
+from .._plant import FrameSkipping, Plant, WithPythonModel
+from ..runtime import handoff_floor, planner_spec, run_episode_inline
 from .compose import planner_config
 from .stats import ci95
 
@@ -248,22 +249,31 @@ def bench_runtime(
     handoff), and the runtime's throughput against the bare planner making the same calls in
     this process (the inline runs' time less their plant steps).
     """
+    loop_name = cast(Literal["uvloop", "asyncio"], loop)
+    real = _real_clock_figures(plant, config, hz, seconds, loop_name, adapt, placement)
+    sim = _lockstep_figures(plant, config, sims_per_step, sim_steps, loop_name)
+    return {"hz": hz, **real, **sim, "sims_per_step": sims_per_step, "loop": loop}
+
+
+def _real_clock_figures(
+    plant: Plant, config: SSPConfig, hz: float, seconds: float, loop: Any, adapt: Any,
+    placement: dict[str, Any],
+) -> dict[str, Any]:  # fmt: skip
+    """bench_runtime's real-clock run: tick lateness, misses, the worker's stalls."""
     import io
     import json
 
-    from ..runtime import Runtime, RuntimeConfig, planner_spec
-
-    spec = planner_spec(config)
-    stream = io.StringIO()
-    steps = max(int(seconds * hz), 1)
-    loop_name = cast(Literal["uvloop", "asyncio"], loop)
-    real = RuntimeConfig(
-        clock="real", loop=loop_name, period=1.0 / hz, standby=False, adapt=adapt, **placement
-    )
     import psutil
 
+    from ..runtime import Runtime, RuntimeConfig
+
+    stream = io.StringIO()
+    steps = max(int(seconds * hz), 1)
+    real = RuntimeConfig(
+        clock="real", loop=loop, period=1.0 / hz, standby=False, adapt=adapt, **placement
+    )
     steal = psutil.cpu_times()
-    with Runtime(plant, spec, real, stream) as rt:
+    with Runtime(plant, planner_spec(config), real, stream) as rt:
         done, misses, seed, stall = 0, 0, 0, 0.0
         while done < steps:
             (ep,) = rt.run(1, seed)
@@ -272,16 +282,33 @@ def bench_runtime(
     steal_ms = _steal_ms(steal)  # during the real-clock run
     rows = [json.loads(line) for line in stream.getvalue().splitlines()]
     lateness = sorted(r["lateness_ms"] for r in rows if "lateness_ms" in r)
-    timing = decision_timing(rows)
+    return {
+        "ticks": len(lateness),
+        "tick_lateness_p50_ms": _q(lateness, 0.50),
+        "tick_lateness_p99_ms": _q(lateness, 0.99),
+        "tick_lateness_max_ms": lateness[-1] if lateness else float("nan"),
+        "deadline_misses": misses,
+        **decision_timing(rows),
+        "worker_stall_max_ms": stall,
+        "worker_stall_period_fraction": stall / (1e3 / hz),
+        "host_steal_ms": steal_ms,
+    }
 
+
+def _lockstep_figures(
+    plant: Plant, config: SSPConfig, sims_per_step: int, sim_steps: int, loop: Any
+) -> dict[str, Any]:
+    """bench_runtime's simulated-clock run: the handoffs beside their floor, and the
+    throughput against the bare planner's inline runs on the same seeds (which must return
+    the same episodes)."""
+    from ..runtime import Runtime, RuntimeConfig
+
+    spec = planner_spec(config)
     sim = RuntimeConfig(
-        clock="sim",
-        sims_per_step=sims_per_step,
-        loop=loop_name,
-        standby=False,
+        clock="sim", sims_per_step=sims_per_step, loop=loop, standby=False,
         max_steps=sim_steps,
         adapt="off",  # compared with the bare planner's inline runs, which fit nothing
-    )
+    )  # fmt: skip
     clock = RealClock()
     with Runtime(plant, spec, sim) as rt:
         rt.run(1, 0)  # warm the loop and the worker's caches
@@ -295,40 +322,21 @@ def bench_runtime(
     floor = handoff_floor(len(handoffs))  # the same number of bare replies, no search
     model = plant.model_spec.build()
     timed = _TimedPlant(plant, clock)
-    run_episode_inline(
-        timed,
-        model,
-        spec.build,
-        sims_per_step=sims_per_step,
-        seed=0,
+    inline = functools.partial(
+        run_episode_inline, timed, model, spec.build, sims_per_step=sims_per_step,
         max_steps=sim_steps,
-    )  # compiles this process's kernels
+    )  # fmt: skip
+    inline(seed=0)  # compiles this process's kernels
     timed.spent = 0.0
     t0 = clock.now()
-    bare = [
-        run_episode_inline(
-            timed, model, spec.build, sims_per_step=sims_per_step, seed=1 + i, max_steps=sim_steps
-        )
-        for i in range(len(episodes))
-    ]
+    bare = [inline(seed=1 + i) for i in range(len(episodes))]
     bare_s = clock.now() - t0 - timed.spent
     same = [(e.total_return, e.steps) for e in bare] == [
         (e.total_return, e.steps) for e in episodes
     ]
     assert same, "the lockstep runs differ from the inline ones"
     sims = sum(e.steps + 1 for e in episodes) * sims_per_step
-
     return {
-        "hz": hz,
-        "ticks": len(lateness),
-        "tick_lateness_p50_ms": _q(lateness, 0.50),
-        "tick_lateness_p99_ms": _q(lateness, 0.99),
-        "tick_lateness_max_ms": lateness[-1] if lateness else float("nan"),
-        "deadline_misses": misses,
-        **timing,
-        "worker_stall_max_ms": stall,
-        "worker_stall_period_fraction": stall / (1e3 / hz),
-        "host_steal_ms": steal_ms,
         **{f"handoff_{k}_us": 1e6 * _q(handoffs, q) for k, q in _QUANTILES},
         "handoff_max_us": 1e6 * handoffs[-1] if handoffs else float("nan"),
         "handoffs": len(handoffs),
@@ -336,9 +344,7 @@ def bench_runtime(
         "runtime_sims_per_s": sims / runtime_s,
         "bare_sims_per_s": sims / bare_s,
         "throughput_ratio": bare_s / runtime_s,
-        "sims_per_step": sims_per_step,
         "sim_steps": sum(e.steps for e in episodes),
-        "loop": loop,
     }
 
 
@@ -417,73 +423,6 @@ def bench_controller(
         if stream is not None:
             row.update(decision_timing([json.loads(x) for x in stream.getvalue().splitlines()]))
     return out
-
-
-def handoff_floor(messages: int, gap: float = 5e-4) -> list[float]:
-    """The least a handoff costs on this machine: one-way times (s, sorted) of ``messages``
-    replies through the runtime's own channel (a :class:`Reply` written by a spawned process
-    after ``gap`` seconds of spinning, read by :func:`spin_then_wait` as the plant reads a
-    worker's reply), with no search on either side. Nothing is left behind."""
-    import multiprocessing
-
-    from ..runtime._channel import Channel, Control, spin_then_wait
-
-    ctx = multiprocessing.get_context("spawn")
-    channel = Channel.create(8)
-    to_parent = ctx.Semaphore(0)
-    child = ctx.Process(
-        target=_floor_echo,
-        args=(channel.name, messages, gap, to_parent, os.getpid()),
-        daemon=True,
-    )
-    times: list[float] = []
-    try:
-        child.start()
-        seen = [channel.reply.seq]
-
-        def changed() -> bool:
-            return channel.reply.seq != seen[0]
-
-        for i in range(1, messages + 1):
-            go = Control(
-                episode=0, seed=0, command=0, worker=0, real_clock=True, sims_per_step=0, step=i
-            )  # reply number i
-            channel.send_control(go)
-            if not spin_then_wait(changed, to_parent, child.is_alive):
-                raise RuntimeError("the handoff benchmark's echo process died")
-            seen[0], r = channel.read_reply()
-            times.append(time.monotonic() - r.time)
-    finally:
-        child.kill()
-        child.join()
-        channel.close()
-    return sorted(times)
-
-
-def _floor_echo(name: str, messages: int, gap: float, to_parent: Any, parent: int) -> None:
-    """:func:`handoff_floor`'s other side: at each go from the plant side, spin ``gap``
-    seconds and reply, stamped at the write; it ends with its parent (pid ``parent``: one
-    killed while this process started is seen too), however that ends."""
-    from ..runtime._channel import Channel, Reply
-
-    channel = Channel.attach(name, 8)
-    seen = 0
-    for _ in range(messages):
-        while (s := channel.control.seq) == seen or s & 1:  # odd: the go is being written
-            if os.getppid() != parent:
-                return
-        seen = s
-        end = time.perf_counter() + gap
-        while time.perf_counter() < end:
-            pass
-        reply = Reply(
-            episode=1, worker=1, for_step=0, kind=1, decision_id=1, start_step=1, tau=1,
-            action=0.0, sims=1, time=time.monotonic(), corrections=0, preemptions=0,
-            stall_ms=0.0,
-        )  # fmt: skip
-        channel.send_reply(reply)
-        to_parent.release()
-    channel.close()
 
 
 def _steal_ms(since: Any) -> float:

@@ -1,352 +1,35 @@
-"""The ``anytime-mcts`` command: run episodes, benchmark the planner, show the demo."""
+"""The ``anytime-mcts`` command: its parser, one subcommand at a time, and ``main``
+(what each subcommand does is :mod:`.commands`)."""
 
 from __future__ import annotations
 
 import argparse
-import contextlib
-import dataclasses
-import json
 import math
-import signal
-import statistics
 import sys
 import warnings
-from typing import IO, Any
+from typing import Any
 
-from .._config import SSPConfig
-from .._errors import AnytimeMCTSError, ConfigError, TelemetryError
-from .._plant import Plant
-from .._ps import PSConfig
+from .._errors import AnytimeMCTSError, TelemetryError
 from ..runtime import (
-    EpisodeResult,
     Interrupted,
-    Runtime,
-    RuntimeConfig,
     WorkerLost,
-    auto_planners,
-    drift_of,
-    estimator_for,
-    planner_spec,
-    preempt_of,
-    run_episode_inline,
     show_compiles,
     stop_on_signals,
 )
-from ..runtime._telemetry import Telemetry
-from .compose import PLANNERS, make_plant, planner_config, preempt_threshold, ssp_config
-from .stats import ci95
-
-
-def run_config(
-    args: argparse.Namespace, plant: Plant
-) -> tuple[SSPConfig | PSConfig, RuntimeConfig]:
-    """What ``run`` plans with: the planner fitted to ``plant`` and the runtime's settings.
-    With no planner or runtime flags they are ``planner_config(plant)`` and
-    ``RuntimeConfig()``, what :class:`~anytime_mcts.runtime.Runtime` takes by default."""
-    cfg = planner_config(plant, args.planner, args)
-    rcfg = RuntimeConfig(
-        clock=args.clock,
-        sims_per_step=args.sims_per_step,
-        loop=args.loop,
-        scale=args.scale,
-        period=1.0 / args.hz if args.hz else None,
-        max_steps=args.max_steps,
-        tolerance=args.tolerance,
-        preempt=preempt_threshold(plant, args.preempt),
-        margin=args.margin,
-        adapt=args.adapt,
-        **placement(args),
-    )
-    return cfg, rcfg
-
-
-def cmd_run(args: argparse.Namespace) -> int:
-    plant = make_plant(args.plant, args.plant_opt)
-    cfg, rcfg = run_config(args, plant)
-    if args.mode == "inline" and args.clock != "sim":
-        raise ConfigError("--mode inline runs the simulated clock only; add --clock sim")
-    if args.mode == "inline" and args.telemetry:
-        raise ConfigError("--telemetry is written by the async runtime; use --mode async")
-
-    nominal = getattr(plant.model_spec.build(), "parameter_values", {})
-
-    def report(k: int, ep: EpisodeResult) -> None:
-        if not args.json:
-            print(
-                f"episode {k + 1}/{args.episodes} seed={ep.seed} return={ep.total_return:.2f} "
-                f"steps={ep.steps} decisions={ep.decisions} misses={ep.misses} "
-                f"{'' if ep.offers is None else f'offers={ep.offers} '}"
-                f"corrections={ep.corrections} preemptions={ep.preemptions} "
-                f"restarts={ep.restarts}{_learned_text(ep, nominal)}",
-                flush=True,
-            )
-
-    from .bench import load
-
-    episodes: list[EpisodeResult] = []
-    with load(args.load):  # a busy machine, if asked for, in either mode
-        if args.mode == "inline":
-            model = plant.model_spec.build()
-            estimator = estimator_for(plant, model, args.adapt)  # one for the run: it learns
-            for k in range(args.episodes):
-                ep = run_episode_inline(
-                    plant, model, planner_spec(cfg).build, sims_per_step=args.sims_per_step,
-                    seed=args.seed + k, max_steps=args.max_steps, tolerance=args.tolerance,
-                    drift=drift_of(plant, preempt_of(plant, rcfg.preempt)), estimator=estimator,
-                    planners=auto_planners() if args.planners == "auto" else args.planners,
-                )  # fmt: skip
-                episodes.append(ep)
-                report(k, ep)
-        else:
-            with contextlib.ExitStack() as stack:
-                stream = None
-                if args.telemetry:
-                    stream = stack.enter_context(_open_telemetry(args.telemetry))
-                runtime: Runtime | None = None
-                stopped: dict[str, Any] = {}
-                try:
-                    runtime = stack.enter_context(Runtime(plant, planner_spec(cfg), rcfg, stream))
-                    for k in range(args.episodes):
-                        (ep,) = runtime.run(1, args.seed + k)
-                        episodes.append(ep)
-                        report(k, ep)
-                except Interrupted as err:
-                    during = "start-up" if runtime is None else f"episode {len(episodes) + 1}"
-                    stopped = {"stopped_by": signal.Signals(err.signum).name, "stopped_in": during}
-                    raise
-                finally:  # a stopped run too: what it finished, and where it stopped
-                    telemetry = (
-                        runtime.controller.telemetry if runtime is not None else Telemetry(stream)
-                    )
-                    telemetry.summary(episodes=len(episodes), **_summary(episodes), **stopped)
-    plant.close()
-    out = {
-        "plant": args.plant,
-        "planner": args.planner,
-        "clock": args.clock,
-        "mode": args.mode,
-        "sims_per_step": args.sims_per_step,
-        "config": _config_json(cfg),
-        "episodes": [e.to_json() for e in episodes],
-        **_summary(episodes),
-    }
-    if args.json:
-        print(json.dumps(out))
-    else:
-        print(f"mean return {out['mean_return']:.2f} ± {out['ci95']:.2f} (95% CI)")
-    return 0
-
-
-def _learned_text(ep: EpisodeResult, nominal: dict[str, float]) -> str:
-    """`` m=1.300±0.001 (adopted 1)``: the parameters in use at the episode's end, when
-    they are not the model's own (``nominal``)."""
-    if not ep.parameters or all(nominal.get(k) == v for k, v in ep.parameters.items()):
-        return ""
-    std = ep.parameter_std or {}
-    parts = [
-        f"{k}={v:.4g}" + (f"±{std[k]:.2g}" if math.isfinite(std.get(k, math.inf)) else "")
-        for k, v in ep.parameters.items()
-    ]
-    return f" {' '.join(parts)} (adopted {ep.adoptions})"
-
-
-def _open_telemetry(path: str) -> IO[str]:
-    """The telemetry file, opened for writing before any work starts, or a ConfigError."""
-    try:
-        return open(path, "w")
-    except OSError as err:
-        raise ConfigError(f"--telemetry {path!r}: {err.strerror or err}") from None
-
-
-def _summary(episodes: list[EpisodeResult]) -> dict[str, Any]:
-    returns = [e.total_return for e in episodes]
-    return {
-        "mean_return": statistics.fmean(returns) if returns else math.nan,
-        "ci95": ci95(returns) if returns else math.nan,
-        "misses": sum(e.misses for e in episodes),
-        "corrections": sum(e.corrections for e in episodes),
-        "preemptions": sum(e.preemptions for e in episodes),
-        "restarts": max((e.restarts for e in episodes), default=0),
-    }
-
-
-def _config_json(cfg: SSPConfig | PSConfig) -> dict[str, Any]:
-    return dataclasses.asdict(cfg)
-
-
-def cmd_bench(args: argparse.Namespace) -> int:
-    from .bench import bench_planner, bench_planners
-
-    plant = make_plant(args.plant, args.plant_opt)
-    cfg = ssp_config(plant, args.planner, args)
-    n = auto_planners() if args.planners == "auto" else args.planners
-    measure = {
-        "seconds": args.seconds,
-        "sims_per_decision": args.sims_per_decision,
-        "driver": args.driver,
-    }
-    if n == 1:
-        result = bench_planner(plant, cfg, **measure)
-    else:
-        result = bench_planners(args.plant, args.plant_opt, cfg, n, **measure)
-    result.update(plant=args.plant, planner=args.planner, config=_config_json(cfg))
-    plant.close()
-    if args.json:
-        print(json.dumps(result))
-    else:
-        for key, value in result.items():
-            print(f"{key}: {value}")
-    return 0
-
-
-def cmd_bench_runtime(args: argparse.Namespace) -> int:
-    from .bench import bench_runtime, load
-
-    plant = make_plant(args.plant, args.plant_opt)
-    cfg = ssp_config(plant, args.planner, args)
-    with load(args.load):
-        result = bench_runtime(
-            plant, cfg, hz=args.hz, seconds=args.seconds, sims_per_step=args.sims_per_step,
-            sim_steps=args.sim_steps, loop=args.loop, adapt=args.adapt, **placement(args),
-        )  # fmt: skip
-    result.update(plant=args.plant, planner=args.planner, load=args.load)
-    plant.close()
-    print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
-    return 0
-
-
-def cmd_bench_controller(args: argparse.Namespace) -> int:
-    from .bench import bench_controller, load
-
-    plant = make_plant(args.plant, args.plant_opt)
-    cfg = ssp_config(plant, args.planner, args)
-    with load(args.load):
-        result = bench_controller(
-            plant, cfg, rates=tuple(args.hz), calls=args.calls, timing=args.timing,
-            **placement(args),
-        )  # fmt: skip
-    result.update(plant=args.plant, planner=args.planner, load=args.load)
-    plant.close()
-    print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
-    return 0
-
-
-def cmd_bench_quality(args: argparse.Namespace) -> int:
-    from .bench import bench_quality
-
-    rows = bench_quality(
-        args.plants,
-        args.compare,
-        sims_per_step=args.sims_per_step,
-        episodes=args.episodes,
-        seed=args.seed,
-        max_steps=args.max_steps,
-    )
-    if args.json:
-        print(json.dumps({"rows": rows}))
-    else:
-        for r in rows:
-            print(
-                f"{r['plant']:26s} {r['planner']:8s} sims/step {r['sims_per_step']:4d}  "
-                f"return {r['mean_return']:8.2f} ± {r['ci95']:6.2f}  "
-                f"terminated {100 * r['terminated_rate']:5.1f}%  ({r['episodes']} episodes)"
-            )
-    return 0
-
-
-def cmd_bench_soak(args: argparse.Namespace) -> int:
-    from .bench import bench_soak, load
-
-    plant = make_plant(args.plant, args.plant_opt)
-    cfg = planner_config(plant, args.planner, args)
-    with load(args.load):
-        result = bench_soak(plant, cfg, minutes=args.minutes, hz=args.hz, adapt=args.adapt)
-    result.update(plant=args.plant, planner=args.planner, load=args.load)
-    plant.close()
-    print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
-    return 0
-
-
-def cmd_bench_robustness(args: argparse.Namespace) -> int:
-    import pathlib
-    import tempfile
-
-    from .experiment import robustness_table, sweep
-
-    with tempfile.TemporaryDirectory() as tmp:
-        out = pathlib.Path(args.out or tmp)
-        rows = sweep("robustness", args.preset, out, workers=args.workers, show_progress=False)
-    table = robustness_table(rows)
-    if args.json:
-        print(json.dumps({"preset": args.preset, "rows": table}))
-        return 0
-    for t in table:
-        ok = "" if "ok" not in t else ("  ssp ok" if t["ok"] else "  ssp NOT ok")
-        print(
-            f"{t['clock']:4s} {t['plant']:36s} {t['planner']:12s} "
-            f"return {t['mean_return']:8.1f} ± {t['ci95']:6.1f}  decisions "
-            f"{t['decisions']:6.1f}  misses {t['misses']:5.1f}  pre-emptions "
-            f"{t['preemptions']:5.1f}  ({t['episodes']} episodes){ok}"
-        )
-    return 0
-
-
-def cmd_experiment(args: argparse.Namespace) -> int:
-    import pathlib
-
-    from .experiment import sweep
-
-    rows = sweep(
-        args.experiment,
-        args.preset,
-        pathlib.Path(args.out),
-        executor=args.executor,
-        workers=args.workers,
-        ray_address=args.ray_address,
-        ray_runtime_env=args.ray_runtime_env,
-        show_progress=not args.quiet,
-        clocks=("sim", "real") if args.clock == "both" else (args.clock,),
-        planners=auto_planners() if args.planners == "auto" else args.planners,
-    )
-    print(
-        f"{len(rows)} cells in {args.out}/{args.experiment}.csv; summary in "
-        f"{args.out}/{args.experiment}_summary.md"
-    )
-    return 0
-
-
-def cmd_demo(args: argparse.Namespace) -> int:
-    from .demo import run_demo
-
-    return run_demo(args)
-
-
-COMPILED_PLANTS = ("Pendulum-v1", "MountainCarContinuous-v0")
-
-
-def cmd_compile(args: argparse.Namespace) -> int:
-    """Compile the search (SSP-MCTS) and the rollouts (Predictive Sampling) of the compiled
-    models into the disk cache, once per machine; a second call loads them."""
-    import numpy as np
-
-    from .._planner import SSPPlanner
-    from .._ps import PSPlanner
-
-    for plant_id in args.plants:
-        plant = make_plant(plant_id, [])
-        model = plant.model_spec.build()
-        state = np.asarray(plant.reset(0), np.float64)
-        planners: tuple[Any, ...] = (SSPPlanner(model, seed=0), PSPlanner(model, seed=0))
-        for planner in planners:
-            planner.reset(state)  # as a worker warms up: the kernels of a decision too
-            planner.improve(1)
-            planner.advance(planner.decide())
-        estimator = estimator_for(plant, model, "auto")
-        if estimator is not None:  # and the estimator's predictions
-            estimator.warm(state)
-        plant.close()
-    print(f"the search for {', '.join(args.plants)} is in the cache")
-    return 0
+from .commands import (
+    COMPILED_PLANTS,
+    cmd_bench,
+    cmd_bench_controller,
+    cmd_bench_quality,
+    cmd_bench_robustness,
+    cmd_bench_runtime,
+    cmd_bench_soak,
+    cmd_compile,
+    cmd_demo,
+    cmd_experiment,
+    cmd_run,
+)
+from .compose import PLANNERS
 
 
 class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -409,7 +92,7 @@ _adapt.__name__ = "value"
 
 def _planners(text: str) -> Any:
     """--planners: auto, or an integer from 1 to MAX_PLANNERS."""
-    from ..runtime._runtime_config import MAX_PLANNERS
+    from ..runtime import MAX_PLANNERS
 
     if text == "auto":
         return text
@@ -498,57 +181,52 @@ def planners_option(p: argparse.ArgumentParser) -> None:
     )
 
 
-def placement(args: argparse.Namespace) -> dict[str, Any]:
-    return {
-        "plant_cpus": args.plant_cpus,
-        "worker_cpus": args.worker_cpus,
-        "plant_nice": args.plant_nice,
-        "worker_nice": args.worker_nice,
-        "realtime": args.realtime,
-        "publish": args.publish,
-        "planners": args.planners,
-    }
-
-
 ADAPT_HELP = (
     "fit the model's physical parameters to the plant as it runs: auto (the model's "
     "default set), off, or names such as m,g"
 )
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(
-        prog="anytime-mcts",
-        description="Run episodes of a plant planned in real or simulated time, benchmark "
-        "the planner, run the paper's experiments, show the demo.",
+def planner_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--plant", default="Pendulum-v1", help="gymnasium id of the plant")
+    p.add_argument(
+        "--planner", default="ssp", choices=PLANNERS,
+        help="ssp: SSP-MCTS; pw, pw_hoot, uct: the paper's baselines (presets of the same "
+        "search); ps: Predictive Sampling",
+    )  # fmt: skip
+    p.add_argument("--depth", type=_COUNT,
+                   help="search horizon (base steps; default: the plant's)")  # fmt: skip
+    p.add_argument("--tau-min", type=_COUNT,
+                   help="shortest hold (base steps; default: the plant's)")  # fmt: skip
+    p.add_argument("--tau-max", type=_COUNT,
+                   help="longest hold (base steps; default: the plant's)")  # fmt: skip
+    p.add_argument("--gamma", type=float,
+                   help="discount per base step (default: the plant's, else 0.99)")  # fmt: skip
+    p.add_argument("--ucb-c", type=float,
+                   help="UCB1 exploration constant (default: the preset's)")  # fmt: skip
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument(
+        "--plant-opt",
+        action="append",
+        metavar="KEY=VALUE",
+        help="plant option, e.g. sticky=0, actuator_noise=0.1, params='{\"m\": 1.2}'",
     )
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    def planner_options(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--plant", default="Pendulum-v1", help="gymnasium id of the plant")
-        p.add_argument(
-            "--planner", default="ssp", choices=PLANNERS,
-            help="ssp: SSP-MCTS; pw, pw_hoot, uct: the paper's baselines (presets of the same "
-            "search); ps: Predictive Sampling",
-        )  # fmt: skip
-        p.add_argument("--depth", type=_COUNT,
-                       help="search horizon (base steps; default: the plant's)")  # fmt: skip
-        p.add_argument("--tau-min", type=_COUNT,
-                       help="shortest hold (base steps; default: the plant's)")  # fmt: skip
-        p.add_argument("--tau-max", type=_COUNT,
-                       help="longest hold (base steps; default: the plant's)")  # fmt: skip
-        p.add_argument("--gamma", type=float,
-                       help="discount per base step (default: the plant's, else 0.99)")  # fmt: skip
-        p.add_argument("--ucb-c", type=float,
-                       help="UCB1 exploration constant (default: the preset's)")  # fmt: skip
-        p.add_argument("--json", action="store_true", help="print one JSON object")
-        p.add_argument(
-            "--plant-opt",
-            action="append",
-            metavar="KEY=VALUE",
-            help="plant option, e.g. sticky=0, actuator_noise=0.1, params='{\"m\": 1.2}'",
-        )
 
+def load_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--load", type=_SEED, default=0, metavar="N",
+        help="N CPU-bound processes at nice 19 beside the run (a busy machine)",
+    )  # fmt: skip
+
+
+def adapt_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--adapt", type=_adapt, default="auto", metavar="auto|off|NAMES",
+                   help=ADAPT_HELP)  # fmt: skip
+
+
+def _add_run(sub: Any) -> None:
+    """``anytime-mcts run``."""
     run = sub.add_parser("run", help="run episodes of a plant planned by a planner")
     planner_options(run)
     run.add_argument(
@@ -595,9 +273,26 @@ def build_parser() -> argparse.ArgumentParser:
                      help=ADAPT_HELP)  # fmt: skip
     placement_options(run)
     run.set_defaults(func=cmd_run)
+    load_option(run)
 
+
+def _add_bench(sub: Any) -> None:
+    """``anytime-mcts bench`` and its benchmarks, one subcommand each."""
     bench = sub.add_parser("bench", help="benchmarks")
     bench_sub = bench.add_subparsers(dest="what", required=True)
+    for add in (
+        _add_bench_planner,
+        _add_bench_runtime,
+        _add_bench_controller,
+        _add_bench_soak,
+        _add_bench_quality,
+        _add_bench_robustness,
+    ):
+        add(bench_sub)
+
+
+def _add_bench_planner(bench_sub: Any) -> None:
+    """``bench planner``."""
     bp = bench_sub.add_parser("planner", help="simulations per second of the bare planner")
     planner_options(bp)
     bp.add_argument("--seconds", type=_RATE, default=5.0, help="measuring time (wall seconds)")
@@ -615,6 +310,9 @@ def build_parser() -> argparse.ArgumentParser:
     planners_option(bp)
     bp.set_defaults(func=cmd_bench)
 
+
+def _add_bench_runtime(bench_sub: Any) -> None:
+    """``bench runtime``."""
     br = bench_sub.add_parser("runtime", help="tick lateness, handoff and throughput")
     planner_options(br)
     br.add_argument("--hz", type=_RATE, default=60.0, help="real-clock control rate")
@@ -627,7 +325,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the plant loop's event loop")  # fmt: skip
     placement_options(br)
     br.set_defaults(func=cmd_bench_runtime)
+    load_option(br)
+    adapt_option(br)
 
+
+def _add_bench_controller(bench_sub: Any) -> None:
+    """``bench controller``."""
     bc = bench_sub.add_parser(
         "controller", help="how long Controller.act takes in a loop that owns the plant"
     )
@@ -642,23 +345,24 @@ def build_parser() -> argparse.ArgumentParser:
     )
     placement_options(bc)
     bc.set_defaults(func=cmd_bench_controller)
+    load_option(bc)
 
+
+def _add_bench_soak(bench_sub: Any) -> None:
+    """``bench soak``."""
     bs = bench_sub.add_parser(
         "soak", help="real-clock episodes back to back: memory, lateness, misses, leaks"
     )
     planner_options(bs)
     bs.add_argument("--minutes", type=_RATE, default=30.0, help="how long (wall minutes)")
     bs.add_argument("--hz", type=_RATE, help="control rate (default: the plant's own)")
-    for b in (run, br, bs, bc):
-        b.add_argument(
-            "--load", type=_SEED, default=0, metavar="N",
-            help="N CPU-bound processes at nice 19 beside the run (a busy machine)",
-        )  # fmt: skip
-    for b in (br, bs):
-        b.add_argument("--adapt", type=_adapt, default="auto", metavar="auto|off|NAMES",
-                       help=ADAPT_HELP)  # fmt: skip
+    load_option(bs)
+    adapt_option(bs)
     bs.set_defaults(func=cmd_bench_soak)
 
+
+def _add_bench_quality(bench_sub: Any) -> None:
+    """``bench quality``."""
     bq = bench_sub.add_parser("quality", help="returns of the planners, simulated clock")
     bq.add_argument("--plants", nargs="+", default=["Pendulum-v1", "MountainCarContinuous-v0"],
                     help="gymnasium ids")  # fmt: skip
@@ -671,6 +375,9 @@ def build_parser() -> argparse.ArgumentParser:
     bq.add_argument("--json", action="store_true", help="print one JSON object")
     bq.set_defaults(func=cmd_bench_quality)
 
+
+def _add_bench_robustness(bench_sub: Any) -> None:
+    """``bench robustness``."""
     brob = bench_sub.add_parser(
         "robustness", help="returns against model error: the robustness panel, both clocks"
     )
@@ -683,6 +390,9 @@ def build_parser() -> argparse.ArgumentParser:
     brob.add_argument("--json", action="store_true", help="print one JSON object")
     brob.set_defaults(func=cmd_bench_robustness)
 
+
+def _add_experiment(sub: Any) -> None:
+    """``anytime-mcts experiment``."""
     exp = sub.add_parser("experiment", help="the paper's evaluation: sweeps, plots, tables")
     exp.add_argument("experiment", choices=["continuous", "atari", "robustness"],
                      help="continuous: Pendulum and Mountain Car; atari: five games; "
@@ -712,12 +422,19 @@ def build_parser() -> argparse.ArgumentParser:
     planners_option(exp)
     exp.set_defaults(func=cmd_experiment)
 
+
+def _add_compile(sub: Any) -> None:
+    """``anytime-mcts compile``."""
     comp = sub.add_parser(
         "compile", help="compile the search for the compiled models, once per machine"
     )
     comp.add_argument("plants", nargs="*", default=list(COMPILED_PLANTS), metavar="PLANT",
                       help=f"default: {' '.join(COMPILED_PLANTS)}")  # fmt: skip
     comp.set_defaults(func=cmd_compile)
+
+
+def _add_demo(sub: Any) -> None:
+    """``anytime-mcts demo``."""
     demo = sub.add_parser("demo", help="Pendulum-v1 planned by SSP-MCTS in real time")
     demo.add_argument(
         "--plant",
@@ -747,6 +464,18 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--adapt", type=_adapt, default="auto", metavar="auto|off|NAMES",
                       help=ADAPT_HELP)  # fmt: skip
     demo.set_defaults(func=cmd_demo)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="anytime-mcts",
+        description="Run episodes of a plant planned in real or simulated time, benchmark "
+        "the planner, run the paper's experiments, show the demo.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    for add in (_add_run, _add_bench, _add_experiment, _add_compile, _add_demo):
+        add(sub)
     return parser
 
 

@@ -15,8 +15,7 @@ from rich.live import Live
 from rich.table import Table
 
 from .._errors import ConfigError
-from ..runtime import EpisodeResult, Runtime, RuntimeConfig, planner_spec
-from ..runtime._telemetry import StepRow
+from ..runtime import EpisodeResult, Runtime, RuntimeConfig, StepRow, planner_spec
 from .compose import make_plant, ssp_config
 
 # The documented push: right after base step 120 the angular velocity gets +4 rad/s.
@@ -192,6 +191,69 @@ def run_mujoco_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+class _PendulumNarrator:
+    """The Pendulum demo's ``on_step``: the live table (or a line every 20 steps without a
+    terminal), the GIF's frames, and a note for the events worth seeing: the push, a
+    refit model, an edge cut, the first decision from the pushed state."""
+
+    def __init__(self, console: Any, live: Any, pushed: bool, started: list[Runtime]) -> None:
+        self.console, self.live, self.pushed, self.started = console, live, pushed, started
+        self.frames: list[Any] = []
+        self.total = 0.0
+        self.note, self.label, self.note_until = "", "", 0
+        self.cuts = self.corrections = 0
+        self.learned = 0  # adoptions shown so far
+        self.answered = False  # the first decision after the push was said
+
+    def __call__(self, row: StepRow, state: Any) -> None:
+        self.total += row.reward
+        theta = math.remainder(float(state[0]), 2 * math.pi)
+        runtime = self.started[0] if self.started else None
+        event, short = self._event(row, runtime)
+        self.corrections = max(self.corrections, row.corrections)
+        if event:
+            self.note, self.label, self.note_until = event, short, row.step + 15
+            if self.live is None and short != "model refit":
+                self.console.print(f"step {row.step:3d}  {event}")
+        elif row.step > self.note_until:
+            self.note = self.label = ""
+        self.frames.append((theta, row.action, self.label))
+        if self.live is not None:
+            view = _view(row, math.degrees(theta), self.total, self.note, learned_text(runtime))
+            self.live.update(view)
+        elif row.step % 20 == 0:
+            self.console.print(
+                f"step {row.step:3d}  angle {math.degrees(theta):+7.1f} deg  torque "
+                f"{row.action:+.2f}  tau {row.tau:2d}  sims {row.sims:6d}  misses {row.misses}"
+            )
+
+    def _event(self, row: StepRow, runtime: Runtime | None) -> tuple[str, str]:
+        """What happened at this step worth a note: (the note, its short label)."""
+        if self.pushed and row.step == PUSH_STEP + 1:
+            return f"push at step {row.step}: +4 rad/s", "push +4 rad/s"
+        if runtime is not None and runtime.controller.adoptions > self.learned:
+            self.learned = runtime.controller.adoptions
+            event = f"model refit at step {row.step}: {learned_text(runtime)}"
+            self.console.print(event)
+            return event, "model refit"
+        if row.preemptions > self.cuts:
+            self.cuts = row.preemptions
+            return f"edge cut, re-decided at step {row.step}", "edge cut, re-decided"
+        if (
+            row.corrections > self.corrections and self.pushed
+            and row.step > PUSH_STEP + 1 and not self.answered
+        ):  # fmt: skip
+            # The edge in force ended with the push: nothing to cut, the next decision was
+            # searched from the pushed state. (Said once: a refit model's predictions
+            # differ from the plant in their last bits, a correction every step.)
+            self.answered = True
+            return (
+                f"re-decided from the pushed state at step {row.step}",
+                "re-decided from the push",
+            )
+        return "", ""
+
+
 def run_demo(args: argparse.Namespace) -> int:
 
     if args.plant != "Pendulum-v1":
@@ -210,55 +272,8 @@ def run_demo(args: argparse.Namespace) -> int:
     push = None if args.no_push else PUSH
     plant = make_plant("Pendulum-v1", args.plant_opt, {"push": push})
     cfg = ssp_config(plant, "ssp")
-    frames: list[Any] = []
-    total = 0.0
-    note, label, note_until, cuts, corrections = "", "", 0, 0, 0
     started: list[Runtime] = []
-    learned = [0]  # adoptions shown so far
-    answered = [False]  # the first decision after the push was said
-
-    def on_step(row: StepRow, state: Any) -> None:
-        nonlocal total, note, label, note_until, cuts, corrections
-        total += row.reward
-        theta = math.remainder(float(state[0]), 2 * math.pi)
-        event = short = ""
-        runtime = started[0] if started else None
-        if push is not None and row.step == PUSH_STEP + 1:
-            event, short = f"push at step {row.step}: +4 rad/s", "push +4 rad/s"
-        if runtime is not None and runtime.controller.adoptions > learned[0]:
-            learned[0] = runtime.controller.adoptions
-            event = f"model refit at step {row.step}: {learned_text(runtime)}"
-            short = "model refit"
-            console.print(event)
-        elif row.preemptions > cuts:
-            cuts = row.preemptions
-            event, short = f"edge cut, re-decided at step {row.step}", "edge cut, re-decided"
-        elif (
-            row.corrections > corrections and push is not None and row.step > PUSH_STEP + 1
-            and not answered[0]
-        ):  # fmt: skip
-            # The edge in force ended with the push: nothing to cut, the next decision was
-            # searched from the pushed state. (Said once: a refit model's predictions
-            # differ from the plant in their last bits, a correction every step.)
-            answered[0] = True
-            event = f"re-decided from the pushed state at step {row.step}"
-            short = "re-decided from the push"
-        corrections = max(corrections, row.corrections)
-        if event:
-            note, label, note_until = event, short, row.step + 15
-            if live is None and short != "model refit":
-                console.print(f"step {row.step:3d}  {event}")
-        elif row.step > note_until:
-            note = label = ""
-        frames.append((theta, row.action, label))
-        if live is not None:
-            live.update(_view(row, math.degrees(theta), total, note, learned_text(runtime)))
-        elif row.step % 20 == 0:
-            console.print(
-                f"step {row.step:3d}  angle {math.degrees(theta):+7.1f} deg  torque "
-                f"{row.action:+.2f}  tau {row.tau:2d}  sims {row.sims:6d}  misses {row.misses}"
-            )
-
+    view = _PendulumNarrator(console, live, push is not None, started)
     console.print(
         f"[bold]anytime-mcts demo[/]: Pendulum-v1 at 20 Hz, SSP-MCTS (tau in [{cfg.tau_min}, "
         f"{cfg.tau_max}] steps, depth {cfg.depth} steps) planning in a worker process, seed "
@@ -273,14 +288,14 @@ def run_demo(args: argparse.Namespace) -> int:
         telemetry,
         args.seed,
         None,
-        on_step,
+        view,
         live,
         args.adapt,
         started,
         args.planners,
     )
     gif = out / "pendulum.gif"
-    images = [draw_pendulum(t, a, note=n) for t, a, n in frames]
+    images = [draw_pendulum(t, a, note=n) for t, a, n in view.frames]
     images[0].save(gif, save_all=True, append_images=images[1:], duration=50, loop=0)
     taus = ", ".join(f"{t}:{n}" for t, n in sorted(result.tau_hist.items()))
     console.print(

@@ -1,6 +1,6 @@
 """The asynchronous runtime: an asyncio plant loop around a :class:`~._controller.Controller`.
 
-The plant loop owns the loop and the :class:`~anytime_mcts.runtime.Plant`; the controller
+The plant loop owns the loop and the :class:`~anytime_mcts.Plant`; the controller
 owns the planning (the workers, the shared memory, what a tick does with a decision). With
 the real clock the loop ticks against absolute deadlines and never waits for a worker: at
 the end of an edge it takes the newest decision, or applies the miss policy. With the

@@ -22,6 +22,7 @@ import contextlib
 import dataclasses
 import math
 import operator
+import os
 import platform
 import struct
 import time
@@ -57,8 +58,8 @@ State = Any  # a float64 vector or opaque bytes (see pack_state), carried in the
 @dataclass(slots=True)
 class Observation:
     """Plant to worker, one a base step (a ring of them). Not frozen: the plant makes one
-    at every step inside ``act``, where a frozen record's ``__init__`` (a call of
-    ``object.__setattr__`` a field) took 40 of its microseconds after a sleep."""
+    inside every ``act``, and a frozen record's ``__init__`` calls ``object.__setattr__``
+    a field (docs/runtime.md, "Design notes")."""
 
     episode: int
     step: int  # base steps since reset; the state is the one after them
@@ -159,8 +160,7 @@ class _Codec:
             else:
                 fmt += _FORMATS[str(f.type)]
         self.struct = struct.Struct(fmt + ("q" if cls is Observation else ""))
-        # attrgetter, not dataclasses.astuple, which copies every field deeply (11 us a
-        # reply, inside the handoff).
+        # attrgetter, not dataclasses.astuple, which copies every field deeply.
         self._get = operator.attrgetter(*(f.name for f in head))
         self.names = tuple(f.name for f in head)
 
@@ -469,10 +469,8 @@ def spin_then_wait(
 ) -> bool:
     """Wait until ``ready()``: busy-poll for up to ``spin`` seconds, then sleep on ``sem``.
 
-    A message that comes while polling is seen within a microsecond or two; waking from the
-    semaphore takes 50-100 us. The poll is timed, not counted: a count of cheap checks ran
-    out before a simulated-clock step's search (0.3 ms against 0.5), and 70% of the
-    replies then went through the semaphore.
+    A message that comes while polling is seen at once; one that comes later waits for the
+    semaphore's wake-up. The poll is timed, not counted (docs/runtime.md, "Design notes").
 
     Returns False if ``alive()`` turns False while waiting.
     """
@@ -487,3 +485,66 @@ def spin_then_wait(
             return False
         sem.acquire(timeout=0.05)
     return True
+
+
+def handoff_floor(messages: int, gap: float = 5e-4) -> list[float]:
+    """The least a handoff costs on this machine: one-way times (s, sorted) of ``messages``
+    replies through the runtime's own channel (a :class:`Reply` written by a spawned process
+    after ``gap`` seconds of spinning, read by :func:`spin_then_wait` as the plant reads a
+    worker's reply), with no search on either side. Nothing is left behind."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")
+    channel = Channel.create(8)
+    to_parent = ctx.Semaphore(0)
+    child = ctx.Process(
+        target=_floor_echo,
+        args=(channel.name, messages, gap, to_parent, os.getpid()),
+        daemon=True,
+    )
+    times: list[float] = []
+    try:
+        child.start()
+        seen = [channel.reply.seq]
+
+        def changed() -> bool:
+            return channel.reply.seq != seen[0]
+
+        for i in range(1, messages + 1):
+            go = Control(
+                episode=0, seed=0, command=0, worker=0, real_clock=True, sims_per_step=0, step=i
+            )  # reply number i
+            channel.send_control(go)
+            if not spin_then_wait(changed, to_parent, child.is_alive):
+                raise RuntimeError("the handoff benchmark's echo process died")
+            seen[0], r = channel.read_reply()
+            times.append(time.monotonic() - r.time)
+    finally:
+        child.kill()
+        child.join()
+        channel.close()
+    return sorted(times)
+
+
+def _floor_echo(name: str, messages: int, gap: float, to_parent: Any, parent: int) -> None:
+    """:func:`handoff_floor`'s other side: at each go from the plant side, spin ``gap``
+    seconds and reply, stamped at the write; it ends with its parent (pid ``parent``: one
+    killed while this process started is seen too), however that ends."""
+    channel = Channel.attach(name, 8)
+    seen = 0
+    for _ in range(messages):
+        while (s := channel.control.seq) == seen or s & 1:  # odd: the go is being written
+            if os.getppid() != parent:
+                return
+        seen = s
+        end = time.perf_counter() + gap
+        while time.perf_counter() < end:
+            pass
+        reply = Reply(
+            episode=1, worker=1, for_step=0, kind=1, decision_id=1, start_step=1, tau=1,
+            action=0.0, sims=1, time=time.monotonic(), corrections=0, preemptions=0,
+            stall_ms=0.0,
+        )  # fmt: skip
+        channel.send_reply(reply)
+        to_parent.release()
+    channel.close()

@@ -10,7 +10,7 @@ it each base step's state and gets the action to apply. Two callers use it the s
   :meth:`Controller.reset` at the start of an episode, then :meth:`Controller.act` once per
   base step with the state just observed;
 - the project's own asyncio plant loop, :class:`~anytime_mcts.runtime.Runtime`, which
-  steps a :class:`~anytime_mcts.runtime.Plant` on its ticks and calls the steps ``act``
+  steps a :class:`~anytime_mcts.Plant` on its ticks and calls the steps ``act``
   is made of, its plant-loop calls: :meth:`Controller.begin`, :meth:`Controller.pick_up`
   (real clock), :meth:`Controller.stepped`, :meth:`Controller.lockstep` (simulated
   clock) and :meth:`Controller.result`.

@@ -18,8 +18,11 @@ The plant process gets back its affinity, niceness and policy when the runtime c
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import os
 import resource
+import signal
+import sys
 from dataclasses import dataclass
 
 from .._errors import ConfigError
@@ -149,3 +152,20 @@ def _ranges(cpus: set[int]) -> str:
     if run:
         out.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else str(run[0]))
     return ",".join(out)
+
+
+def die_with_parent() -> None:
+    """Linux: have the kernel send SIGTERM to this process when its parent dies, however it
+    dies (a worker's search loops also check the parent, the portable fallback). For a
+    process of one's own beside the runtime's (a sweep's pool uses it)."""
+    if not sys.platform.startswith("linux"):
+        return
+    parent = os.getppid()
+    with contextlib.suppress(OSError, AttributeError):
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    if os.getppid() != parent:  # the parent died before the call took effect
+        raise SystemExit(0)
+
+
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>

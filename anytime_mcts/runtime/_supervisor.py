@@ -170,9 +170,8 @@ class Workers:
 
     def start(self, wait: bool = True) -> None:
         """The first worker and the spare, started together, and (``wait``) wait until both
-        are ready: a spare still compiling while the first episode runs takes the worker's
-        core away (Reacher-v5, real clock: a decision 2.2 ms past its deadline and a miss
-        in the first episode of one run in three; none with the spare ready first)."""
+        are ready: a spare still compiling while the first episode runs would take the
+        worker's core away (docs/runtime.md, "Design notes")."""
         self.active = self.spawn()
         if self._standby:
             self.spare = self.spawn()

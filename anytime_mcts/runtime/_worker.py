@@ -9,8 +9,6 @@ margin. Both clocks watch the edge in force with the same :class:`~._edges.EdgeW
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
 import functools
 import gc
 import math
@@ -47,7 +45,7 @@ from ._estimate import Estimator
 from ._parallel import Member, plan_after, planner_seed
 from ._progress import show_compiles
 from ._protocol import AnytimePlanner, PlannerSpec
-from ._sched import place_worker
+from ._sched import die_with_parent, place_worker
 from ._session import Missed, PlannerSession
 
 ALL_WORKERS = -1
@@ -271,17 +269,10 @@ class Worker:
         :attr:`FIT_SLICE` plant seconds, and the iteration in which they run out) if a fit
         is due or under way and the last slice took less than the time left before plant
         time ``until`` (the next deadline). True when the fit converged and was adopted
-        (the worker's model is then the refit one).
-
-        The fit runs in the search's own thread, where a pause costs the next decision
-        some simulations and never a deadline. Measured on Pendulum's 200 transitions
-        (3-19 ms a fit): in a second thread, its GIL cut the search's simulations by 27%
-        while it fitted, with gaps of up to 10-17 ms between two budget checks; in a
-        process of its own at niceness 19, by 20% with gaps of up to 9-15 ms (the
-        machine's two vCPUs share a host that takes them away at times); here, by the
-        fit's own time, in slices of one iteration (about 2 ms) between the search's
-        slices, so that the worker's stall stays that of a slice and a fit is done within
-        a few periods of being due."""
+        (the worker's model is then the refit one). The fit runs in the search's own
+        thread, where a pause costs the next decision some simulations and never a
+        deadline (docs/runtime.md, "Design notes", for the thread and the process it was
+        measured against)."""
         est = self.estimator
         if est is None or not est.due:
             return False
@@ -346,22 +337,6 @@ class Worker:
                 decided = step
 
 
-def _die_with_parent() -> None:
-    """Linux: have the kernel send SIGTERM to this process when its parent dies, however it
-    dies (the search loops also check the parent, the portable fallback)."""
-    if not sys.platform.startswith("linux"):
-        return
-    parent = os.getppid()
-    with contextlib.suppress(OSError, AttributeError):
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
-    if os.getppid() != parent:  # the parent died before the call took effect
-        raise SystemExit(0)
-
-
-_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
-
-
 def worker_main(
     cfg: WorkerConfig, to_worker: Any, to_plant: Any, ready: Any, warm_state: Any, errors: Any
 ) -> None:
@@ -369,7 +344,7 @@ def worker_main(
     ``ready``, then serve control messages until told to stop. A failure's traceback goes
     to the plant's process through ``errors``."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the plant's process stops the workers
-    _die_with_parent()
+    die_with_parent()
     place_worker(cfg.cpus, cfg.nice)
     show_compiles()
     worker = None
@@ -383,10 +358,9 @@ def worker_main(
             warm.advance(warm.decide())
         if worker.estimator is not None:
             worker.estimator.warm(warm_state)
-        # numba's compiled kernels leave ~160k Python objects that live as long as the
-        # process. A full collection walked them all: 50-60 ms in one process, 150-180 ms
-        # in the worker beside the plant, one real-clock Pendulum episode in 20. Frozen,
-        # collections see only what the episodes make.
+        # numba's compiled kernels leave Python objects that live as long as the process:
+        # frozen, a collection sees only what the episodes make (docs/runtime.md, "Design
+        # notes": a full one stalled a worker for 150-180 ms).
         gc.collect()
         gc.freeze()
         ready.set()
