@@ -162,7 +162,7 @@ class _Codec:
         self.struct = struct.Struct(fmt + ("q" if cls is Observation else ""))
         # attrgetter, not dataclasses.astuple, which copies every field deeply.
         self._get = operator.attrgetter(*(f.name for f in head))
-        self.names = tuple(f.name for f in head)
+        self.n = len(head)
 
     def values(self, record: Any) -> tuple[Any, ...]:
         """The record's struct fields, an action spread over ``action_dim`` floats."""
@@ -174,13 +174,14 @@ class _Codec:
         action = np.broadcast_to(np.asarray(v[a], np.float64), (d,))
         return (*v[:a], *action.tolist(), *v[a + 1 :])
 
-    def fields(self, v: tuple[Any, ...]) -> dict[str, Any]:
-        """The record's struct fields by name, from its struct's values (an action folded
-        back into one field)."""
+    def make(self, v: tuple[Any, ...], *blobs: Any) -> Any:
+        """The record from its struct's values (an action folded back into one field) and
+        its blob fields' values, in the order of its fields (positions derived from them:
+        a keyword call through a dict took microseconds more inside the handoff)."""
         a, d = self.action_at, self.action_dim
         if a >= 0 and d > 1:
             v = (*v[:a], np.array(v[a : a + d]), *v[a + d :])
-        return dict(zip(self.names, v, strict=False))
+        return self.cls(*v[: self.n], *blobs)
 
     def blank(self) -> tuple[Any, ...]:
         """Zero in every field: a message of episode 0, which matches none."""
@@ -360,7 +361,7 @@ class Channel:
 
     def read_control(self) -> tuple[int, Control]:
         seq, v, _ = self.control.read()
-        return seq, Control(**self.control.codec.fields(v))
+        return seq, self.control.codec.make(v)
 
     def send_observation(self, o: Observation, packed: tuple[int, bytes] | None = None) -> None:
         """``packed``: ``pack_state(o.state)``, if the caller has it already."""
@@ -369,7 +370,7 @@ class Channel:
         slot.write((*slot.codec.values(o), kind), blob)
 
     def _observation(self, slot: _Slot, v: tuple[Any, ...], blob: bytes) -> Observation:
-        return Observation(**slot.codec.fields(v), state=unpack_state(v[-1], blob))
+        return slot.codec.make(v, unpack_state(v[-1], blob))
 
     def read_observation(self, episode: int, step: int) -> Observation | None:
         """The observation of ``step`` in ``episode``; None while it is not written yet.
@@ -414,7 +415,7 @@ class Channel:
         seq, v, blob = self.reply.read()
         e = 8 * self.estimate_len if len(blob) >= 8 * self.estimate_len else 0
         estimate = tuple(np.frombuffer(blob[:e], np.float64).tolist()) if e else ()
-        return seq, Reply(**self.reply.codec.fields(v), estimate=estimate, plan=blob[e:])
+        return seq, self.reply.codec.make(v, estimate, blob[e:])
 
     def send_plan(self, decision_id: int, plan: bytes) -> None:
         """The plant hands this channel's worker the winner's plan of decision
@@ -426,7 +427,7 @@ class Channel:
         """The plan the plant handed over for decision ``decision_id`` (rows of actions, one
         a base step), or None if it handed none for it."""
         _, v, blob = self.plan.read()
-        note = PlanNote(**self.plan.codec.fields(v), plan=blob)
+        note: PlanNote = self.plan.codec.make(v, blob)
         if note.decision_id != decision_id or decision_id == 0 or not note.plan:
             return None
         return np.frombuffer(note.plan, np.float64).reshape(-1, self.action_dim).copy()
@@ -439,7 +440,7 @@ class Channel:
     def begun_at(self, episode: int) -> float | None:
         """The time step 0 of ``episode`` is dated from, once the plant has begun it."""
         _, v, _ = self.begun.read()
-        begun = Begun(**self.begun.codec.fields(v))
+        begun: Begun = self.begun.codec.make(v)
         return begun.time if begun.episode == episode else None
 
     def beat(self, time: float) -> None:
