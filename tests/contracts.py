@@ -21,6 +21,7 @@ import pytest
 
 import plants
 from anytime_mcts import Box, Discrete, ModelError
+from anytime_mcts.runtime._channel import REPLY_DECISION, Observation, Reply
 from anytime_mcts.runtime._runtime_config import MARGIN_MOST
 
 
@@ -49,6 +50,29 @@ def cli_returns(*args: str) -> list[float]:
     out, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err
     return [e["return"] for e in json.loads(out)["episodes"]]
+
+
+_REPLY = {
+    "episode": 1, "worker": 1, "for_step": 0, "kind": REPLY_DECISION, "decision_id": 1,
+    "start_step": 0, "tau": 1, "action": 0.0, "sims": 0, "time": 0.0, "corrections": 0,
+    "preemptions": 0, "stall_ms": 0.0,
+}  # fmt: skip
+_OBSERVATION = {
+    "episode": 1, "step": 0, "applied_action": 0.0, "done": False, "edge_id": 0,
+    "edge_end": 0, "time": 0.0,
+}  # fmt: skip
+
+
+def reply(**fields: Any) -> Reply:
+    """A worker's reply as a test writes one: ``fields`` by name, the rest a decision of
+    episode 1 by worker 1 with zeros."""
+    return Reply(**{**_REPLY, **fields})
+
+
+def observation(**fields: Any) -> Observation:
+    """A plant's observation as a test writes one: ``fields`` by name (``state`` at
+    least), the rest step 0 of episode 1 with zeros."""
+    return Observation(**{**_OBSERVATION, **fields})
 
 
 def shm_names() -> set[str]:

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from contracts import observation, reply
 
 from anytime_mcts.runtime._channel import (
     Begun,
@@ -60,17 +61,13 @@ def _hammer(name: str, stop) -> None:
     while not stop.is_set():
         i += 1
         ch.send_reply(
-            Reply(
-                episode=1,
-                worker=1,
+            reply(
                 for_step=i,
-                kind=1,
                 decision_id=i,
                 start_step=i,
                 tau=i,
                 action=float(i),
                 sims=i,
-                time=0.0,
                 corrections=i,
                 preemptions=i,
                 stall_ms=float(i),
@@ -91,11 +88,10 @@ def test_vector_actions_cross_the_channel_between_processes():
     try:
         applied = np.array([0.25, -1.5, 3.0])
         ch.send_observation(
-            Observation(
+            observation(
                 episode=7,
                 step=4,
                 applied_action=applied,
-                done=False,
                 edge_id=2,
                 edge_end=6,
                 time=0.5,
@@ -109,7 +105,7 @@ def test_vector_actions_cross_the_channel_between_processes():
         assert isinstance(r.action, np.ndarray) and r.action.tolist() == [0.5, -3.0, 6.0]
         assert (r.for_step, r.tau, r.sims, r.stall_ms) == (4, 2, 6, 0.5)
         ch.send_observation(
-            Observation(
+            observation(
                 episode=7,
                 step=5,
                 applied_action=math.nan,
@@ -138,19 +134,14 @@ def _echo_vector(name: str) -> None:
         time.sleep(0.001)
     assert o is not None
     ch.send_reply(
-        Reply(
+        reply(
             episode=7,
-            worker=1,
             for_step=o.step,
-            kind=1,
-            decision_id=1,
             start_step=o.step,
             tau=o.edge_id,
             action=2 * o.applied_action,
             sims=o.edge_end,
             time=o.time,
-            corrections=0,
-            preemptions=0,
             stall_ms=o.time,
         )
     )
@@ -163,18 +154,7 @@ def test_states_too_large_for_the_channel_are_refused():
         from anytime_mcts import ModelError
 
         with pytest.raises(ModelError, match="a state of 24 bytes exceeds the channel's 16"):
-            ch.send_observation(
-                Observation(
-                    episode=1,
-                    step=0,
-                    applied_action=0.0,
-                    done=False,
-                    edge_id=0,
-                    edge_end=0,
-                    time=0.0,
-                    state=np.zeros(3),
-                )
-            )
+            ch.send_observation(observation(state=np.zeros(3)))
     finally:
         ch.close()
     assert _Slot.footprint(_Codec(Begun), 0) == 64  # slots are cache-line aligned
@@ -184,44 +164,14 @@ def test_a_writer_that_died_mid_write_leaves_no_torn_message_and_no_hang():
 
     ch = Channel.create(64)
     try:
-        ch.send_reply(
-            Reply(
-                episode=1,
-                worker=1,
-                for_step=5,
-                kind=1,
-                decision_id=7,
-                start_step=5,
-                tau=3,
-                action=0.5,
-                sims=10,
-                time=0.0,
-                corrections=0,
-                preemptions=0,
-                stall_ms=0.0,
-            )
-        )
+        ch.send_reply(reply(for_step=5, decision_id=7, start_step=5, tau=3, action=0.5, sims=10))
         ch.reply._seq[0] += np.uint64(1)  # a writer killed between its two sequence writes
         t0 = time.monotonic()
         seq, r = ch.read_reply()
         assert time.monotonic() - t0 < 1.0
         assert seq == 0 and r.episode == 0  # no message, rather than a hang or a torn one
         ch.send_reply(
-            Reply(
-                episode=1,
-                worker=2,
-                for_step=6,
-                kind=1,
-                decision_id=8,
-                start_step=6,
-                tau=2,
-                action=0.25,
-                sims=11,
-                time=0.0,
-                corrections=0,
-                preemptions=0,
-                stall_ms=0.0,
-            )
+            reply(worker=2, for_step=6, decision_id=8, start_step=6, tau=2, action=0.25, sims=11)
         )  # a replacement writes
         seq, r = ch.read_reply()
         assert seq % 2 == 0 and r.worker == 2 and r.for_step == 6
@@ -240,18 +190,7 @@ def test_a_reader_that_fell_behind_the_ring_catches_up():
     ch = Channel.create(64)
     try:
         for step in range(ch.RING + 10):
-            ch.send_observation(
-                Observation(
-                    episode=1,
-                    step=step,
-                    applied_action=0.0,
-                    done=False,
-                    edge_id=0,
-                    edge_end=0,
-                    time=0.0,
-                    state=np.full(2, step),
-                )
-            )
+            ch.send_observation(observation(step=step, state=np.full(2, step)))
         assert ch.read_observation(1, ch.RING + 20) is None  # not written yet
         obs = ch.read_observation(1, 3)  # overwritten long ago
         assert obs is not None and obs.step == ch.RING + 9

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from contracts import deadlines_met
+from contracts import deadlines_met, reply
 
 import plants
 from anytime_mcts import Box, ConfigError, ModelError
@@ -211,27 +211,20 @@ def test_a_member_that_lost_starts_from_the_plan_handed_over_with_the_decision()
 
 
 def test_the_channel_carries_a_plan_beside_the_estimate_and_hands_it_for_one_decision():
-    from anytime_mcts.runtime._channel import Channel, Reply
+    from anytime_mcts.runtime._channel import Channel
 
     ch = Channel.create(64, action_dim=2, estimate_len=4, plan_len=2 * 5)
     try:
         plan = np.arange(10.0).reshape(5, 2)
         estimate = (1.0, 7.0, 1.3, 0.01)
         ch.send_reply(
-            Reply(
-                episode=1,
-                worker=1,
+            reply(
                 for_step=5,
-                kind=1,
                 decision_id=9,
                 start_step=5,
                 tau=3,
                 action=np.array([0.5, -0.5]),
                 sims=10,
-                time=0.0,
-                corrections=0,
-                preemptions=0,
-                stall_ms=0.0,
                 estimate=estimate,
                 plan=plan.tobytes(),
             )
@@ -245,20 +238,12 @@ def test_the_channel_carries_a_plan_beside_the_estimate_and_hands_it_for_one_dec
         assert ch.read_plan(10) is None  # a plan is for its own decision only
         with pytest.raises(ModelError, match="2 estimate values; the channel carries 4"):
             ch.send_reply(
-                Reply(
-                    episode=1,
-                    worker=1,
+                reply(
                     for_step=5,
-                    kind=1,
                     decision_id=9,
                     start_step=5,
                     tau=3,
-                    action=0.0,
                     sims=10,
-                    time=0.0,
-                    corrections=0,
-                    preemptions=0,
-                    stall_ms=0.0,
                     estimate=(1.0, 2.0),
                     plan=plan.tobytes(),
                 )

@@ -31,7 +31,7 @@ class RuntimeConfig:
         margin: Real clock: plant seconds before a deadline at which the worker publishes.
             None learns it from the machine: at least 10% of the period, at most half of
             it, 1.25 times the margin at which the worker's recent stalls would make two
-            decisions in a thousand late (``learned_margin`` in the worker); a number
+            decisions in a thousand late (:func:`~._deadlines.learned_margin`); a number
             fixes it.
         publish: Real clock: ``"anytime"`` (the worker also offers the best decision it
             has before each deadline, anew as the search changes its mind, and the plant
