@@ -408,7 +408,7 @@ class Controller:
         candidates: list[Reply] = []
         newest: Reply | None = None
         sup = self.supervisor
-        now = self.clock.now()
+        now = t_start + k * self.period + lateness  # this tick's time, as woken
         for member, link in enumerate(sup.links):
             if sup.lost(link, now):
                 link.workers.replace(wait=False)

@@ -18,7 +18,7 @@ import numpy as np
 from clocks import RealClock
 
 from ._channel import CMD_RESET, REPLY_DECISION, REPLY_OFFER, Control, Observation
-from ._edges import EdgeWatch, HoldCap, predict
+from ._edges import Edge, EdgeWatch, HoldCap, predict
 from ._parallel import seed
 from ._protocol import edge_key
 
@@ -111,14 +111,6 @@ class Pending:
     """A decision this worker published that the plant has not been seen to start."""
 
     id: int
-    action: Any
-    tau: int
-
-
-@dataclass(frozen=True, slots=True)
-class _Edge:
-    """An edge as a decision: what :func:`edge_key` reads."""
-
     action: Any
     tau: int
 
@@ -268,10 +260,10 @@ class RealEpisode:
             self._forget()
             self.offer = None
         elif began and self.w.cfg.members > 1:  # another worker's candidate won the merge
-            started = _Edge(obs.applied_action, obs.edge_end - self.last.step)
+            started = Edge(obs.applied_action, obs.edge_end - self.last.step)
             own = (
                 pending is not None
-                and edge_key(started) == edge_key(_Edge(pending.action, pending.tau))
+                and edge_key(started) == edge_key(Edge(pending.action, pending.tau))
                 and obs.edge_end == self.target
             )  # the same edge as this worker's, in time: its tree is on it already
             seen.reroot = seen.reroot or not own

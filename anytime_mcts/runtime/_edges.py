@@ -131,3 +131,12 @@ class EdgeWatch:
             and self.drift.exceeded(observed, self.nominal)
         )
         return True, drifted
+
+
+@dataclass(frozen=True, slots=True)
+class Edge:
+    """An edge as an observation tells it (the action the plant started, held ``tau``
+    base steps): what ``edge_key`` and a group's ``follow`` read of a decision."""
+
+    action: Any
+    tau: int

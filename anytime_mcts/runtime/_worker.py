@@ -40,7 +40,7 @@ from ._channel import (
     spin_then_wait,
 )
 from ._deadlines import Budget, RealEpisode
-from ._edges import Drift
+from ._edges import Drift, Edge
 from ._estimate import Estimator
 from ._parallel import Member, plan_after, planner_seed
 from ._progress import show_compiles
@@ -317,7 +317,7 @@ class Worker:
                 if self.cfg.members > 1 and obs.edge_id != self.decision_id:
                     # Another worker's candidate won (or the plant missed): follow it.
                     handed = self.channel.read_plan(obs.edge_id)
-                    edge = _Edge(_as_action(self.model, obs.applied_action), obs.edge_end - decided)
+                    edge = Edge(_as_action(self.model, obs.applied_action), obs.edge_end - decided)
                     if not session.follow(edge, handed) and handed is not None:
                         self.seeded += 1
                 decided = -1
@@ -382,14 +382,6 @@ def worker_main(
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)
-
-
-@dataclass(frozen=True, slots=True)
-class _Edge:
-    """The edge the plant started, as an observation tells it."""
-
-    action: Any
-    tau: int
 
 
 def _as_action(model: Model, value: Any) -> Any:
