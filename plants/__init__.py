@@ -2,7 +2,7 @@
 
 from ._gym import GymPlant
 from ._policy import EnvController
-from ._registry import Registration, SlowModelWarning, make, mujoco_defaults, register
+from ._registry import Registration, SlowModelWarning, make, register, time_scale_defaults
 from .atari import AtariModel, AtariPlant
 from .classic import mountain_car_model, pendulum_model, pendulum_model_python
 from .generic import GymStepModel
@@ -17,8 +17,8 @@ __all__ = [
     "SlowModelWarning",
     "make",
     "mountain_car_model",
-    "mujoco_defaults",
     "pendulum_model",
     "pendulum_model_python",
     "register",
+    "time_scale_defaults",
 ]

@@ -7,7 +7,7 @@ import math
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, cast
+from typing import Any
 
 import gymnasium as gym
 
@@ -140,6 +140,7 @@ _REGISTRY["HalfCheetah-v5"] = Registration(
 GYM_OPTIONS = (
     "max_episode_steps", "actuator_noise", "model_noise", "params", "model_params", "push",
 )  # fmt: skip
+MUJOCO_OPTIONS = (*GYM_OPTIONS, "model")
 ATARI_OPTIONS = ("frame_skip", "sticky", "model_noise", "max_frames", "full_action_space")
 
 
@@ -162,7 +163,7 @@ def make(env_id: str, **options: Any) -> Plant:
         hint = f"; did you mean {', '.join(close)}?" if close else ""
         raise ConfigError(f"unknown plant {env_id!r}{hint}")
     atari = env_id.startswith("ALE/")
-    allowed = ATARI_OPTIONS if atari else GYM_OPTIONS
+    allowed = ATARI_OPTIONS if atari else MUJOCO_OPTIONS if is_mujoco(env_id) else GYM_OPTIONS
     unknown = sorted(set(options) - set(allowed))
     if unknown:
         raise ConfigError(
@@ -209,32 +210,49 @@ def buildable(env_id: str) -> bool:
     return True
 
 
-# An unregistered MuJoCo id plans over seconds of plant time, whatever its control period
-# (its dt: 8 ms for Walker2d-v5 and Hopper-v5, 50 ms for Ant-v5): MuJoCo MPC's default
-# agent horizon, holds of at most a tenth of a second, and of at least the shortest period
-# of the registered MuJoCo plants (Reacher-v5's 20 ms), so that every decision leaves
-# the worker that long to search for the next.
-MUJOCO_HORIZON_S = 0.5
-MUJOCO_LONGEST_HOLD_S = 0.1
-MUJOCO_SHORTEST_HOLD_S = 0.02
+# An unregistered id plans over seconds of plant time, whatever its control period (its
+# dt: 8 ms for Hopper-v5, 20 ms for CartPole-v1, 50 ms for Ant-v5, 200 ms for Acrobot-v1):
+# a horizon of MuJoCo MPC's default agent horizon, but at least MIN_DEPTH base steps and
+# at most an episode; holds of at most a tenth of a second, and of at least the shortest
+# period of the registered MuJoCo plants (Reacher-v5's 20 ms), so that every decision
+# leaves the worker that long to search for the next.
+HORIZON_S = 0.5
+MIN_DEPTH = 10
+LONGEST_HOLD_S = 0.1
+SHORTEST_HOLD_S = 0.02
 
 
-def mujoco_defaults(dt: float) -> tuple[tuple[int, int], dict[str, Any]]:
-    """The tau range and planning fields of an unregistered MuJoCo id whose control period
-    is ``dt`` seconds (see :data:`MUJOCO_HORIZON_S` and the holds)."""
-    depth = max(1, round(MUJOCO_HORIZON_S / dt))
-    tau_max = min(depth, max(1, round(MUJOCO_LONGEST_HOLD_S / dt)))
-    tau_min = min(tau_max, max(1, math.ceil(MUJOCO_SHORTEST_HOLD_S / dt - 1e-9)))
+def time_scale_defaults(
+    period: float, episode_steps: int | None = None
+) -> tuple[tuple[int, int], dict[str, Any]]:
+    """The tau range and planning fields of an unregistered id whose control period is
+    ``period`` seconds and whose episodes last at most ``episode_steps`` base steps (None:
+    no limit): see :data:`HORIZON_S`, :data:`MIN_DEPTH` and the holds."""
+    if not (isinstance(period, int | float) and 0.0 < period < math.inf):
+        raise ConfigError(f"period is {period!r}; allowed: a finite number of seconds > 0")
+    depth = max(MIN_DEPTH, round(HORIZON_S / period))
+    if episode_steps is not None:
+        depth = max(1, min(depth, episode_steps))
+    tau_max = min(depth, max(1, round(LONGEST_HOLD_S / period)))
+    tau_min = min(tau_max, max(1, math.ceil(SHORTEST_HOLD_S / period - 1e-9)))
     return (tau_min, tau_max), {"depth": depth, "gamma": 0.99}
+
+
+def _period_and_length(env_id: str, probe: Any) -> tuple[float, int | None]:
+    """The control period a plant of ``env_id`` reports (:class:`GymPlant`'s rule) and the
+    registered episode length."""
+    period = getattr(probe, "dt", None) or getattr(probe, "tau", None)
+    fps = probe.metadata.get("render_fps") or 30
+    steps = gym.registry[env_id].max_episode_steps
+    return (float(period) if period else 1.0 / float(fps)), steps
 
 
 def _mujoco_generic(env_id: str) -> Registration:
     probe = gym.make(env_id).unwrapped
     try:
-        dt = float(cast(Any, probe).dt)  # a MuJoCo environment has one
+        tau_range, planning = time_scale_defaults(*_period_and_length(env_id, probe))
     finally:
         probe.close()
-    tau_range, planning = mujoco_defaults(dt)
     return Registration(
         ModelSpec("plants.mujoco:mujoco_model", {"env_id": env_id}),
         state=mujoco_state,
@@ -248,6 +266,7 @@ def _generic(env_id: str) -> Registration:
     try:
         probe.reset(seed=0)
         has_state = getattr(probe, "state", None) is not None
+        tau_range, planning = time_scale_defaults(*_period_and_length(env_id, probe))
     finally:
         probe.close()
     if not has_state:
@@ -263,4 +282,8 @@ def _generic(env_id: str) -> Registration:
             SlowModelWarning,
             stacklevel=3,
         )
-    return Registration(ModelSpec("plants.generic:gym_step_model", {"env_id": env_id}))
+    return Registration(
+        ModelSpec("plants.generic:gym_step_model", {"env_id": env_id}),
+        tau_range=tau_range,
+        planning=planning,
+    )

@@ -167,28 +167,76 @@ def _reacher(env: Any, data: Any) -> BaseStep:
     return step
 
 
-def _half_cheetah(env: Any, data: Any) -> BaseStep:
+# Ids whose reward and termination are functions of qpos and the action alone: their terms
+# are written once for many base steps, (qpos (n+1, nq): before and after each base step,
+# ctrl (n, nu) as env.step got it) -> (rewards (n,), terminated (n,)), so that a rollout runs
+# its physics in one mujoco.rollout call and its rewards in a few NumPy operations.
+
+Terms = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+def _half_cheetah_terms(env: Any) -> Terms:
     # half_cheetah_v5.py: x_velocity = (qpos[0] after - before) / dt; reward =
     # forward_reward_weight * x_velocity - ctrl_cost_weight * sum(action^2) (float32 sums);
     # never terminates.
-    qpos, dt = data.qpos, env.dt
-    w_fwd, w_ctrl = env._forward_reward_weight, env._ctrl_cost_weight
-    physics = _physics(env, data)
+    dt, w_fwd, w_ctrl = env.dt, env._forward_reward_weight, env._ctrl_cost_weight
 
-    def step(u: Any) -> tuple[float, bool]:
-        before = qpos[0]
-        physics(u)
-        x_velocity = (qpos[0] - before) / dt
-        return float(w_fwd * x_velocity - w_ctrl * np.sum(np.square(u))), False
+    def terms(qpos: np.ndarray, ctrl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        x = qpos[:, 0]
+        rewards = w_fwd * ((x[1:] - x[:-1]) / dt) - w_ctrl * np.sum(np.square(ctrl), axis=1)
+        return rewards, np.zeros(len(ctrl), bool)
 
-    return step
+    return terms
+
+
+def _walker2d_terms(env: Any) -> Terms:
+    # walker2d_v5.py: x_velocity as HalfCheetah's; healthy = min_z < z < max_z and
+    # min_angle < angle < max_angle for (z, angle) = qpos[1:3] after the step; reward =
+    # (forward_reward_weight * x_velocity + healthy * healthy_reward) - ctrl_cost_weight *
+    # sum(action^2) (float32 sums); terminated = not healthy (terminate_when_unhealthy).
+    dt, w_fwd, w_ctrl = env.dt, env._forward_reward_weight, env._ctrl_cost_weight
+    (z_lo, z_hi), (a_lo, a_hi) = env._healthy_z_range, env._healthy_angle_range
+    alive, stop = env._healthy_reward, bool(env._terminate_when_unhealthy)
+
+    def terms(qpos: np.ndarray, ctrl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        x, z, angle = qpos[:, 0], qpos[1:, 1], qpos[1:, 2]
+        healthy = (z_lo < z) & (z < z_hi) & (a_lo < angle) & (angle < a_hi)
+        forward = w_fwd * ((x[1:] - x[:-1]) / dt)
+        rewards = (forward + healthy * alive) - w_ctrl * np.sum(np.square(ctrl), axis=1)
+        return rewards, ~healthy if stop else np.zeros(len(ctrl), bool)
+
+    return terms
+
+
+TERMS: dict[str, Callable[[Any], Terms]] = {
+    "HalfCheetah-v5": _half_cheetah_terms,
+    "Walker2d-v5": _walker2d_terms,
+}
+"""Ids whose terms are functions of qpos and the action (a rollout in one MuJoCo call)."""
+
+
+def _from_terms(make_terms: Callable[[Any], Terms]) -> Callable[[Any, Any], BaseStep]:
+    """The base step of an id of :data:`TERMS`: its physics, then its terms of one step."""
+
+    def native(env: Any, data: Any) -> BaseStep:
+        qpos, terms, physics = data.qpos, make_terms(env), _physics(env, data)
+
+        def step(u: Any) -> tuple[float, bool]:
+            before = qpos.copy()
+            physics(u)
+            rewards, terminated = terms(np.stack((before, qpos)), np.reshape(u, (1, -1)))
+            return float(rewards[0]), bool(terminated[0])
+
+        return step
+
+    return native
 
 
 NATIVE: dict[str, Callable[[Any, Any], BaseStep]] = {
     "InvertedPendulum-v5": _inverted_pendulum,
     "InvertedDoublePendulum-v5": _inverted_double_pendulum,
     "Reacher-v5": _reacher,
-    "HalfCheetah-v5": _half_cheetah,
+    **{env_id: _from_terms(terms) for env_id, terms in TERMS.items()},
 }
 """Ids whose base step is written out here (read from gymnasium's source), so a base step
 is one ``mj_step`` call and a few reads; others call the environment's ``step``."""
@@ -234,6 +282,41 @@ def model_fields(model: Any) -> dict[str, tuple[np.ndarray, Any]]:
     return out
 
 
+INTEGRATORS = ("Euler", "RK4", "implicit", "implicitfast")
+MODEL_OPTIONS = ("frames", "integrator", "iterations", "contacts")
+""":class:`MujocoModel`'s fidelity options (a plant's ``model`` option sets them)."""
+
+
+def _fidelity(
+    env_id: str, frames: Any, integrator: Any, iterations: Any, contacts: Any
+) -> dict[str, Any]:
+    """The model options checked, each bad value one line: the options that differ from
+    the environment's own (None: the plant's)."""
+    if frames is not None and (
+        isinstance(frames, bool) or not isinstance(frames, int) or frames < 1
+    ):
+        raise ConfigError(
+            f"{env_id}: frames is {frames!r}; allowed: an integer >= 1 or None (the plant's)"
+        )
+    if integrator is not None and integrator not in INTEGRATORS:
+        allowed = ", ".join(map(repr, INTEGRATORS))
+        raise ConfigError(f"{env_id}: integrator is {integrator!r}; allowed: {allowed} or None")
+    if iterations is not None and (
+        isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1
+    ):
+        raise ConfigError(
+            f"{env_id}: iterations is {iterations!r}; allowed: an integer >= 1 or None"
+        )
+    if not isinstance(contacts, bool):
+        raise ConfigError(f"{env_id}: contacts is {contacts!r}; allowed: true or false")
+    return {
+        "frames": frames,
+        "integrator": integrator,
+        "iterations": iterations,
+        "contacts": contacts,
+    }
+
+
 class MujocoModel:
     """Planning model of a MuJoCo id on a private copy of the environment.
 
@@ -245,15 +328,33 @@ class MujocoModel:
     A base step is what the environment's ``step`` does: ``ctrl`` set to the action (in the
     action space's dtype, as the plant sends it), ``mj_step`` for the frame skip, then the
     reward and termination, written out here for the ids in :data:`NATIVE` and the
-    environment's own ``step`` for the others. ``hold`` and ``rollout`` load the state once
-    and step on from there, so a planner's edge or rollout costs one ``mj_setState`` and, per
-    base step, one call into MuJoCo (``nstep`` = the frame skip): no Python per physics step.
+    environment's own ``step`` for the others. ``hold`` loads the state once and steps on
+    from there: one ``mj_setState`` and, per base step, one call into MuJoCo. ``rollout`` of
+    an id in :data:`TERMS` runs its physics in ``mujoco.rollout`` (C, the GIL released) and
+    its terms in NumPy, equal bit for bit to the base steps one at a time.
+
+    The model options make it coarser than the plant, so that a simulation costs less:
+    ``frames`` physics steps a base step (the timestep scaled so that a base step still
+    lasts the plant's period: ``frames=1`` is one ``mj_step`` of the whole period), the
+    ``integrator`` (one of :data:`INTEGRATORS`), the solver's ``iterations`` and
+    ``contacts=False`` (collisions left out). None keeps the environment's own; all
+    defaults give the exact model. States are the plant's either way (the same qpos,
+    qvel and warm start), so the runtime corrects and refits a coarse model as the exact one.
     """
 
     def __init__(
-        self, env_id: str, policy: str | None = None, noise: float = 0.0, **values: float
+        self,
+        env_id: str,
+        policy: str | None = None,
+        noise: float = 0.0,
+        frames: int | None = None,
+        integrator: str | None = None,
+        iterations: int | None = None,
+        contacts: bool = True,
+        **values: float,
     ) -> None:
         require_mujoco(env_id)
+        self.options = _fidelity(env_id, frames, integrator, iterations, contacts)
         if policy not in (None, "lqr", "rest"):
             raise ConfigError(f"policy is {policy!r}; allowed: 'lqr', 'rest' or None")
         number = isinstance(noise, int | float) and not isinstance(noise, bool)
@@ -269,8 +370,9 @@ class MujocoModel:
         self._env.reset(seed=0)
         self.action_space = spaces_of(env_id, self._env.action_space)
         self._dtype = self._env.action_space.dtype
-        self.frame_skip = int(self._env.frame_skip)
         self._model, self._data = self._env.model, self._env.data
+        self._coarsen(frames, integrator, iterations, contacts)
+        self.frame_skip = int(self._env.frame_skip)  # physics steps a base step, this model's
         self.name, self._policy = env_id, policy
         fields = model_fields(self._model)
         nominal = {k: float(a[i]) for k, (a, i) in fields.items() if a[i] != 0.0}
@@ -283,8 +385,10 @@ class MujocoModel:
             array[i] = v
         self.parameter_values = {k: float(fields[k][0][fields[k][1]]) for k in nominal}
         self._size = int(mujoco.mj_stateSize(self._model, STATE_SPEC))
-        native = NATIVE.get(env_id)
+        native, terms = NATIVE.get(env_id), TERMS.get(env_id)
         self._native = None if native is None else native(self._env, self._data)
+        self._terms = None if terms is None else terms(self._env)
+        self._rollouts: Any = None  # mujoco.rollout's runner and its data, made on first use
         self._gym_shape = self._env.action_space.shape
         self._nu = int(np.prod(self._gym_shape))
         self._vector = self.action_space.dim > 1
@@ -298,7 +402,23 @@ class MujocoModel:
 
     def with_parameters(self, **values: float) -> MujocoModel:
         merged = {**self.parameter_values, **values}
-        return MujocoModel(self.env_id, self._policy, self.noise, **merged)
+        kwargs: dict[str, Any] = {**self.options, **merged}
+        return MujocoModel(self.env_id, self._policy, self.noise, **kwargs)
+
+    def _coarsen(
+        self, frames: int | None, integrator: str | None, iterations: int | None, contacts: bool
+    ) -> None:
+        m, env = self._model, self._env
+        if frames is not None:  # the base step's period kept: env.dt = timestep * frame_skip
+            m.opt.timestep = m.opt.timestep * env.frame_skip / frames
+            env.frame_skip = frames
+        if integrator is not None:
+            m.opt.integrator = INTEGRATORS.index(integrator)  # mjtIntegrator's order
+        if iterations is not None:
+            m.opt.iterations = iterations
+            m.opt.ls_iterations = max(1, iterations // 2)
+        if not contacts:
+            m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
 
     def _lqr_gain(self) -> np.ndarray:
         """The discrete LQR gain of one base step about the model's rest pose (``qpos0``,
@@ -442,6 +562,10 @@ class MujocoModel:
     ) -> tuple[np.ndarray, float, int, bool]:
         """Apply ``action`` for ``steps`` base steps, stopping at termination: (state,
         discounted reward, steps run, terminated)."""
+        if self._terms is not None:
+            a = np.reshape(self._action(action), (1, -1))
+            total, ran, done, end = self._batched(state, np.repeat(a, steps, axis=0), gamma, rng)
+            return end(), total, ran, done
         self._load(state)
         total, disc = 0.0, 1.0
         for t, ctrl in enumerate(self._controls(action, steps, rng)):
@@ -463,6 +587,10 @@ class MujocoModel:
     ) -> tuple[float, int]:
         """Apply ``actions`` in turn, each for ``hold`` base steps, ``steps`` in all or until
         termination: (discounted return, steps run)."""
+        if self._terms is not None:
+            a = np.asarray(actions, dtype=np.float64).reshape(-1, self._nu)
+            total, ran, _, _ = self._batched(state, np.repeat(a, hold, axis=0)[:steps], gamma, rng)
+            return total, ran
         self._load(state)
         total, disc, ran = 0.0, 1.0, 0
         for a in np.asarray(actions, dtype=np.float64).tolist():
@@ -476,6 +604,82 @@ class MujocoModel:
             if ran >= steps:
                 break
         return total, ran
+
+    # Base steps a mujoco.rollout call runs before the terms are read for termination: the
+    # physics run past a termination is at most this many base steps less one.
+    CHUNK = 8
+
+    def _batched(
+        self, state: Any, actions: np.ndarray, gamma: float, rng: np.ndarray | None
+    ) -> tuple[float, int, bool, Callable[[], np.ndarray]]:
+        """``actions`` (one row a base step) from ``state`` for an id in :data:`TERMS`: the
+        controls at once, the physics in ``mujoco.rollout`` calls of :attr:`CHUNK` base
+        steps, the rewards from the qpos it returns, with the operations of one base step at
+        a time (so the same bits). Returns (discounted return, steps run, terminated, the
+        last state's getter: the full state, warm start included, made only when asked)."""
+        if not np.all(np.isfinite(actions)):
+            self._action(actions[~np.all(np.isfinite(actions), axis=1)][0])  # its ModelError
+        given = as_vector(state, (self._size,), self.env_id)
+        if len(actions) == 0:
+            return 0.0, 0, False, given.copy
+        draws = np.reshape(self._draws(rng, len(actions)), (len(actions), -1))
+        ctrl = (actions + draws).astype(self._dtype)
+        if self._rollouts is None:
+            from mujoco import rollout as mj_rollout
+
+            self._rollouts = (mj_rollout.Rollout(nthread=0), mujoco.MjData(self._model))
+        runner, data = self._rollouts
+        skip, nq = self.frame_skip, self._model.nq
+        physics, warm = self._split(given)
+        rewards, ran, done = [], 0, False
+        while ran < len(ctrl) and not done:
+            chunk, start, start_warm = ctrl[ran : ran + self.CHUNK], physics, warm
+            out = self._physics_of(runner, data, start, start_warm, chunk)
+            qpos = np.concatenate((start[None, 1 : 1 + nq], out[skip - 1 :: skip, 1 : 1 + nq]))
+            r, terminated = cast(Terms, self._terms)(qpos, chunk)
+            if terminated.any():
+                r, done = r[: int(np.argmax(terminated)) + 1], True
+                if len(r) < len(chunk):  # the data to end at the terminal step
+                    out = self._physics_of(runner, data, start, start_warm, chunk[: len(r)])
+            rewards.append(r)
+            ran += len(r)
+            physics, warm = out[-1], data.qacc_warmstart.copy()
+        r = np.concatenate(rewards)
+        disc = np.cumprod(np.concatenate(([1.0], np.full(len(r) - 1, gamma))))
+
+        def end() -> np.ndarray:
+            full = np.empty(self._size)
+            full[self._physics_index], full[self._warm_index] = physics, warm
+            return full
+
+        return float(np.cumsum(disc * r)[-1]), ran, done, end
+
+    def _physics_of(
+        self, runner: Any, data: Any, physics: np.ndarray, warm: np.ndarray, ctrl: np.ndarray
+    ) -> np.ndarray:
+        """One ``mujoco.rollout`` call: the physics states after each physics step of the
+        base steps ``ctrl`` (one row each, held for the frame skip)."""
+        m, n = self._model, len(ctrl) * self.frame_skip
+        out = np.empty((1, n, physics.size))
+        controls = np.repeat(ctrl.astype(np.float64), self.frame_skip, axis=0)[None]
+        runner.rollout(
+            [m], [data], physics[None], controls,
+            control_spec=int(mujoco.mjtState.mjSTATE_CTRL), skip_checks=True, nstep=n,
+            initial_warmstart=warm[None], state=out, sensordata=np.empty((1, n, m.nsensordata)),
+        )  # fmt: skip
+        return out[0]
+
+    def _split(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A full state as mujoco.rollout's two inputs: (the physics state, the warm start)."""
+        if not hasattr(self, "_physics_index"):
+            m, d = self._model, mujoco.MjData(self._model)
+            mujoco.mj_setState(m, d, np.arange(self._size, dtype=np.float64), STATE_SPEC)
+            physics = int(mujoco.mjtState.mjSTATE_FULLPHYSICS)
+            probe = np.empty(mujoco.mj_stateSize(m, physics))
+            mujoco.mj_getState(m, d, probe, physics)
+            self._physics_index = probe.astype(np.int64)
+            self._warm_index = d.qacc_warmstart.astype(np.int64)
+        return state[self._physics_index], state[self._warm_index]
 
     def raw_frames(self, frames: int, seed: int = 0) -> int:
         """Run ``frames`` physics steps in one ``mujoco.rollout`` call (one thread, random
@@ -495,10 +699,11 @@ class MujocoModel:
 
 
 def mujoco_model(
-    env_id: str, policy: str | None = None, noise: float = 0.0, **values: float
+    env_id: str, policy: str | None = None, noise: float = 0.0, **values: Any
 ) -> MujocoModel:
     """The planning model of a MuJoCo id (``policy``: its default rollout policy; ``noise``:
-    the actuator noise the search simulates; ``values``: physical parameters by name)."""
+    the actuator noise the search simulates; ``values``: the model options of
+    :data:`MODEL_OPTIONS` and physical parameters by name)."""
     return MujocoModel(env_id, policy, noise, **values)
 
 
@@ -511,7 +716,32 @@ class MujocoPlant(GymPlant):
     ``params`` set fields of the environment's ``MjModel`` by name, ``"<field>:<name>"`` for
     the per-body, per-joint and per-actuator fields of :data:`FIELDS` (e.g.
     ``{"body_mass:pole": 6.0}``, ``{"dof_damping:hinge": 0.5}``), so the plant differs
-    from the nominal model; the model's parameters have the same names."""
+    from the nominal model; the model's parameters have the same names.
+
+    ``model`` chooses the planning model's fidelity (:class:`MujocoModel`'s options):
+    ``"exact"`` the plant's own physics, a dict of options (``{"frames": 2,
+    "integrator": "implicitfast"}``) in place of the registration's, None the
+    registration's (the exact model for every id today; docs/plants.md)."""
+
+    def __init__(
+        self, env_id: str, model_spec: ModelSpec, *args: Any, model: Any = None, **kwargs: Any
+    ) -> None:
+        spec = model_spec
+        if model is not None:
+            kept = {k: v for k, v in spec.kwargs.items() if k not in MODEL_OPTIONS}
+            if model == "exact":
+                spec = dataclasses.replace(spec, kwargs=kept)
+            elif isinstance(model, dict) and set(model) <= set(MODEL_OPTIONS):
+                spec = dataclasses.replace(spec, kwargs=kept | model)
+            else:
+                raise ConfigError(
+                    f"{env_id}: model is {model!r}; allowed: 'exact' or a JSON object of "
+                    f'{", ".join(MODEL_OPTIONS)}, e.g. {{"frames": 2}}'
+                )
+            spec.build()  # a bad option value is one line, here
+        super().__init__(env_id, spec, *args, **kwargs)
+        # Exact also needs the model's physics to be the plant's.
+        self.exact = self.exact and not set(self.model_spec.kwargs) & set(MODEL_OPTIONS)
 
     @staticmethod
     def _noisy_model(spec: ModelSpec, std: float) -> ModelSpec:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import sys
 import warnings
 from typing import Any, ClassVar
@@ -99,7 +100,7 @@ def test_hold_and_rollout_are_the_environments_steps(env_id, generic, monkeypatc
     environment's own step (the path of every other MuJoCo id)."""
     if generic:
         monkeypatch.setattr(pm, "NATIVE", {})
-    plant = plants.make(env_id)
+    plant = plants.make(env_id, model="exact")
     model = plant.model_spec.build()
     assert (model._native is None) == generic
     dim = plant.action_space.dim
@@ -481,8 +482,102 @@ def test_an_unregistered_mujoco_id_plans_over_seconds_of_its_own_control_period(
     assert (cfg.tau_min, cfg.tau_max, cfg.depth) == (3, 12, 62)
     walker.close()
     # The rule at other periods: Ant-v5's 50 ms, and a period longer than the horizon.
-    assert plants.mujoco_defaults(0.05) == ((1, 2), {"depth": 10, "gamma": 0.99})
-    assert plants.mujoco_defaults(0.015) == ((2, 7), {"depth": 33, "gamma": 0.99})
-    assert plants.mujoco_defaults(1.0) == ((1, 1), {"depth": 1, "gamma": 0.99})
+    assert plants.time_scale_defaults(0.05) == ((1, 2), {"depth": 10, "gamma": 0.99})
+    assert plants.time_scale_defaults(0.015) == ((2, 7), {"depth": 33, "gamma": 0.99})
+    assert plants.time_scale_defaults(1.0) == ((1, 1), {"depth": 10, "gamma": 0.99})
+    assert plants.time_scale_defaults(1.0, 4) == ((1, 1), {"depth": 4, "gamma": 0.99})
     # Registered ids keep their own settings.
     assert plants.make("Reacher-v5").tau_range == (1, 4)
+
+
+@pytest.mark.parametrize("env_id", sorted(pm.TERMS))
+@pytest.mark.parametrize("options", [{}, {"frames": 1}])
+@pytest.mark.parametrize("noise", [0.0, 0.3])
+def test_batched_rollouts_and_holds_are_the_base_steps_one_at_a_time(env_id, options, noise):
+    """The ids of TERMS run hold and rollout through mujoco.rollout; with their terms taken
+    away the same model steps one base step at a time: the same bits, termination and the
+    state it ends in (warm start included) among them, with and without the planner's
+    noise, on the exact and on a coarse model."""
+    model = pm.MujocoModel(env_id, noise=noise, **options)
+    plant = plants.make(env_id)
+    rng = np.random.default_rng(0)
+    ended = 0
+    for seed in range(12):
+        start = plant.reset(seed)
+        a = rng.uniform(-1, 1, (60, 6)).astype(np.float32).astype(np.float64)
+        stream = new_rng(seed)
+        k = int(rng.integers(1, 120))  # long holds: the walker falls within some
+        got_hold = model.hold(start, a[0], k, 0.97, stream.copy())
+        got_roll = model.rollout(start, a, 2, 100, 0.97, stream.copy())
+        terms, model._terms = model._terms, None
+        try:
+            want_hold = model.hold(start, a[0], k, 0.97, stream.copy())
+            want_roll = model.rollout(start, a, 2, 100, 0.97, stream.copy())
+        finally:
+            model._terms = terms
+        assert got_hold[1:] == want_hold[1:] and got_roll == want_roll
+        assert got_hold[0].tobytes() == want_hold[0].tobytes()
+        ended += got_hold[3] + (got_roll[1] < 100)
+    assert (ended > 0) == (env_id == "Walker2d-v5")  # terminations were checked
+    plant.close()
+
+
+@pytest.mark.parametrize(
+    ("env_id", "options", "bound"),
+    [
+        ("Walker2d-v5", {"frames": 1}, 0.02),
+        ("Walker2d-v5", {"frames": 2, "integrator": "implicitfast"}, 0.06),
+        ("HalfCheetah-v5", {"frames": 2, "integrator": "implicitfast"}, 0.3),
+    ],
+)
+def test_a_coarse_model_predicts_a_base_step_of_the_exact_one_within_its_bound(
+    env_id, options, bound
+):
+    """One base step of a coarse model from states of the plant's own trajectory, against
+    the exact model's: the mean error of qpos and qvel, each over its spread on those
+    states, within the bound the docs give (docs/plants.md); the coarse model is coarser."""
+    plant = plants.make(env_id)
+    exact = pm.MujocoModel(env_id)
+    coarse = pm.MujocoModel(env_id, **options)
+    assert coarse.frame_skip == options.get("frames", exact.frame_skip)
+    nq, nv = exact._model.nq, exact._model.nv
+    rng = np.random.default_rng(0)
+    pairs, state = [], plant.reset(0)
+    for t in range(300):
+        a = rng.uniform(-1, 1, 6).astype(np.float32).astype(np.float64)
+        pairs.append((state, a))
+        done = plant.step(a).terminated
+        state = plant.reset(t) if done else plant.state()
+
+    def physical(model: Any) -> np.ndarray:
+        return np.array([model.step(s, a)[0][1 : 1 + nq + nv] for s, a in pairs])
+
+    want, got = physical(exact), physical(coarse)
+    error = np.mean(np.abs(got - want) / (want.std(axis=0) + 1e-9))
+    assert 0.0 < error < bound
+    plant.close()
+
+
+def test_a_bad_model_option_is_one_line():
+    for model, what in (
+        ("coarse", "model is 'coarse'; allowed: 'exact' or a JSON object of frames"),
+        ({"frame": 1}, "model is {'frame': 1}; allowed: 'exact'"),
+        ({"frames": 0}, "frames is 0; allowed: an integer >= 1 or None"),
+        ({"frames": 1.5}, "frames is 1.5; allowed"),
+        ({"integrator": "rk4"}, "integrator is 'rk4'; allowed: 'Euler', 'RK4'"),
+        ({"iterations": -1}, "iterations is -1; allowed: an integer >= 1"),
+        ({"contacts": "no"}, "contacts is 'no'; allowed: true or false"),
+    ):
+        with pytest.raises(ConfigError, match="^Walker2d-v5: " + re.escape(what)):
+            plants.make("Walker2d-v5", model=model)
+    with pytest.raises(ConfigError, match=r"^CartPole-v1 has no option 'model'"):
+        plants.make("CartPole-v1", model="exact")
+    exact = plants.make("HalfCheetah-v5", model="exact")
+    assert exact.exact and "integrator" not in exact.model_spec.kwargs
+    coarse = plants.make("HalfCheetah-v5", model={"frames": 1, "contacts": False})
+    assert not coarse.exact
+    built = coarse.model_spec.build()
+    assert built.frame_skip == 1 and built._model.opt.timestep == pytest.approx(0.05)
+    assert built._model.opt.disableflags & int(pm.mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    refit = built.with_parameters(**{"body_mass:torso": 7.0})
+    assert refit.options == built.options and refit.frame_skip == 1

@@ -8,6 +8,8 @@ from typing import Any, ClassVar
 import numpy as np
 import pytest
 from contracts import ModelContract, PlantContract
+from hypothesis import given
+from hypothesis import strategies as st
 
 import plants
 from anytime_mcts import ConfigError, ModelError, SSPPlanner, preset
@@ -280,3 +282,38 @@ def test_unknown_plants_suggest_only_what_can_be_made_here():
         plants.make(env_id).close()
     with pytest.raises(ConfigError, match="phys2d/Pendulum-v0 cannot be made here: "):
         plants.make("phys2d/Pendulum-v0")
+
+
+@given(
+    period=st.floats(1e-4, 10.0, allow_nan=False),
+    episode=st.one_of(st.none(), st.integers(1, 100_000)),
+)
+def test_every_unregistered_ids_defaults_follow_its_period(period, episode):
+    """The rule of time_scale_defaults at any period and episode length: a horizon of
+    HORIZON_S (at least MIN_DEPTH base steps, at most an episode), holds of at most
+    LONGEST_HOLD_S and at least SHORTEST_HOLD_S where a base step is shorter than that."""
+    from plants import _registry as reg
+
+    (lo, hi), planning = plants.time_scale_defaults(period, episode)
+    depth = planning["depth"]
+    assert 1 <= lo <= hi <= depth
+    assert depth == min(max(reg.MIN_DEPTH, round(reg.HORIZON_S / period)), episode or 10**9)
+    assert hi == 1 or hi * period <= reg.LONGEST_HOLD_S + period / 2
+    assert lo == 1 or (lo - 1) * period < reg.SHORTEST_HOLD_S <= lo * period + 1e-9
+    if period <= reg.SHORTEST_HOLD_S and depth * period >= reg.SHORTEST_HOLD_S:
+        assert lo * period >= reg.SHORTEST_HOLD_S - 1e-9
+
+
+@pytest.mark.parametrize("env_id", ["CartPole-v1", "Acrobot-v1", "MountainCar-v0"])
+def test_a_generic_id_gets_the_defaults_of_its_own_period(env_id):
+    plant = plants.make(env_id)
+    steps = plant.env.spec.max_episode_steps
+    tau, planning = plants.time_scale_defaults(plant.control_period, steps)
+    assert plant.tau_range == tau and plant.planning == planning
+    plant.close()
+
+
+def test_a_bad_period_is_one_line():
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ConfigError, match=r"^period is .*; allowed: a finite number"):
+            plants.time_scale_defaults(bad)

@@ -58,6 +58,8 @@ def bench_planner(
     planner.improve(1)
     warmup = clock.now() - t0
     raw_frames = model.raw_frames if isinstance(model, RawFrames) else None
+    # A model coarser than the plant runs fewer physics steps a base step: its own count.
+    frame_skip = int(getattr(model, "frame_skip", frame_skip))
     rates, step_rates, raw_rates, ratios = [], [], [], []
     sims_total, steps_total, busy = 0, 0, 0.0
     start = clock.now()
