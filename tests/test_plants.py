@@ -299,9 +299,8 @@ def test_every_unregistered_ids_defaults_follow_its_period(period, episode):
     assert 1 <= lo <= hi <= depth
     assert depth == min(max(reg.MIN_DEPTH, round(reg.HORIZON_S / period)), episode or 10**9)
     assert hi == 1 or hi * period <= reg.LONGEST_HOLD_S + period / 2
-    assert lo == 1 or (lo - 1) * period < reg.SHORTEST_HOLD_S <= lo * period + 1e-9
-    if period <= reg.SHORTEST_HOLD_S and depth * period >= reg.SHORTEST_HOLD_S:
-        assert lo * period >= reg.SHORTEST_HOLD_S - 1e-9
+    assert lo == 1 or (lo - 1) * period < reg.SHORTEST_HOLD_S  # no longer than it needs
+    assert lo == hi or lo * period >= reg.SHORTEST_HOLD_S - 1e-9  # unless capped, as long
 
 
 @pytest.mark.parametrize("env_id", ["CartPole-v1", "Acrobot-v1", "MountainCar-v0"])
