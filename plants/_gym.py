@@ -27,6 +27,14 @@ def spaces_of(env_id: str, space: Any) -> Box | Discrete:
     )
 
 
+def control_period_of(env: Any) -> float:
+    """Seconds of plant time per ``env.step``: the environment's ``dt`` (MuJoCo, Pendulum,
+    Acrobot) or ``tau`` (CartPole), else one frame of its render rate (30 fps if none)."""
+    unwrapped = env.unwrapped
+    period = getattr(unwrapped, "dt", None) or getattr(unwrapped, "tau", None)
+    return float(period) if period else 1.0 / float(env.metadata.get("render_fps") or 30)
+
+
 class GymPlant:
     """A gymnasium environment advanced one base step (one ``env.step``) at a time.
 
@@ -123,11 +131,7 @@ class GymPlant:
         truth = {k: float(v) for k, v in (params or {}).items()}
         known = {k: float(v) for k, v in (model_params or {}).items()}
         self.exact = actuator_noise == 0.0 and truth == known and push is None
-        unwrapped = self.env.unwrapped
-        period = getattr(unwrapped, "dt", None) or getattr(unwrapped, "tau", None)
-        self.control_period = (
-            float(period) if period else 1.0 / float(self.env.metadata.get("render_fps") or 30)
-        )
+        self.control_period = control_period_of(self.env)
         self._noise = np.random.default_rng(0)
         self._done = True
         self._steps = 0

@@ -13,7 +13,7 @@ import gymnasium as gym
 
 from anytime_mcts import ConfigError, ModelSpec, Plant
 
-from ._gym import GymPlant, vector_state
+from ._gym import GymPlant, control_period_of, vector_state
 from .atari import AtariPlant
 from .mujoco import MujocoPlant, is_mujoco, mujoco_state, require_mujoco
 
@@ -239,12 +239,8 @@ def time_scale_defaults(
 
 
 def _period_and_length(env_id: str, probe: Any) -> tuple[float, int | None]:
-    """The control period a plant of ``env_id`` reports (:class:`GymPlant`'s rule) and the
-    registered episode length."""
-    period = getattr(probe, "dt", None) or getattr(probe, "tau", None)
-    fps = probe.metadata.get("render_fps") or 30
-    steps = gym.registry[env_id].max_episode_steps
-    return (float(period) if period else 1.0 / float(fps)), steps
+    """The control period a plant of ``env_id`` reports and the registered episode length."""
+    return control_period_of(probe), gym.registry[env_id].max_episode_steps
 
 
 def _mujoco_generic(env_id: str) -> Registration:

@@ -388,7 +388,11 @@ class MujocoModel:
         native, terms = NATIVE.get(env_id), TERMS.get(env_id)
         self._native = None if native is None else native(self._env, self._data)
         self._terms = None if terms is None else terms(self._env)
-        self._rollouts: Any = None  # mujoco.rollout's runner and its data, made on first use
+        if self._terms is not None:  # mujoco.rollout's runner, its data and the state's parts
+            from mujoco import rollout as mj_rollout
+
+            self._rollouts = (mj_rollout.Rollout(nthread=0), mujoco.MjData(self._model))
+            self._physics_index, self._warm_index = self._state_parts()
         self._gym_shape = self._env.action_space.shape
         self._nu = int(np.prod(self._gym_shape))
         self._vector = self.action_space.dim > 1
@@ -624,13 +628,9 @@ class MujocoModel:
             return 0.0, 0, False, given.copy
         draws = np.reshape(self._draws(rng, len(actions)), (len(actions), -1))
         ctrl = (actions + draws).astype(self._dtype)
-        if self._rollouts is None:
-            from mujoco import rollout as mj_rollout
-
-            self._rollouts = (mj_rollout.Rollout(nthread=0), mujoco.MjData(self._model))
         runner, data = self._rollouts
         skip, nq = self.frame_skip, self._model.nq
-        physics, warm = self._split(given)
+        physics, warm = given[self._physics_index], given[self._warm_index]
         rewards, ran, done = [], 0, False
         while ran < len(ctrl) and not done:
             chunk, start, start_warm = ctrl[ran : ran + self.CHUNK], physics, warm
@@ -669,17 +669,15 @@ class MujocoModel:
         )  # fmt: skip
         return out[0]
 
-    def _split(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """A full state as mujoco.rollout's two inputs: (the physics state, the warm start)."""
-        if not hasattr(self, "_physics_index"):
-            m, d = self._model, mujoco.MjData(self._model)
-            mujoco.mj_setState(m, d, np.arange(self._size, dtype=np.float64), STATE_SPEC)
-            physics = int(mujoco.mjtState.mjSTATE_FULLPHYSICS)
-            probe = np.empty(mujoco.mj_stateSize(m, physics))
-            mujoco.mj_getState(m, d, probe, physics)
-            self._physics_index = probe.astype(np.int64)
-            self._warm_index = d.qacc_warmstart.astype(np.int64)
-        return state[self._physics_index], state[self._warm_index]
+    def _state_parts(self) -> tuple[np.ndarray, np.ndarray]:
+        """Where mujoco.rollout's two inputs, the physics state and the warm start, stand in
+        a full state: (their indices), read off a state whose entries are their positions."""
+        m, d = self._model, mujoco.MjData(self._model)
+        mujoco.mj_setState(m, d, np.arange(self._size, dtype=np.float64), STATE_SPEC)
+        physics = int(mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        probe = np.empty(mujoco.mj_stateSize(m, physics))
+        mujoco.mj_getState(m, d, probe, physics)
+        return probe.astype(np.int64), d.qacc_warmstart.astype(np.int64)
 
     def raw_frames(self, frames: int, seed: int = 0) -> int:
         """Run ``frames`` physics steps in one ``mujoco.rollout`` call (one thread, random

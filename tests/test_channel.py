@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import math
-import pathlib
-import sys
 import time
 from typing import Any
 
@@ -22,9 +20,6 @@ from anytime_mcts.runtime._channel import (
     _Codec,
     _Slot,
 )
-
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scripts" / "examples"))  # random_shooting, for the workers too
 
 
 @pytest.mark.slow

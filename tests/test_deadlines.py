@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import pathlib
-import sys
 from typing import Any
 
 import numpy as np
@@ -21,9 +19,6 @@ from anytime_mcts.runtime import (
     planner_spec,
 )
 from anytime_mcts.runtime._deadlines import OFFER_AFTER
-
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scripts" / "examples"))  # random_shooting, for the workers too
 
 
 def _stalling_run(

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import pathlib
 import re
 import subprocess
 import sys
@@ -12,9 +11,6 @@ import pytest
 from contracts import deadlines_met
 
 import plants
-
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scripts" / "examples"))  # random_shooting, for the workers too
 
 
 @pytest.mark.slow

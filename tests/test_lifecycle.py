@@ -8,7 +8,6 @@ import json
 import os
 import pathlib
 import signal
-import sys
 import time
 from typing import Any
 
@@ -24,9 +23,6 @@ from anytime_mcts.runtime import (
     WorkerLost,
     planner_spec,
 )
-
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scripts" / "examples"))  # random_shooting, for the workers too
 
 
 @pytest.mark.slow
