@@ -226,6 +226,7 @@ def test_bench_quality_smoke(capsys):
         (["--hz", "-10"], "argument --hz: '-10'; allowed: a number > 0"),
         (["--max-steps", "-1"], "argument --max-steps: '-1'; allowed: an integer >= 1"),
         (["--tolerance", "-1"], "argument --tolerance: '-1'; allowed: a number >= 0"),
+        (["--first-wait", "0"], "argument --first-wait: '0'; allowed: auto, or a number > 0"),
         (["--depth", "0"], "argument --depth: '0'; allowed: an integer >= 1"),
         (["--sims-per-step", "nan"], "argument --sims-per-step: 'nan'; allowed: an integer >= 1"),
         (["--scale", "inf"], "argument --scale: 'inf'; allowed: a number > 0"),

@@ -262,7 +262,8 @@ def test_a_reset_returns_no_sooner_than_the_time_the_deadlines_are_counted_from(
         ctl.reset(plant.reset(1), seed=1)
         t1 = ctl.clock.now()
         start = ctl.supervisor.links[0].channel.read_observation(ctl.episode_id, 0).time
-    assert start >= t0 + period  # the first decision had a period
+    # The first decision had first_wait: auto, the plant's longest hold.
+    assert start >= t0 + plant.tau_range[1] * period
     assert start + 0.2 * period <= t1 + 1e-9
 
 
@@ -289,7 +290,8 @@ def test_a_plant_that_reads_the_first_decision_late_still_finds_it(planners):
     plant = plants.make("Pendulum-v1")
     # Holds of one step: the decision for step 1 is due one period after the first.
     spec = planner_spec(planner_config(plant, "ssp").replace(depth=30, tau_max=1))
-    rcfg = RuntimeConfig(clock="real", planners=planners, standby=False)
+    # The first decision has one period (not the plant's longest hold), 8 before the read.
+    rcfg = RuntimeConfig(clock="real", planners=planners, standby=False, first_wait=0.05)
     with LateReader(plant, spec, rcfg) as ctl:
         action = ctl.reset(plant.reset(0), seed=0)
         for _ in range(3):

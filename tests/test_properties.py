@@ -38,7 +38,7 @@ def test_any_config_is_built_or_refused_with_one_config_error(config, data):
 
 
 NUMERIC_FLAGS = ["--episodes", "--seed", "--max-steps", "--hz", "--tolerance", "--scale",
-                 "--sims-per-step", "--depth", "--tau-max"]  # fmt: skip
+                 "--first-wait", "--sims-per-step", "--depth", "--tau-max"]  # fmt: skip
 
 
 @pytest.mark.slow

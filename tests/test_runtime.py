@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import pathlib
 import sys
@@ -100,6 +101,23 @@ def test_a_non_mcts_planner_runs_through_the_protocol():
     assert set(ep.tau_hist) <= {1, 2, 3, 4} and ep.decisions >= 30 // 4
 
 
+@pytest.mark.parametrize("first_wait", ["auto", 0.05, 0.12])
+def test_the_first_decision_gets_first_wait_of_simulations(first_wait):
+    # The plant waits for an episode's first decision: auto is its longest hold (Pendulum's
+    # 10 base steps of 50 ms), a number that many seconds; the simulated clock gives that
+    # many periods of sims_per_step, the async run and the inline run alike.
+    plant = plants.make("Pendulum-v1")
+    rcfg = RuntimeConfig(clock="sim", sims_per_step=20, max_steps=5, first_wait=first_wait)
+    buf = io.StringIO()
+    with Runtime(plant, config=rcfg, telemetry=buf) as rt:
+        (ep,) = rt.run(1, seed=0)
+    first = json.loads(buf.getvalue().splitlines()[0])
+    assert first["step"] == 1
+    assert first["sims"] == {"auto": 200, 0.05: 20, 0.12: 48}[first_wait]
+    inline = run_episode_inline(plant, sims_per_step=20, seed=0, max_steps=5, first_wait=first_wait)
+    assert (inline.total_return, inline.tau_hist) == (ep.total_return, ep.tau_hist)
+
+
 def test_runtime_config_validation():
     from anytime_mcts import ConfigError
 
@@ -107,3 +125,6 @@ def test_runtime_config_validation():
         RuntimeConfig(clock="wall")
     with pytest.raises(ConfigError, match="miss_policy is 'skip'"):
         RuntimeConfig(miss_policy="skip")
+    for bad in (0, -1.0, float("nan"), "soon", True):
+        with pytest.raises(ConfigError, match=r"first_wait is .*; allowed: auto, or a number > 0"):
+            RuntimeConfig(first_wait=bad)

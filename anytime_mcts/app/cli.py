@@ -110,6 +110,22 @@ def _planners(text: str) -> Any:
 _planners.__name__ = "value"
 
 
+def _first_wait(text: str) -> Any:
+    """--first-wait: auto, or plant seconds > 0."""
+    if text == "auto":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}; allowed: auto, or a number > 0 (seconds)")
+    return value
+
+
+_first_wait.__name__ = "value"
+
+
 def _cpus(text: str) -> tuple[int, ...]:
     """--plant-cpus, --worker-cpus: CPU numbers and ranges, ``0`` or ``0,2-3``."""
     out: list[int] = []
@@ -269,6 +285,11 @@ def _add_run(sub: Any) -> None:
         help="cut the edge in force when the plant drifts from the plan by more than X "
         "(scaled state distance); auto: the plant's default, off: never",
     )
+    run.add_argument(
+        "--first-wait", type=_first_wait, default="auto", metavar="auto|SECONDS",
+        help="plant seconds the plant waits for an episode's first decision (at least a "
+        "period); auto: the plant's longest hold",
+    )  # fmt: skip
     run.add_argument("--adapt", type=_adapt, default="auto", metavar="auto|off|NAMES",
                      help=ADAPT_HELP)  # fmt: skip
     placement_options(run)

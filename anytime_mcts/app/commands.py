@@ -49,6 +49,7 @@ def run_config(
         max_steps=args.max_steps,
         tolerance=args.tolerance,
         preempt=preempt_threshold(plant, args.preempt),
+        first_wait=args.first_wait,
         margin=args.margin,
         adapt=args.adapt,
         **placement(args),
@@ -90,6 +91,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                     seed=args.seed + k, max_steps=args.max_steps, tolerance=args.tolerance,
                     drift=drift_of(plant, preempt_of(plant, rcfg.preempt)), estimator=estimator,
                     planners=auto_planners() if args.planners == "auto" else args.planners,
+                    first_wait=args.first_wait,
                 )  # fmt: skip
                 episodes.append(ep)
                 report(k, ep)

@@ -98,9 +98,9 @@ class Runtime:
             ctl.clock if real else SimulatedClock(self.config.sims_per_step / period)
         )
         state = plant.reset(seed)
-        # Time of tick 0: the plant gives the first decision one period while it waits
+        # Time of tick 0: the plant gives the first decision first_wait while it waits
         # (real clock: tick 0 comes then, or as soon as the first decisions came if later).
-        start = ctl.begin(seed, state, clock.now() + period)
+        start = ctl.begin(seed, state, clock.now() + period * ctl.first_periods)
         t_start = start if real else clock.now()
         k = 0
         next_yield = time.monotonic()

@@ -53,7 +53,7 @@ from ._channel import (
     Reply,
     pack_state,
 )
-from ._defaults import default_planner, preempt_of
+from ._defaults import default_planner, first_periods, preempt_of
 from ._edges import drift_of
 from ._estimate import adapted_names
 from ._parallel import is_deterministic
@@ -160,6 +160,8 @@ class Controller:
         self.config = config
         self.telemetry = telemetry if isinstance(telemetry, Telemetry) else Telemetry(telemetry)
         self.period = config.period or plant.control_period
+        # Periods the plant waits for an episode's first decision.
+        self.first_periods = first_periods(plant, config.first_wait, self.period)
         self.margin = config.margin if config.margin is not None else MARGIN_LEAST * self.period
         self.margin_cap = MARGIN_MOST * self.period if config.margin is None else self.margin
         self.clock = RealClock(config.scale)
@@ -246,6 +248,7 @@ class Controller:
             margin=self.margin,
             margin_cap=self.margin_cap,
             tolerance=self.config.tolerance,
+            first_periods=self.first_periods,
             drift=drift_of(self.plant, self.preempt),
             adapt=self.adapt,
             adapt_scale=self.plant.drift_scale,
@@ -520,7 +523,8 @@ class Controller:
         returns the action for its first base step once the workers decided it (the real
         clock gives them one period, and returns no sooner than that period plus how early
         the caller's steps have come; the simulated clock gives ``sims_per_step``
-        simulations). ``seed`` seeds the workers' searches."""
+        simulations a period; ``RuntimeConfig.first_wait`` says how many periods).
+        ``seed`` seeds the workers' searches."""
         with self._lock:
             self._check_open()
             if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
@@ -530,14 +534,14 @@ class Controller:
             if time is not None:
                 self._offset = now - self._time(time)
             real = self.config.clock == "real"
-            # The workers have one period for the first decision. With the real clock the
+            # The workers have first_wait for the first decision. With the real clock the
             # caller's step 0 then starts when this returns, never before the time the
             # workers count their deadlines from plus how early the caller's steps come
             # (as act dates them): a reset that returned as soon as the first decision was
             # published, a margin early, had step 1 of a jittered loop come before its
             # decision.
             early = self._early_most if real else 0.0
-            start = self.begin(seed, state, now + self.period + early, early)
+            start = self.begin(seed, state, now + self.period * self.first_periods + early, early)
             if real:
                 self.clock.block_until(start)
             self._k = 0

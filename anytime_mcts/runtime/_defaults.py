@@ -63,3 +63,14 @@ def preempt_of(plant: Plant, preempt: float | str | None) -> float | None:
             "distance); allowed: auto, None"
         )
     return None if preempt is None else float(preempt)
+
+
+def first_periods(plant: Plant, first_wait: float | str, period: float) -> float:
+    """How many periods the plant waits for an episode's first decision (it does not move
+    meanwhile): ``"auto"`` the plant's longest hold (``plant.tau_range[1]`` base steps),
+    a number that many plant seconds; never less than one period. Without it an episode
+    began on the search of one period, which on an expensive plant is one or two
+    simulations (Walker2d-v5's 8 ms: seeds 0, 7 and 8 fell within 9 steps, docs/runtime.md)."""
+    if first_wait == "auto":
+        return float(max(1, int(plant.tau_range[1])))
+    return max(1.0, float(first_wait) / period)

@@ -10,13 +10,13 @@ from typing import Any, Literal
 from .._errors import ConfigError
 from .._model import Model
 from .._plant import Plant
-from ._defaults import default_planner
+from ._defaults import default_planner, first_periods
 from ._edges import Drift, drift_of
 from ._estimate import Estimator
 from ._parallel import grouped
 from ._protocol import AnytimePlanner
 from ._results import EpisodeResult
-from ._session import Missed, PlannerSession
+from ._session import Missed, PlannerSession, first_sims
 
 PlannerFactory = Callable[[Model, int], AnytimePlanner]
 
@@ -34,6 +34,7 @@ def run_episode_inline(
     drift: Drift | Literal["auto"] | None = "auto",
     estimator: Estimator | None = None,
     planners: int = 1,
+    first_wait: float | Literal["auto"] = "auto",
 ) -> EpisodeResult:
     """Run one episode with the simulated clock, planner and plant in lockstep in this
     process (the budget, correction and pre-emption rules are :class:`PlannerSession`'s).
@@ -41,7 +42,9 @@ def run_episode_inline(
     The defaults are the command's: ``model`` None builds the plant's model,
     ``make_planner`` None is SSP-MCTS fitted to the plant
     (:func:`~anytime_mcts.runtime.default_planner`), and ``drift`` ``"auto"`` cuts edges at
-    the plant's own threshold (None: never). Nothing is fit without an ``estimator``.
+    the plant's own threshold (None: never). Nothing is fit without an ``estimator``. The
+    first decision gets ``first_wait`` (:class:`~.RuntimeConfig`'s) at ``sims_per_step``
+    simulations a period.
 
     With ``planners`` > 1, that many planners from ``make_planner`` search from the same
     root, each with ``sims_per_step`` simulations a step and its own random stream, and
@@ -65,8 +68,16 @@ def run_episode_inline(
         model = estimator.model
         rebuild = functools.partial(_build, make_planner, seed)
     adoptions = estimator.adoptions if estimator is not None else 0
+    periods = first_periods(plant, first_wait, plant.control_period)
     session = PlannerSession(
-        make_planner(model, seed), model, sims_per_step, tolerance, drift, estimator, rebuild
+        make_planner(model, seed),
+        model,
+        sims_per_step,
+        tolerance,
+        drift,
+        estimator,
+        rebuild,
+        first_sims(periods, sims_per_step),
     )
     decision = session.start(state)
     taus: Counter[int] = Counter([decision.tau])

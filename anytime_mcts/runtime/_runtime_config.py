@@ -47,6 +47,10 @@ class RuntimeConfig:
             :class:`~anytime_mcts.runtime.Drift`; the scale is the plant's
             ``drift_scale``). ``"auto"``: the plant's own threshold (``plant.preempt``, as
             ``anytime-mcts run --preempt auto``); None never cuts an edge.
+        first_wait: Plant seconds the plant waits for the first decision of an episode
+            before its step 0 (the plant does not move meanwhile), at least one period.
+            ``"auto"``: the plant's longest hold (``tau_range[1]`` base steps). The
+            simulated clock gives that many periods of ``sims_per_step`` simulations.
         standby: Keep a warmed-up spare worker so that a lost worker is replaced at once.
         max_steps: Cut every episode after this many base steps.
         max_restarts: Workers lost in one episode before the run fails with the last
@@ -86,6 +90,7 @@ class RuntimeConfig:
     miss_policy: MissPolicy = "hold"
     tolerance: float = 0.0
     preempt: float | Literal["auto"] | None = "auto"
+    first_wait: float | Literal["auto"] = "auto"
     standby: bool = True
     max_steps: int | None = None
     max_restarts: int = 3
@@ -119,6 +124,11 @@ class RuntimeConfig:
             self.preempt in (None, "auto") or (number(self.preempt) and self.preempt > 0),
             "preempt",
             "auto, a number > 0, or None",
+        )
+        need(
+            self.first_wait == "auto" or (number(self.first_wait) and self.first_wait > 0),
+            "first_wait",
+            "auto, or a number > 0 (seconds)",
         )
         need(self.standby in (True, False), "standby", "true or false")
         need(integer(self.max_restarts, 0), "max_restarts", "an integer >= 0")

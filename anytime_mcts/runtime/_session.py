@@ -32,10 +32,17 @@ class Missed:
 MISSED = Missed()
 
 
+def first_sims(periods: float, sims_per_step: int) -> int:
+    """The simulated clock's budget of an episode's first decision: ``periods`` periods of
+    ``sims_per_step`` (see :func:`~._defaults.first_periods`)."""
+    return max(1, round(periods * sims_per_step))
+
+
 class PlannerSession:
-    """Budget rule: the first decision gets ``sims_per_step`` simulations while the plant
-    waits; then every observation is followed by ``sims_per_step`` simulations (one period),
-    and a decision is taken at the tick where the edge ends.
+    """Budget rule: the first decision gets ``first_sims`` simulations while the plant
+    waits (default ``sims_per_step``); then every observation is followed by
+    ``sims_per_step`` simulations (one period), and a decision is taken at the tick where
+    the edge ends.
 
     Corrections (:meth:`observe`): the observed state is compared with the model's
     prediction; on a mismatch the root is re-predicted from the observation to the end of
@@ -61,6 +68,7 @@ class PlannerSession:
         drift: Drift | None = None,
         estimator: Estimator | None = None,
         rebuild: Callable[[Model], AnytimePlanner] | None = None,
+        first_sims: int | None = None,
     ) -> None:
         if (estimator is None) != (rebuild is None):
             raise ConfigError("an estimator needs rebuild, the planner's factory on a model")
@@ -69,6 +77,7 @@ class PlannerSession:
         self.estimator = estimator
         self._rebuild = rebuild
         self.sims_per_step = sims_per_step
+        self.first_sims = sims_per_step if first_sims is None else first_sims
         self.corrections = 0
         self.preemptions = 0
         self.misses = 0
@@ -85,7 +94,7 @@ class PlannerSession:
 
     def start(self, state: Any) -> DecisionLike:
         self.planner.reset(state)
-        self.simulations = self.planner.improve(self.sims_per_step)
+        self.simulations = self.planner.improve(self.first_sims)
         return self._decide(state)
 
     def observe(self, state: Any) -> DecisionLike | Missed | None:

@@ -46,7 +46,7 @@ from ._parallel import Member, plan_after, planner_seed
 from ._progress import show_compiles
 from ._protocol import AnytimePlanner, PlannerSpec
 from ._sched import die_with_parent, place_worker
-from ._session import Missed, PlannerSession
+from ._session import Missed, PlannerSession, first_sims
 
 ALL_WORKERS = -1
 
@@ -69,6 +69,8 @@ class WorkerConfig:
         margin_cap: The most the learned margin may be (plant seconds); ``margin`` or less
             keeps the margin fixed.
         tolerance: Largest state difference that is not a correction (0: any difference).
+        first_periods: Periods the plant waits for an episode's first decision (the
+            simulated clock's first budget is that many periods of simulations).
         drift: When to cut the edge in force (None: never).
         action_dim: Components of an action (1 for a scalar or an index).
         adapt: The model's parameters fit to the plant (none: the model stays as built).
@@ -99,6 +101,7 @@ class WorkerConfig:
     period: float
     margin: float
     tolerance: float
+    first_periods: float = 1.0
     drift: Drift | None = None
     action_dim: int = 1  # components of an action (the channel's width for actions)
     margin_cap: float = 0.0
@@ -298,6 +301,7 @@ class Worker:
         session = PlannerSession(
             self.planner(ctl), self.model, ctl.sims_per_step, self.cfg.tolerance,
             self.cfg.drift, est, None if est is None else functools.partial(self.planner, ctl),
+            first_sims(self.cfg.first_periods, ctl.sims_per_step),
         )  # fmt: skip
         adoptions = 0 if est is None else est.adoptions
         self.seeded = 0
