@@ -176,6 +176,15 @@ class GymPlant:
         )
         return {k: functools.partial(setattr, unwrapped, k) for k in names}
 
+    def set_parameter(self, name: str, value: float) -> None:
+        """Set one of the parameters ``params`` may set, now, while the plant runs (the
+        live page's sliders): the next step runs with it.
+
+        Raises:
+            ConfigError: an unknown name or a value that is not a finite number.
+        """
+        self._set_params({name: value})
+
     def _set_params(self, params: dict[str, float]) -> None:
         if not isinstance(params, dict) or not all(
             isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v)
@@ -220,13 +229,26 @@ class GymPlant:
             a = int(action)
         _, reward, terminated, truncated, _ = self.env.step(a)
         if self._push is not None and self._steps == self._push[0]:
-            u: Any = self.env.unwrapped
-            u.state = (np.asarray(u.state, np.float64) + self._push[1]).astype(
-                np.asarray(u.state).dtype
-            )
+            self.kick(self._push[1])
         self._steps += 1
         self._done = bool(terminated or truncated)
         return StepResult(float(reward), bool(terminated), bool(truncated))
+
+    def kick(self, delta: Any) -> None:
+        """Add ``delta`` to the environment's state vector now (the ``push`` option's
+        impulse, or one from the live page): the next step starts from the moved state.
+
+        Raises:
+            ConfigError: the environment has no state vector of ``delta``'s shape, or
+                ``delta`` is not finite.
+        """
+        u: Any = self.env.unwrapped
+        state = getattr(u, "state", None)
+        delta = np.asarray(delta, np.float64)
+        if state is None or delta.shape != np.shape(state) or not np.all(np.isfinite(delta)):
+            allowed = f"{np.size(state)} finite numbers" if state is not None else "none"
+            raise ConfigError(f"{self.env_id}: a push of {delta.tolist()!r}; allowed: {allowed}")
+        u.state = (np.asarray(state, np.float64) + delta).astype(np.asarray(state).dtype)
 
     def state(self) -> Any:
         return self._get_state(self.env.unwrapped)

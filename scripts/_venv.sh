@@ -10,7 +10,7 @@ fi
 stamp=.venv/.installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
     .venv/bin/python -m pip install --quiet --upgrade pip
-    .venv/bin/python -m pip install --quiet -e ".[test,ray,mujoco]"
+    .venv/bin/python -m pip install --quiet -e ".[test,ray,mujoco,web]"
     # Ahead of time: the search for the compiled models, once per machine (a minute on a
     # new one; later processes load it from the cache).
     .venv/bin/anytime-mcts compile

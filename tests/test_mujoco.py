@@ -255,7 +255,8 @@ def test_ssp_keeps_the_pendulum_up_on_the_exact_and_on_a_mismatched_plant(option
 def test_rollouts_that_apply_no_force_see_the_inverted_pendulums_margin():
     """Uniform random forces drop the pole within a few steps from any state, so every leaf
     looked alike; with no force it falls in a time that grows with its margin to the angle
-    that ends the episode. The default rollout applies none: at 30 simulations a step it
+    that ends the episode. The default rollout applies none: at 30 simulations a step (the
+    first decision too) it
     keeps the pole up for 300 steps from each of seeds 1-4, where uniform rollouts drop it
     in three of them (at 246, 102 and 57 steps)."""
     plant = plants.make("InvertedPendulum-v5")
@@ -267,7 +268,7 @@ def test_rollouts_that_apply_no_force_see_the_inverted_pendulums_margin():
         steps[name] = [
             run_episode_inline(
                 plant, model, planner_spec(cfg).build, sims_per_step=30, seed=seed,
-                max_steps=300,
+                max_steps=300, first_wait=plant.control_period,
             ).steps
             for seed in range(1, 5)
         ]  # fmt: skip
@@ -319,7 +320,8 @@ def test_the_rest_rollout_applies_no_torque_and_reports_it():
 )
 def test_ssp_with_the_lqr_rollout_balances_the_double_pendulum(options):
     """On the exact plant, under actuator noise and with the upper pole 19% heavier than
-    the model's (4.2 kg): 20 simulations a step keep the double pendulum up for 200 steps
+    the model's (4.2 kg): 20 simulations a step (the first decision too) keep the double
+    pendulum up for 200 steps
     with the LQR rollout; with random rollouts (the model without its policy) the same
     search drops it within 30."""
     plant = plants.make("InvertedDoublePendulum-v5", **options)
@@ -328,8 +330,9 @@ def test_ssp_with_the_lqr_rollout_balances_the_double_pendulum(options):
     for policy in ("lqr", None):
         model = pm.MujocoModel("InvertedDoublePendulum-v5", policy)
         results[policy] = run_episode_inline(
-            plant, model, planner_spec(cfg).build, sims_per_step=20, seed=1, max_steps=200
-        )
+            plant, model, planner_spec(cfg).build, sims_per_step=20, seed=1, max_steps=200,
+            first_wait=plant.control_period,
+        )  # fmt: skip
     assert results["lqr"].steps == 200 and not results["lqr"].terminated, results["lqr"]
     assert results["lqr"].total_return > 9.0 * 200
     assert results[None].terminated and results[None].steps < 30, results[None]

@@ -238,10 +238,12 @@ def bench_runtime(
     sim_steps: int = 2000,
     loop: str = "uvloop",
     adapt: Any = "auto",
+    listeners: tuple[Any, ...] = (),
     **placement: Any,
 ) -> dict[str, Any]:
     """Figures of the asynchronous runtime, all from one run (``adapt`` and ``placement``:
-    RuntimeConfig's fields).
+    RuntimeConfig's fields; ``listeners``: telemetry listeners both runs feed, a live
+    page's).
 
     Real clock at ``hz`` for ``seconds``: tick lateness against the absolute deadlines and
     deadline misses, with the worker searching flat out. Simulated clock for at least
@@ -252,14 +254,14 @@ def bench_runtime(
     this process (the inline runs' time less their plant steps).
     """
     loop_name = cast(Literal["uvloop", "asyncio"], loop)
-    real = _real_clock_figures(plant, config, hz, seconds, loop_name, adapt, placement)
-    sim = _lockstep_figures(plant, config, sims_per_step, sim_steps, loop_name)
+    real = _real_clock_figures(plant, config, hz, seconds, loop_name, adapt, placement, listeners)
+    sim = _lockstep_figures(plant, config, sims_per_step, sim_steps, loop_name, listeners)
     return {"hz": hz, **real, **sim, "sims_per_step": sims_per_step, "loop": loop}
 
 
 def _real_clock_figures(
     plant: Plant, config: SSPConfig, hz: float, seconds: float, loop: Any, adapt: Any,
-    placement: dict[str, Any],
+    placement: dict[str, Any], listeners: tuple[Any, ...] = (),
 ) -> dict[str, Any]:  # fmt: skip
     """bench_runtime's real-clock run: tick lateness, misses, the worker's stalls."""
     import io
@@ -267,7 +269,7 @@ def _real_clock_figures(
 
     import psutil
 
-    from ..runtime import Runtime, RuntimeConfig
+    from ..runtime import Runtime, RuntimeConfig, Telemetry
 
     stream = io.StringIO()
     steps = max(int(seconds * hz), 1)
@@ -275,7 +277,7 @@ def _real_clock_figures(
         clock="real", loop=loop, period=1.0 / hz, standby=False, adapt=adapt, **placement
     )
     steal = psutil.cpu_times()
-    with Runtime(plant, planner_spec(config), real, stream) as rt:
+    with Runtime(plant, planner_spec(config), real, Telemetry(stream, listeners)) as rt:
         done, misses, seed, stall = 0, 0, 0, 0.0
         while done < steps:
             (ep,) = rt.run(1, seed)
@@ -298,12 +300,13 @@ def _real_clock_figures(
 
 
 def _lockstep_figures(
-    plant: Plant, config: SSPConfig, sims_per_step: int, sim_steps: int, loop: Any
-) -> dict[str, Any]:
+    plant: Plant, config: SSPConfig, sims_per_step: int, sim_steps: int, loop: Any,
+    listeners: tuple[Any, ...] = (),
+) -> dict[str, Any]:  # fmt: skip
     """bench_runtime's simulated-clock run: the handoffs beside their floor, and the
     throughput against the bare planner's inline runs on the same seeds (which must return
     the same episodes)."""
-    from ..runtime import Runtime, RuntimeConfig
+    from ..runtime import Runtime, RuntimeConfig, Telemetry
 
     spec = planner_spec(config)
     sim = RuntimeConfig(
@@ -312,7 +315,8 @@ def _lockstep_figures(
         adapt="off",  # compared with the bare planner's inline runs, which fit nothing
     )  # fmt: skip
     clock = RealClock()
-    with Runtime(plant, spec, sim) as rt:
+    telemetry = Telemetry(None, listeners)
+    with Runtime(plant, spec, sim, telemetry) as rt:
         rt.run(1, 0)  # warm the loop and the worker's caches
         rt.controller.supervisor.handoffs.clear()
         t0 = clock.now()

@@ -290,6 +290,11 @@ def _add_run(sub: Any) -> None:
         help="plant seconds the plant waits for an episode's first decision (at least a "
         "period); auto: the plant's longest hold",
     )  # fmt: skip
+    view_options(run)
+    run.add_argument(
+        "--view", default="none", choices=["none", "web", "web:watch"],
+        help="web: a live page of the run, its URL printed first (web:watch: no controls)",
+    )  # fmt: skip
     run.add_argument("--adapt", type=_adapt, default="auto", metavar="auto|off|NAMES",
                      help=ADAPT_HELP)  # fmt: skip
     placement_options(run)
@@ -348,6 +353,13 @@ def _add_bench_runtime(bench_sub: Any) -> None:
     br.set_defaults(func=cmd_bench_runtime)
     load_option(br)
     adapt_option(br)
+    br.add_argument(
+        "--view", default="none", choices=["none", "web"],
+        help="web: both runs feed a live page (its URL on standard error)",
+    )  # fmt: skip
+    br.add_argument(
+        "--browser", metavar="PATH", help="a Chromium open on the page, headless, throughout"
+    )
 
 
 def _add_bench_controller(bench_sub: Any) -> None:
@@ -444,6 +456,27 @@ def _add_experiment(sub: Any) -> None:
     exp.set_defaults(func=cmd_experiment)
 
 
+def view_options(parser: Any) -> None:
+    """Where the live page is served: --host, --port, --open."""
+    parser.add_argument(
+        "--host", default="127.0.0.1",
+        help="the page's address (another than 127.0.0.1 needs the token in the printed URL)",
+    )  # fmt: skip
+    parser.add_argument("--port", type=_SEED, default=0, help="the page's port (0: a free one)")
+    parser.add_argument("--open", action="store_true", help="open the page in the browser")
+
+
+def _add_view(sub: Any) -> None:
+    """``anytime-mcts view FILE``."""
+    from .page import cmd_view
+
+    view = sub.add_parser("view", help="replay a telemetry file in the live page")
+    view.add_argument("file", help="a telemetry file (run --telemetry FILE)")
+    view.add_argument("--plant", help="the plant's id, to draw it (default: the file's)")
+    view_options(view)
+    view.set_defaults(func=cmd_view)
+
+
 def _add_compile(sub: Any) -> None:
     """``anytime-mcts compile``."""
     comp = sub.add_parser(
@@ -484,6 +517,10 @@ def _add_demo(sub: Any) -> None:
     )
     demo.add_argument("--adapt", type=_adapt, default="auto", metavar="auto|off|NAMES",
                       help=ADAPT_HELP)  # fmt: skip
+    demo.add_argument(
+        "--web", action="store_true", help="the live page too, its URL the first line"
+    )
+    view_options(demo)
     demo.set_defaults(func=cmd_demo)
 
 
@@ -495,7 +532,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    for add in (_add_run, _add_bench, _add_experiment, _add_compile, _add_demo):
+    for add in (_add_run, _add_bench, _add_experiment, _add_compile, _add_demo, _add_view):
         add(sub)
     return parser
 

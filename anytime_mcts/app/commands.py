@@ -10,6 +10,7 @@ import json
 import math
 import signal
 import statistics
+import sys
 from typing import IO, Any
 
 from .._config import SSPConfig
@@ -30,6 +31,7 @@ from ..runtime import (
     run_episode_inline,
 )
 from .compose import make_plant, planner_config, preempt_threshold, ssp_config
+from .page import page_controls, serve_run, watched
 from .stats import ci95
 
 
@@ -64,6 +66,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise ConfigError("--mode inline runs the simulated clock only; add --clock sim")
     if args.mode == "inline" and args.telemetry:
         raise ConfigError("--telemetry is written by the async runtime; use --mode async")
+    if args.mode == "inline" and args.view != "none":
+        raise ConfigError("--view web shows the async runtime's telemetry; use --mode async")
 
     nominal = getattr(plant.model_spec.build(), "parameter_values", {})
 
@@ -100,10 +104,21 @@ def cmd_run(args: argparse.Namespace) -> int:
                 stream = None
                 if args.telemetry:
                     stream = stack.enter_context(_open_telemetry(args.telemetry))
+                telemetry, on_step = Telemetry(stream), None
+                if args.view != "none":
+                    page = stack.enter_context(
+                        serve_run(args, plant, args.plant, controls=args.view == "web")
+                    )
+                    telemetry.listeners.append(page.publish)
+                    on_step = page_controls(page, plant, telemetry)
+                if telemetry.active:
+                    telemetry.event("run", plant=args.plant, period=plant.control_period)
                 runtime: Runtime | None = None
                 stopped: dict[str, Any] = {}
                 try:
-                    runtime = stack.enter_context(Runtime(plant, planner_spec(cfg), rcfg, stream))
+                    runtime = stack.enter_context(
+                        Runtime(plant, planner_spec(cfg), rcfg, telemetry, on_step)
+                    )
                     for k in range(args.episodes):
                         (ep,) = runtime.run(1, args.seed + k)
                         episodes.append(ep)
@@ -113,9 +128,6 @@ def cmd_run(args: argparse.Namespace) -> int:
                     stopped = {"stopped_by": signal.Signals(err.signum).name, "stopped_in": during}
                     raise
                 finally:  # a stopped run too: what it finished, and where it stopped
-                    telemetry = (
-                        runtime.controller.telemetry if runtime is not None else Telemetry(stream)
-                    )
                     telemetry.summary(episodes=len(episodes), **_summary(episodes), **stopped)
     plant.close()
     out = {
@@ -202,12 +214,24 @@ def cmd_bench_runtime(args: argparse.Namespace) -> int:
 
     plant = make_plant(args.plant, args.plant_opt)
     cfg = ssp_config(plant, args.planner, args)
-    with load(args.load):
+    if args.browser and args.view == "none":
+        raise ConfigError("--browser opens the benchmark's page: add --view web")
+    with contextlib.ExitStack() as stack:
+        listeners: tuple[Any, ...] = ()
+        page = None
+        if args.view != "none":
+            page = stack.enter_context(watched({"plant": args.plant}, args.browser))
+            print(page.url, file=sys.stderr, flush=True)
+            listeners = (page.publish,)
+        stack.enter_context(load(args.load))
         result = bench_runtime(
             plant, cfg, hz=args.hz, seconds=args.seconds, sims_per_step=args.sims_per_step,
-            sim_steps=args.sim_steps, loop=args.loop, adapt=args.adapt, **placement(args),
+            sim_steps=args.sim_steps, loop=args.loop, adapt=args.adapt, listeners=listeners,
+            **placement(args),
         )  # fmt: skip
-    result.update(plant=args.plant, planner=args.planner, load=args.load)
+        if page is not None:
+            result["page_connections"] = page.connections  # still open at the end
+    result.update(plant=args.plant, planner=args.planner, load=args.load, view=args.view)
     plant.close()
     print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
     return 0

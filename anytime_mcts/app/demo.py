@@ -5,6 +5,7 @@ GIF from MuJoCo's offscreen renderer)."""
 from __future__ import annotations
 
 import argparse
+import atexit
 import math
 import pathlib
 from collections.abc import Callable
@@ -15,8 +16,10 @@ from rich.live import Live
 from rich.table import Table
 
 from .._errors import ConfigError
-from ..runtime import EpisodeResult, Runtime, RuntimeConfig, StepRow, planner_spec
+from ..runtime import EpisodeResult, Runtime, RuntimeConfig, StepRow, Telemetry, planner_spec
 from .compose import make_plant, ssp_config
+from .page import page_controls, serve_run
+from .web import WebView
 
 # The documented push: right after base step 120 the angular velocity gets +4 rad/s.
 PUSH_STEP = 120
@@ -70,6 +73,15 @@ def draw_pendulum(theta: float, torque: float, size: int = 160, note: str = "") 
     return img
 
 
+def _page(args: argparse.Namespace, plant: Any) -> WebView | None:
+    """``--web``: the live page (closed when the process ends), its URL printed now."""
+    if not args.web:
+        return None
+    page = serve_run(args, plant, args.plant, controls=True)
+    atexit.register(page.close)
+    return page
+
+
 def _run_episode(
     plant: Any,
     cfg: Any,
@@ -81,16 +93,28 @@ def _run_episode(
     adapt: Any = "auto",
     started: list[Runtime] | None = None,
     planners: Any = 1,
+    page: WebView | None = None,
 ) -> EpisodeResult:
     """One real-time episode of ``plant`` with ``live`` shown while it runs (None: no
     terminal), its telemetry and summary written to ``telemetry``; the plant is closed.
-    The runtime is appended to ``started`` once made (the view reads what it learned)."""
+    The runtime is appended to ``started`` once made (the view reads what it learned).
+    With ``page`` (``--web``), the live page gets the telemetry and steers the plant."""
     with open(telemetry, "w") as stream:
         rcfg = RuntimeConfig(
             clock="real", standby=False, max_steps=max_steps,
             adapt=adapt, planners=planners,
         )  # fmt: skip
-        with Runtime(plant, planner_spec(cfg), rcfg, stream, on_step=on_step) as runtime:
+        tel, hook = Telemetry(stream), on_step
+        if page is not None:
+            tel.listeners.append(page.publish)
+            steer = page_controls(page, plant, tel)
+
+            def hook(row: StepRow, state: Any) -> None:
+                steer(row, state)
+                on_step(row, state)
+
+            tel.event("run", plant=page.info["plant"], period=plant.control_period)
+        with Runtime(plant, planner_spec(cfg), rcfg, tel, on_step=hook) as runtime:
             if started is not None:
                 started.append(runtime)
             if live is not None:
@@ -150,6 +174,7 @@ def run_mujoco_demo(args: argparse.Namespace) -> int:
 
     out, console, live = _output(args)
     plant = make_plant(args.plant, args.plant_opt)
+    page = _page(args, plant)  # its URL the first line
     cfg = ssp_config(plant, "ssp")
     hz = 1.0 / plant.control_period
     states: list[Any] = []
@@ -175,7 +200,7 @@ def run_mujoco_demo(args: argparse.Namespace) -> int:
     telemetry = out / "telemetry.jsonl"
     result = _run_episode(
         plant, cfg, telemetry, args.seed, args.max_steps, on_step, live,
-        planners=args.planners,
+        planners=args.planners, page=page,
     )  # fmt: skip
     console.print(
         f"decisions {result.decisions}, misses {result.misses}, corrections "
@@ -271,6 +296,7 @@ def run_demo(args: argparse.Namespace) -> int:
     out, console, live = _output(args)
     push = None if args.no_push else PUSH
     plant = make_plant("Pendulum-v1", args.plant_opt, {"push": push})
+    page = _page(args, plant)  # its URL the first line
     cfg = ssp_config(plant, "ssp")
     started: list[Runtime] = []
     view = _PendulumNarrator(console, live, push is not None, started)
@@ -293,6 +319,7 @@ def run_demo(args: argparse.Namespace) -> int:
         args.adapt,
         started,
         args.planners,
+        page,
     )
     gif = out / "pendulum.gif"
     images = [draw_pendulum(t, a, note=n) for t, a, n in view.frames]

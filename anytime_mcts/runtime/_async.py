@@ -29,7 +29,7 @@ from ._protocol import PlannerSpec
 from ._results import EpisodeResult
 from ._runtime_config import RuntimeConfig
 from ._supervisor import STOP_SIGNALS
-from ._telemetry import StepRow
+from ._telemetry import StepRow, Telemetry
 
 
 @contextlib.contextmanager
@@ -76,7 +76,7 @@ class Runtime:
         plant: Plant,
         planner: PlannerSpec | None = None,
         config: RuntimeConfig | None = None,
-        telemetry: IO[str] | None = None,
+        telemetry: IO[str] | Telemetry | None = None,
         on_step: Callable[[StepRow, Any], None] | None = None,
     ) -> None:
         self.plant = plant

@@ -371,10 +371,16 @@ class Controller:
             tau=ep.edge_tau, sims=ep.sims, lateness_ms=1e3 * lateness, reward=reward,
             misses=ep.misses, corrections=ep.corrections,
             restarts=self.supervisor.restarts, preemptions=ep.preemptions,
-            margin_ms=ep.margin_now,
+            margin_ms=ep.margin_now, state=self._row_state(state),
         )  # fmt: skip
         self.telemetry.row(row)
         return row
+
+    def _row_state(self, state: Any) -> list[float] | None:
+        """A telemetry row's state: a float vector's values while something reads them."""
+        if not self.telemetry.active or self._state_shape is None:
+            return None
+        return np.asarray(state, np.float64).ravel().tolist()
 
     def result(self, steps: int, terminated: bool) -> EpisodeResult:
         """The plant loop's episode, ended after ``steps`` base steps (``terminated``: the
@@ -439,13 +445,13 @@ class Controller:
             ep.preemptions += k < ep.edge_end
             ep.start(r, k)
             ep.corrections = r.corrections
-            if self.telemetry.stream is not None:
+            if self.telemetry.active:
                 self._timing("decision", k, t_start, lateness, r, r.margin_ms)
         elif k == ep.edge_end:
             ep.misses += 1
             ep.action = self._miss_action(ep.action)
             ep.edge_end = k + 1
-            if self.telemetry.stream is not None:
+            if self.telemetry.active:
                 self._timing("miss", k, t_start, lateness, newest, ep.margin_now)
 
     def _heard(self, ep: _Episode, r: Reply, k: int, member: int) -> None:

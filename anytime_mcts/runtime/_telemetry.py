@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from typing import IO, Any
 
@@ -29,19 +30,28 @@ class StepRow:
     preemptions: int = 0  # edges cut for drift so far in the episode
     margin_ms: float = 0.0  # real clock: how long before its deadline the decision in
     # force was due (learned from the worker's stalls); 0 in the simulated clock
+    state: list[float] | None = None  # the state after the step, a vector's floats (a
+    # page draws the plant from it); None for a state that is not a float vector
 
 
 class Telemetry:
-    """Writes rows as JSON lines to ``stream`` (None: keeps only the counters).
+    """Writes rows as JSON lines to ``stream`` (None: keeps only the counters), and hands
+    every line to each of ``listeners`` (a live page), in the calling thread.
 
     The first line is flushed at once, so that a file that cannot be written (a full disk)
     is found at the first step rather than at the end. A refused write closes the stream
     and raises :class:`TelemetryError` naming the file; nothing more is written.
     """
 
-    def __init__(self, stream: IO[str] | None) -> None:
+    def __init__(self, stream: IO[str] | None, listeners: Sequence[Callable[[str], None]] = ()):
         self.stream = stream
+        self.listeners = list(listeners)
         self._flushed = False
+
+    @property
+    def active(self) -> bool:
+        """Something reads the lines: a stream or a listener (else details are not made)."""
+        return self.stream is not None or bool(self.listeners)
 
     def row(self, row: StepRow) -> None:
         self._write(json.dumps(asdict(row)))
@@ -60,6 +70,9 @@ class Telemetry:
         self._write("", flush=True)
 
     def _write(self, line: str, flush: bool = False) -> None:
+        if line:
+            for listener in self.listeners:
+                listener(line)
         stream = self.stream
         if stream is None:
             return
