@@ -107,7 +107,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 telemetry, on_step = Telemetry(stream), None
                 if args.view != "none":
                     page = stack.enter_context(
-                        serve_run(args, plant, args.plant, controls=args.view == "web")
+                        serve_run(args, plant, args.plant, steer=args.view == "web")
                     )
                     telemetry.listeners.append(page.publish)
                     on_step = page_controls(page, plant, telemetry)

@@ -77,7 +77,7 @@ def _page(args: argparse.Namespace, plant: Any) -> WebView | None:
     """``--web``: the live page (closed when the process ends), its URL printed now."""
     if not args.web:
         return None
-    page = serve_run(args, plant, args.plant, controls=True)
+    page = serve_run(args, plant, args.plant, steer=True)
     atexit.register(page.close)
     return page
 

@@ -25,13 +25,17 @@ from ..runtime import Interrupted, StepRow, Telemetry
 from .web import WebView
 
 
-def serve_run(args: argparse.Namespace, plant: Plant, env_id: str, controls: bool) -> WebView:
+def serve_run(args: argparse.Namespace, plant: Plant, env_id: str, steer: bool) -> WebView:
     """The page of this run, its URL printed as the run's first line (stderr with
     ``--json``, whose stdout is one JSON object), opened in the browser with ``--open``;
-    ``controls`` unless the plant cannot be pushed."""
+    with ``steer``, the controls the plant takes (a push, sliders of its parameters)."""
+    sliders = sliders_of(plant)
+    controls = (
+        [] if not steer else ["push"] * (push_of(plant) is not None) + ["set"] * bool(sliders)
+    )
     page = WebView(
-        {"plant": env_id, "period": plant.control_period, "parameters": sliders_of(plant)},
-        host=args.host, port=args.port, controls=controls and push_of(plant) is not None,
+        {"plant": env_id, "period": plant.control_period, "parameters": sliders},
+        host=args.host, port=args.port, controls=controls,
     )  # fmt: skip
     json_out = getattr(args, "json", False)
     print(page.url, file=sys.stderr if json_out else sys.stdout, flush=True)
@@ -113,7 +117,7 @@ def page_controls(
 def watched(info: dict[str, Any], browser: str | None) -> Iterator[WebView]:
     """A page to watch a benchmark with, and ``browser`` (a Chromium's path; None: no
     browser) headless on it until the end: the benchmark starts once the page connected."""
-    page = WebView(info, controls=False)
+    page = WebView(info, controls=())
     proc, profile = None, ""
     try:
         if browser is not None:
@@ -155,7 +159,7 @@ def cmd_view(args: argparse.Namespace) -> int:
             plant = plant or json.loads(line).get("plant")
     page = WebView(
         {"plant": plant or "", "replay": args.file}, host=args.host, port=args.port,
-        controls=False, lines=lines,
+        controls=(), lines=lines,
     )  # fmt: skip
     print(page.url, flush=True)
     if args.open:

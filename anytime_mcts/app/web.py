@@ -26,7 +26,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -44,8 +44,9 @@ class WebView:
     """A page of one run at :attr:`url`, served by its own process until :meth:`close`.
 
     ``info`` (JSON-able) is what the page is told first: the plant's id, its period.
-    ``controls`` False serves the page to watch only: the page offers no control and the
-    server passes none on. ``lines`` are sent first (``anytime-mcts view`` replays a file).
+    ``controls`` are the ones the page offers, of :data:`CONTROLS` (none: to watch only;
+    the server passes on no other). ``info["parameters"]`` are the sliders ``set`` has.
+    ``lines`` are sent first (``anytime-mcts view`` replays a file).
 
     Raises:
         ConfigError: a bad port or host, the port taken, or the web extra missing.
@@ -57,7 +58,7 @@ class WebView:
         *,
         host: str = "127.0.0.1",
         port: int = 0,
-        controls: bool = True,
+        controls: Sequence[str] = CONTROLS,
         lines: Iterable[str] = (),
     ) -> None:
         if not isinstance(port, int) or isinstance(port, bool) or not 0 <= port <= 65535:
@@ -72,8 +73,8 @@ class WebView:
         self.token = None if host in LOCAL else secrets.token_urlsafe(16)
         self.info = info = {
             **info,
-            "controls": list(CONTROLS) if controls else [],
-            "parameters": info.get("parameters", {}) if controls else {},
+            "controls": [c for c in CONTROLS if c in controls],
+            "parameters": info.get("parameters", {}) if "set" in controls else {},
         }
         down_r, self._down = os.pipe()  # lines, to the server
         self._up, up_w = os.pipe()  # the server's port, then commands, from it
@@ -305,11 +306,7 @@ class _Server:
         while True:
             text = await ws.receive_text()
             command = _json_or_none(text.encode())
-            if (
-                self.info["controls"]
-                and isinstance(command, dict)
-                and command.get("control") in CONTROLS
-            ):
+            if isinstance(command, dict) and command.get("control") in self.info["controls"]:
                 with contextlib.suppress(OSError):
                     os.write(self.up, (json.dumps(command) + "\n").encode())
 

@@ -21,7 +21,7 @@ function newEpisode(k) {
 function chart(el, series, height) {
   return new uPlot({
     width: Math.max(400, el.clientWidth - 10), height, series, scales: { x: { time: false } },
-    axes: [{ label: "base step" }, {}], legend: { show: true },
+    axes: [{ label: "base step" }, { size: 70 }], legend: { show: true },
   }, [[], ...series.slice(1).map(() => [])], el);
 }
 const dot = (stroke) => ({ stroke, width: 0, points: { show: true, size: 6, fill: stroke } });
@@ -161,12 +161,12 @@ function setup(info, ws) {
     box.appendChild(b);
   }
   for (const [name, p] of Object.entries(info.parameters || {})) {  // the plant's, not the model's
-    const label = document.createElement("label"); label.textContent = ` ${name} `;
+    const label = document.createElement("label"); label.textContent = `plant's ${name} `;
     const s = document.createElement("input");
     Object.assign(s, { type: "range", id: "set-" + name, min: p.min, max: p.max, step: "any", value: p.value });
     const shown = document.createElement("span"); shown.textContent = p.value;
     s.oninput = () => { shown.textContent = (+s.value).toFixed(3); };
-    s.onchange = () => ws.send(JSON.stringify({ control: "set", name, value: +s.value }));
+    s.onchange = () => { s.oninput(); ws.send(JSON.stringify({ control: "set", name, value: +s.value })); };
     label.append(s, shown); box.appendChild(label);
   }
 }
