@@ -236,3 +236,49 @@ def test_the_demo_serves_its_page_and_prints_the_url_first(tmp_path):
     assert "return" in out and (tmp_path / "telemetry.jsonl").exists()
     lines = _lines(tmp_path / "telemetry.jsonl")
     assert lines[0] == {"event": "run", "plant": "Pendulum-v1", "period": 0.05}
+
+
+@pytest.mark.filterwarnings("ignore::plants.SlowModelWarning")
+def test_the_controls_are_the_ones_each_plant_takes_and_each_is_an_event():
+    import io
+
+    import numpy as np
+
+    import plants
+    from anytime_mcts.app.page import page_controls, push_of, sliders_of
+    from anytime_mcts.runtime import StepRow, Telemetry
+
+    pendulum = plants.make("Pendulum-v1")
+    assert push_of(pendulum).tolist() == [0.0, 4.0]  # the demo's push
+    assert set(sliders_of(pendulum)) == {"m", "g"}
+    cartpole = plants.make("CartPole-v1")
+    assert push_of(cartpole).tolist() == [0.0, 0.0, 0.0, 1.0] and sliders_of(cartpole) == {}
+    pole = plants.make("InvertedPendulum-v5")  # MuJoCo: no state vector to push; its mass
+    assert push_of(pole) is None and list(sliders_of(pole)) == ["body_mass:pole"]
+
+    class Page:  # the commands a page sent; the page itself is the browser tests' subject
+        def __init__(self):
+            self.info = {"parameters": sliders_of(pole)}
+            self.sent = [
+                {"control": "set", "name": "body_mass:pole", "value": 9.0},
+                {"control": "set", "name": "body_mass:pole", "value": 1e6},  # off the slider
+                {"control": "set", "name": "body_mass:cart", "value": 9.0},  # no slider
+                {"control": "push"},  # nothing to push
+            ]
+
+        def commands(self):
+            out, self.sent = self.sent, []
+            return out
+
+    buf = io.StringIO()
+    pole.reset(0)
+    apply = page_controls(Page(), pole, Telemetry(buf))
+    apply(StepRow(1, 0.04, 3, 0.0, 1, 10, 0.0, 1.0, 0, 0, 0), None)
+    model = pole.env.unwrapped.model
+    assert np.isclose(model.body_mass[model.body("pole").id], 9.0)
+    events = [json.loads(line) for line in buf.getvalue().splitlines()]
+    assert [(e["event"], e["step"], e["name"], e["value"]) for e in events] == [
+        ("set", 3, "body_mass:pole", 9.0)
+    ]
+    for plant in (pendulum, cartpole, pole):
+        plant.close()
