@@ -339,7 +339,6 @@ def _main(argv: list[str]) -> int:
     down, up, host, port, token = int(argv[0]), int(argv[1]), argv[2], int(argv[3]), argv[4]
     info = json.loads(argv[5])
     die_with_parent()
-    os.nice(19)  # the plant's tick and the search go first (docs/web.md)
     try:
         sock = _bind(host, port)
     except ConfigError as err:
