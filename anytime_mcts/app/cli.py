@@ -54,11 +54,16 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def _number(kind: type, low: float, strict: bool) -> Any:
-    """An argparse type: a ``kind`` (int or float) >= ``low`` (> ``low`` when ``strict``)."""
+def _number(kind: type, low: float, strict: bool, keywords: tuple[str, ...] = ()) -> Any:
+    """An argparse type: a ``kind`` (int or float) >= ``low`` (> ``low`` when ``strict``),
+    or one of ``keywords`` as itself."""
     allowed = f"{'an integer' if kind is int else 'a number'} {'>' if strict else '>='} {low:g}"
+    if keywords:
+        allowed = f"{', '.join(keywords)}, or {allowed}"
 
     def parse(text: str) -> Any:
+        if text in keywords:
+            return text
         try:
             value = kind(text)
         except ValueError:
@@ -75,6 +80,7 @@ _COUNT = _number(int, 1, False)  # episodes, steps, simulations, workers
 _SEED = _number(int, 0, False)
 _RATE = _number(float, 0, True)  # hz, scale, seconds
 _NONNEG = _number(float, 0, False)
+_FIRST_WAIT = _number(float, 0, True, ("auto",))  # --first-wait: auto, or plant seconds
 
 
 def _adapt(text: str) -> Any:
@@ -108,22 +114,6 @@ def _planners(text: str) -> Any:
 
 
 _planners.__name__ = "value"
-
-
-def _first_wait(text: str) -> Any:
-    """--first-wait: auto, or plant seconds > 0."""
-    if text == "auto":
-        return text
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"{text!r}; allowed: auto, or a number > 0 (seconds)")
-    return value
-
-
-_first_wait.__name__ = "value"
 
 
 def _cpus(text: str) -> tuple[int, ...]:
@@ -286,7 +276,7 @@ def _add_run(sub: Any) -> None:
         "(scaled state distance); auto: the plant's default, off: never",
     )
     run.add_argument(
-        "--first-wait", type=_first_wait, default="auto", metavar="auto|SECONDS",
+        "--first-wait", type=_FIRST_WAIT, default="auto", metavar="auto|SECONDS",
         help="plant seconds the plant waits for an episode's first decision (at least a "
         "period); auto: the plant's longest hold",
     )  # fmt: skip

@@ -230,6 +230,7 @@ def cmd_bench_runtime(args: argparse.Namespace) -> int:
             **placement(args),
         )  # fmt: skip
         if page is not None:
+            page.commands()  # the server's newest word on its connections
             result["page_connections"] = page.connections  # still open at the end
     result.update(plant=args.plant, planner=args.planner, load=args.load, view=args.view)
     plant.close()

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import os
 import shutil
 import subprocess
@@ -22,7 +21,7 @@ from .._errors import ConfigError
 from .._model import Refittable
 from .._plant import Plant
 from ..runtime import Interrupted, StepRow, Telemetry
-from .web import WebView
+from .web import WebView, json_or_none
 
 
 def serve_run(args: argparse.Namespace, plant: Plant, env_id: str, steer: bool) -> WebView:
@@ -83,15 +82,14 @@ def page_controls(
 ) -> Callable[[StepRow, Any], None]:
     """The plant loop's hook after each step: the page's commands since the last step,
     applied to the plant and written to the telemetry as events."""
-    delta = push_of(plant)
-    kick = getattr(plant, "kick", None)
+    delta = push_of(plant)  # None: no kick to give
     sliders = page.info.get("parameters", {})
 
     def apply(row: StepRow, _state: Any) -> None:
         for command in page.commands():
             what = command.get("control")
-            if what == "push" and delta is not None and kick is not None:
-                kick(delta)
+            if what == "push" and delta is not None:
+                plant.kick(delta)  # type: ignore[attr-defined]
                 telemetry.event(
                     "push", episode=row.episode, step=row.step, delta=delta.tolist(),
                     time=row.time,
@@ -127,7 +125,7 @@ def watched(info: dict[str, Any], browser: str | None) -> Iterator[WebView]:
                     [browser, "--headless=new", "--no-sandbox", "--disable-gpu",
                      f"--user-data-dir={profile}", page.url],
                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                    preexec_fn=lambda: os.nice(19),  # as the page's server runs
+                    preexec_fn=lambda: os.nice(19),  # below the run, as a background tab
                 )  # fmt: skip
             except OSError as err:
                 raise ConfigError(f"--browser {browser!r}: {err.strerror or err}") from None
@@ -154,9 +152,10 @@ def cmd_view(args: argparse.Namespace) -> int:
     except OSError as err:
         raise ConfigError(f"view {args.file!r}: {err.strerror or err}") from None
     plant = args.plant
-    for line in lines[:5]:
-        if line.startswith('{"event": "run"'):
-            plant = plant or json.loads(line).get("plant")
+    for line in lines[:5]:  # the run event opens a file the runtime wrote
+        event = json_or_none(line.encode())
+        if isinstance(event, dict) and event.get("event") == "run":
+            plant = plant or event.get("plant")
     page = WebView(
         {"plant": plant or "", "replay": args.file}, host=args.host, port=args.port,
         controls=(), lines=lines,

@@ -22,6 +22,7 @@ import contextlib
 import json
 import os
 import secrets
+import select
 import socket
 import subprocess
 import sys
@@ -88,7 +89,6 @@ class WebView:
         self._proc = subprocess.Popen(argv, pass_fds=(down_r, up_w), stdin=subprocess.DEVNULL)
         os.close(down_r)
         os.close(up_w)
-        self._reader = os.fdopen(self._up, "rb", buffering=0)
         first = self._readline(timeout=30.0)
         if not first.startswith(b"serving "):
             self.close()
@@ -104,8 +104,6 @@ class WebView:
 
     def _readline(self, timeout: float) -> bytes:
         """One line from the server at start-up (blocking, up to ``timeout``)."""
-        import select
-
         out = b""
         deadline = time.monotonic() + timeout
         while not out.endswith(b"\n"):
@@ -154,7 +152,7 @@ class WebView:
             self._pending += os.read(self._up, 65536)
         *done, self._pending = self._pending.split(b"\n")
         out = []
-        for message in map(_json_or_none, done):
+        for message in map(json_or_none, done):
             if not isinstance(message, dict):
                 continue
             if "connections" in message:
@@ -185,10 +183,8 @@ class WebView:
                 if self._backlog:
                     os.write(self._down, self._backlog)
         self._closed = True
-        for fd in (self._down,):
-            with contextlib.suppress(OSError):
-                os.close(fd)
-        self._down = -1
+        with contextlib.suppress(OSError):
+            os.close(self._down)
         try:
             self._proc.wait(timeout=5.0)
         except subprocess.TimeoutExpired:
@@ -199,7 +195,7 @@ class WebView:
                 self._proc.kill()
                 self._proc.wait()
         with contextlib.suppress(OSError):
-            self._reader.close()
+            os.close(self._up)
 
     def __enter__(self) -> WebView:
         return self
@@ -208,7 +204,8 @@ class WebView:
         self.close()
 
 
-def _json_or_none(raw: bytes) -> Any:
+def json_or_none(raw: bytes) -> Any:
+    """A JSON value, or None for anything else."""
     try:
         return json.loads(raw)
     except ValueError:
@@ -305,10 +302,9 @@ class _Server:
         """The page's commands, one JSON object each, passed on when the page may steer."""
         while True:
             text = await ws.receive_text()
-            command = _json_or_none(text.encode())
+            command = json_or_none(text.encode())
             if isinstance(command, dict) and command.get("control") in self.info["controls"]:
-                with contextlib.suppress(OSError):
-                    os.write(self.up, (json.dumps(command) + "\n").encode())
+                self.say(command)
 
 
 def _bind(host: str, port: int) -> socket.socket:

@@ -54,10 +54,12 @@ class Telemetry:
         return self.stream is not None or bool(self.listeners)
 
     def row(self, row: StepRow) -> None:
-        self._write(json.dumps(asdict(row)))
+        if self.active:  # the plant loop's tick: no line made that nothing reads
+            self._write(json.dumps(asdict(row)))
 
     def event(self, kind: str, **fields: Any) -> None:
-        self._write(json.dumps({"event": kind, **fields}))
+        if self.active:
+            self._write(json.dumps({"event": kind, **fields}))
 
     def summary(self, **fields: Any) -> None:
         clean = {

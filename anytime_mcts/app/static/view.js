@@ -36,7 +36,6 @@ function take(stamp, line) {
   const prev = view.rows[view.rows.length - 1];
   view.rows.push(line);
   if (prev && line.preemptions > prev.preemptions) log(`step ${line.step}: edge cut (drift), re-decided`);
-  else if (prev && line.corrections > prev.corrections && line.step < 3) log(`step ${line.step}: correction`);
 }
 
 function event(stamp, e) {
@@ -136,7 +135,6 @@ function connect() {
   url.protocol = location.protocol === "https:" ? "wss:" : "ws:";
   if (params.get("token")) url.search = "token=" + encodeURIComponent(params.get("token"));
   const ws = new WebSocket(url);
-  view.socket = ws;
   view.liveFrom = Infinity;  // the first batch is the history; live lines come after it
   ws.onopen = () => { $("status").textContent = "live"; };
   ws.onmessage = (m) => {
